@@ -1,0 +1,1 @@
+//! Dataset readers and writers behind the one [`crate::Dataset`] view.

@@ -1,0 +1,1 @@
+//! Evaluation of pose results against a dataset's ground truth (`cfpose eval`).

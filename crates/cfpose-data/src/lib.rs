@@ -1,0 +1,21 @@
+//! Data for cfpose: meshes (PLY, OBJ, YCB `points.xyz`), datasets (BOP scenewise, original
+//! YCB-Video, DenseFusion's preprocessed LineMOD) behind one [`Dataset`] view, pose results
+//! (BOP19 CSV, DenseFusion's YCB layout), and the evaluation behind `cfpose eval`.
+//!
+//! Units: metres inside. Millimetres appear only where a format stores them (BOP, LineMOD,
+//! results CSV), converted at the reader/writer. Nothing here depends on libtorch.
+
+pub mod dataset;
+pub mod error;
+pub mod eval;
+pub mod imageio;
+pub mod io;
+pub mod mesh;
+pub mod results;
+pub mod types;
+
+pub use error::{DataError, Result};
+pub use types::{Dataset, DatasetFormat, Estimate, FrameInfo, GtInstance, ObjectInfo, Roi, Target};
+
+/// Millimetres per metre, for the format boundaries.
+pub const MM_PER_M: f64 = 1000.0;

@@ -1,0 +1,1 @@
+//! Pose results: BOP19 CSV and the DenseFusion YCB layout.

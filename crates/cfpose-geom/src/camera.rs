@@ -1,0 +1,130 @@
+//! Pinhole intrinsics, OpenCV convention: x right, y down, z forward, pixel centres at integer
+//! coordinates, `s [u v 1]^T = K x_cam`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{GeomError, Vec3};
+
+/// Pinhole camera intrinsics (pixels). Skew is not modelled: every dataset we read has none.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+/// Largest |entry| tolerated where K must hold 0 or 1 (files round to ~1e-6).
+const K_STRUCTURE_TOLERANCE: f64 = 1e-6;
+
+impl Intrinsics {
+    /// Intrinsics from focal lengths and principal point, checked.
+    pub fn new(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<Self, GeomError> {
+        let k = Self { fx, fy, cx, cy };
+        if ![fx, fy, cx, cy].iter().all(|v| v.is_finite()) {
+            return Err(GeomError::NonFinite { what: "intrinsics" });
+        }
+        if fx <= 0.0 || fy <= 0.0 {
+            return Err(GeomError::Intrinsics {
+                reason: format!("focal lengths must be positive (fx {fx}, fy {fy})"),
+            });
+        }
+        Ok(k)
+    }
+
+    /// From a row-major 3x3 K (`cam_K` in BOP): `[fx 0 cx; 0 fy cy; 0 0 1]`.
+    pub fn from_k_row_major(k: &[f64; 9]) -> Result<Self, GeomError> {
+        let structural = [(1, 0.0, "K[0][1] (skew)"), (3, 0.0, "K[1][0]"), (6, 0.0, "K[2][0]"), (7, 0.0, "K[2][1]"), (8, 1.0, "K[2][2]")];
+        for (idx, want, name) in structural {
+            if !k[idx].is_finite() || (k[idx] - want).abs() > K_STRUCTURE_TOLERANCE {
+                return Err(GeomError::Intrinsics {
+                    reason: format!("{name} must be {want}, found {}", k[idx]),
+                });
+            }
+        }
+        Self::new(k[0], k[4], k[2], k[5])
+    }
+
+    /// K as 9 numbers, row-major.
+    pub fn k_row_major(&self) -> [f64; 9] {
+        [self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0]
+    }
+
+    /// Projects a camera-frame point to pixel coordinates; `None` when z <= 0.
+    #[inline]
+    pub fn project(&self, p: &Vec3) -> Option<[f64; 2]> {
+        if p[2] <= 0.0 {
+            return None;
+        }
+        Some(self.project_unchecked(p))
+    }
+
+    /// Projects without the z > 0 check (bop_toolkit's `project_pts` does the same division).
+    #[inline]
+    pub fn project_unchecked(&self, p: &Vec3) -> [f64; 2] {
+        [self.fx * p[0] / p[2] + self.cx, self.fy * p[1] / p[2] + self.cy]
+    }
+
+    /// Back-projects pixel (u, v) with depth z (metres, along the optical axis) to a point.
+    #[inline]
+    pub fn backproject(&self, u: f64, v: f64, depth_m: f64) -> Vec3 {
+        [(u - self.cx) * depth_m / self.fx, (v - self.cy) * depth_m / self.fy, depth_m]
+    }
+
+    /// These intrinsics for an image scaled by `s` (e.g. 0.5 for half resolution), keeping the
+    /// integer-pixel-centre convention.
+    pub fn scaled(&self, s: f64) -> Self {
+        Self {
+            fx: self.fx * s,
+            fy: self.fy * s,
+            cx: (self.cx + 0.5) * s - 0.5,
+            cy: (self.cy + 0.5) * s - 0.5,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// YCB-Video camera 1 (reference_spec §12.5).
+    fn ycb_cam() -> Intrinsics {
+        Intrinsics::new(1066.778, 1067.487, 312.9869, 241.3109).unwrap()
+    }
+
+    #[test]
+    fn project_backproject_round_trip() {
+        let k = ycb_cam();
+        let p = [0.05, -0.02, 0.8];
+        let [u, v] = k.project(&p).unwrap();
+        // Hand-computed: 1066.778 * 0.0625 + 312.9869.
+        assert!((u - 379.660_525).abs() < 1e-6);
+        let back = k.backproject(u, v, 0.8);
+        for i in 0..3 {
+            assert!((back[i] - p[i]).abs() < 1e-12);
+        }
+        assert!(k.project(&[0.0, 0.0, -1.0]).is_none());
+        // The principal point is the image of the optical axis.
+        assert_eq!(k.project(&[0.0, 0.0, 2.0]).unwrap(), [k.cx, k.cy]);
+    }
+
+    #[test]
+    fn k_matrix_is_checked() {
+        let k = ycb_cam();
+        assert_eq!(Intrinsics::from_k_row_major(&k.k_row_major()).unwrap(), k);
+        let mut bad = k.k_row_major();
+        bad[1] = 3.0;
+        let err = Intrinsics::from_k_row_major(&bad).unwrap_err();
+        assert!(err.to_string().contains("skew"), "{err}");
+        bad = k.k_row_major();
+        bad[0] = -1.0;
+        assert!(Intrinsics::from_k_row_major(&bad).is_err());
+    }
+
+    #[test]
+    fn scaling_keeps_pixel_centres() {
+        let k = Intrinsics::new(100.0, 100.0, 49.5, 49.5).unwrap(); // centre of a 100 px image
+        let h = k.scaled(0.5);
+        assert_eq!((h.cx, h.cy), (24.5, 24.5)); // centre of a 50 px image
+    }
+}

@@ -1,0 +1,111 @@
+//! Object model points with a k-d tree built once per model, for ADD-S nearest neighbours.
+
+use kiddo::ImmutableKdTree;
+use kiddo::SquaredEuclidean;
+
+use crate::{GeomError, Vec3};
+
+/// An object's evaluation points (model frame, metres) and a k-d tree over them.
+///
+/// The tree lives in the model frame, so it serves every pose: a nearest-neighbour query
+/// against the points under pose `P` is a query of `P^-1 x` against the model points, because
+/// rigid motions preserve distances. It is therefore built once per object, never per estimate.
+pub struct ModelPoints {
+    points: Vec<Vec3>,
+    tree: ImmutableKdTree<f64, 3>,
+    diameter_m: f64,
+}
+
+impl std::fmt::Debug for ModelPoints {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ModelPoints")
+            .field("points", &self.points.len())
+            .field("diameter_m", &self.diameter_m)
+            .finish()
+    }
+}
+
+impl ModelPoints {
+    /// Builds the tree. `diameter_m` is the dataset's stated diameter (models_info); pass
+    /// `None` to compute the largest point-to-point distance.
+    pub fn new(points: Vec<Vec3>, diameter_m: Option<f64>) -> Result<Self, GeomError> {
+        if points.is_empty() {
+            return Err(GeomError::Model { reason: "no points".into() });
+        }
+        if points.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(GeomError::NonFinite { what: "model points" });
+        }
+        let diameter_m = match diameter_m {
+            Some(d) if d.is_finite() && d > 0.0 => d,
+            Some(d) => {
+                return Err(GeomError::Model { reason: format!("diameter must be positive, got {d}") });
+            }
+            None => diameter(&points),
+        };
+        let tree = ImmutableKdTree::new_from_slice(&points)
+            .map_err(|e| GeomError::Model { reason: format!("k-d tree construction failed: {e:?}") })?;
+        Ok(Self { points, tree, diameter_m })
+    }
+
+    /// The points, model frame, metres.
+    pub fn points(&self) -> &[Vec3] {
+        &self.points
+    }
+
+    /// The object diameter in metres.
+    pub fn diameter_m(&self) -> f64 {
+        self.diameter_m
+    }
+
+    /// Squared distance from `q` (model frame) to the nearest model point.
+    #[inline]
+    pub fn nearest_sq(&self, q: &Vec3) -> f64 {
+        self.tree.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().distance
+    }
+}
+
+/// Largest distance between any two points (exact, O(n^2); models are a few thousand points).
+pub fn diameter(points: &[Vec3]) -> f64 {
+    let mut best = 0.0_f64;
+    for (i, a) in points.iter().enumerate() {
+        for b in &points[i + 1..] {
+            let d = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+            best = best.max(d);
+        }
+    }
+    best.sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tree_matches_brute_force() {
+        let pts: Vec<Vec3> = (0..500)
+            .map(|i| {
+                let f = i as f64;
+                [(f * 0.731).sin() * 0.1, (f * 1.37).cos() * 0.05, (f * 0.19).sin() * 0.08]
+            })
+            .collect();
+        let m = ModelPoints::new(pts.clone(), None).unwrap();
+        for j in 0..100 {
+            let f = j as f64;
+            let q = [(f * 0.5).cos() * 0.12, (f * 0.3).sin() * 0.07, (f * 0.11).cos() * 0.1];
+            let brute = pts
+                .iter()
+                .map(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+                .fold(f64::INFINITY, f64::min);
+            assert!((m.nearest_sq(&q) - brute).abs() < 1e-18, "query {j}");
+        }
+    }
+
+    #[test]
+    fn diameter_and_bad_input() {
+        let pts = vec![[0.0, 0.0, 0.0], [0.03, 0.04, 0.0], [0.01, 0.0, 0.0]];
+        assert!((diameter(&pts) - 0.05).abs() < 1e-15);
+        assert!(ModelPoints::new(vec![], None).is_err());
+        assert!(ModelPoints::new(vec![[f64::NAN, 0.0, 0.0]], None).is_err());
+        assert!(ModelPoints::new(pts, Some(-1.0)).is_err());
+    }
+}
