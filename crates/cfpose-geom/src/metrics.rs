@@ -3,6 +3,7 @@
 //!
 //! All distances are in metres, all point sets in the model frame; poses map model -> camera.
 
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use serde::{Deserialize, Serialize};
 
 use crate::pose::{re, te};
@@ -15,6 +16,10 @@ pub const AUC_MAX_DISTANCE_M: f64 = 0.1;
 pub const YCB_2CM_M: f64 = 0.02;
 /// LineMOD / BOP `ad`-type correctness: error strictly below this fraction of the diameter.
 pub const ADD_DIAMETER_FRACTION: f64 = 0.1;
+
+/// Largest `max |R^T R - I|` for which [`adi`] treats a rotation as exact and searches the
+/// model-frame k-d tree; beyond it a tree over the posed points is built for that pose.
+pub const EXACT_ROTATION_TOLERANCE: f64 = 1e-9;
 
 /// Which way ADD-S (`adi`) looks for nearest neighbours.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -67,8 +72,23 @@ pub fn adi(est: &Pose, gt: &Pose, model: &ModelPoints, direction: AdiDirection) 
         AdiDirection::GtToEst => (gt, est),
         AdiDirection::EstToGt => (est, gt),
     };
-    let rel = to.inverse().compose(from);
     let points = model.points();
+    if to.orthonormality_error() > EXACT_ROTATION_TOLERANCE {
+        // The model-frame tree needs a distance-preserving `to`; real annotations can be a few
+        // per mille off (LM-O GT), so search among the posed points themselves, as bop_toolkit
+        // does for every pose.
+        let queries = from.transform_all(points);
+        let targets = to.transform_all(points);
+        if let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&targets) {
+            let sum: f64 = queries
+                .iter()
+                .map(|q| tree.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().distance.sqrt())
+                .sum();
+            return sum / points.len() as f64;
+        }
+        return adi_brute_force(est, gt, points, direction);
+    }
+    let rel = to.inverse().compose(from);
     let sum: f64 = points.iter().map(|p| model.nearest_sq(&rel.transform(p)).sqrt()).sum();
     sum / points.len() as f64
 }
@@ -273,6 +293,23 @@ mod tests {
             }
             // ADD-S never exceeds ADD.
             assert!(adi(&est, &gt, &model, AdiDirection::GtToEst) <= add(&est, &gt, &pts) + 1e-15);
+        }
+    }
+
+    /// A rotation scaled by 1.0029 (as one LM-O GT object is): the model-frame tree would
+    /// report 0.2 mm for the GT against itself; the posed-point search gives bop_toolkit's 0.
+    #[test]
+    fn adi_is_exact_for_slightly_non_orthonormal_rotations() {
+        let pts = cloud();
+        let model = ModelPoints::new(pts.clone(), None).unwrap();
+        let r = axis_angle([0.1, 0.2, 0.3], 0.4) * 1.0029;
+        let gt = Pose::new(r, Vector3::new(0.0, 0.0, 0.7));
+        assert_eq!(adi(&gt, &gt, &model, AdiDirection::GtToEst), 0.0);
+        let est = Pose::new(axis_angle([1.0, 0.0, 0.0], 0.2) * r, gt.t);
+        for dir in [AdiDirection::GtToEst, AdiDirection::EstToGt] {
+            let tree = adi(&est, &gt, &model, dir);
+            let brute = adi_brute_force(&est, &gt, &pts, dir);
+            assert!(close(tree, brute, 1e-12), "{dir:?}: {tree} vs {brute}");
         }
     }
 

@@ -12,9 +12,11 @@ use crate::{GeomError, Vec3};
 
 /// Default tolerance on `max |R^T R - I|` when a rotation read from a file is checked.
 ///
-/// Rotations written with 6-8 significant digits (BOP JSON, CSV results) deviate by ~1e-6;
-/// anything past 1e-3 is not a rotation that was merely rounded.
-pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
+/// Rotations written with 6-8 significant digits (BOP JSON, CSV results) deviate by ~1e-6, but
+/// real annotations are looser: in the LM-O test GT (`scene_gt.json` of scene 2) one object's
+/// rotations are scaled by 1.0029 (`max |R^T R - I|` = 1.95e-3). 5e-3 accepts those and still
+/// rejects a 1 % shear, which is not a rotation that was merely rounded.
+pub const ORTHONORMAL_TOLERANCE: f64 = 5e-3;
 
 /// Below this squared norm a quaternion is treated as zero (4 machine epsilons, as Gohlke's
 /// `quaternion_matrix` does).
