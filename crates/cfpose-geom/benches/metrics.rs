@@ -3,6 +3,9 @@
 //! The target is >= 2,000 pose evaluations per second on the 2-core machine; the
 //! brute-force O(n^2) search is measured beside the k-d tree as the peer.
 
+// A benchmark may stop at the first broken fixture.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
 use cfpose_geom::metrics::{AdiDirection, add, adi, adi_brute_force};
 use cfpose_geom::pose::axis_angle;
 use cfpose_geom::{ModelPoints, Pose, Vec3};
@@ -17,7 +20,11 @@ const N_POINTS: usize = 2621;
 fn model_points(rng: &mut ChaCha8Rng) -> Vec<Vec3> {
     (0..N_POINTS)
         .map(|_| {
-            let mut p = [rng.random_range(-0.09..0.09), rng.random_range(-0.045..0.045), rng.random_range(-0.02..0.02)];
+            let mut p: Vec3 = [
+                rng.random_range(-0.09..0.09),
+                rng.random_range(-0.045..0.045),
+                rng.random_range(-0.02..0.02),
+            ];
             let face = rng.random_range(0..3);
             p[face] = p[face].signum() * [0.09, 0.045, 0.02][face];
             p
@@ -29,9 +36,17 @@ fn model_points(rng: &mut ChaCha8Rng) -> Vec<Vec3> {
 fn estimates(rng: &mut ChaCha8Rng, gt: &Pose, n: usize) -> Vec<Pose> {
     (0..n)
         .map(|_| {
-            let axis = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            let axis = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
             let r = axis_angle(axis, rng.random_range(0.0..0.15)) * gt.r;
-            let dt = Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), rng.random_range(-0.02..0.02));
+            let dt = Vector3::new(
+                rng.random_range(-0.01..0.01),
+                rng.random_range(-0.01..0.01),
+                rng.random_range(-0.02..0.02),
+            );
             Pose::new(r, gt.t + dt)
         })
         .collect()
@@ -41,7 +56,10 @@ fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let pts = model_points(&mut rng);
     let model = ModelPoints::new(pts.clone(), None).expect("model");
-    let gt = Pose::new(axis_angle([0.2, 0.9, 0.1], 1.0), Vector3::new(0.05, -0.02, 0.8));
+    let gt = Pose::new(
+        axis_angle([0.2, 0.9, 0.1], 1.0),
+        Vector3::new(0.05, -0.02, 0.8),
+    );
     let est = estimates(&mut rng, &gt, 64);
 
     let mut g = c.benchmark_group("adi_2621");

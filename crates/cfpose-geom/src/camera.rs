@@ -34,7 +34,13 @@ impl Intrinsics {
 
     /// From a row-major 3x3 K (`cam_K` in BOP): `[fx 0 cx; 0 fy cy; 0 0 1]`.
     pub fn from_k_row_major(k: &[f64; 9]) -> Result<Self, GeomError> {
-        let structural = [(1, 0.0, "K[0][1] (skew)"), (3, 0.0, "K[1][0]"), (6, 0.0, "K[2][0]"), (7, 0.0, "K[2][1]"), (8, 1.0, "K[2][2]")];
+        let structural = [
+            (1, 0.0, "K[0][1] (skew)"),
+            (3, 0.0, "K[1][0]"),
+            (6, 0.0, "K[2][0]"),
+            (7, 0.0, "K[2][1]"),
+            (8, 1.0, "K[2][2]"),
+        ];
         for (idx, want, name) in structural {
             if !k[idx].is_finite() || (k[idx] - want).abs() > K_STRUCTURE_TOLERANCE {
                 return Err(GeomError::Intrinsics {
@@ -62,13 +68,20 @@ impl Intrinsics {
     /// Projects without the z > 0 check (bop_toolkit's `project_pts` does the same division).
     #[inline]
     pub fn project_unchecked(&self, p: &Vec3) -> [f64; 2] {
-        [self.fx * p[0] / p[2] + self.cx, self.fy * p[1] / p[2] + self.cy]
+        [
+            self.fx * p[0] / p[2] + self.cx,
+            self.fy * p[1] / p[2] + self.cy,
+        ]
     }
 
     /// Back-projects pixel (u, v) with depth z (metres, along the optical axis) to a point.
     #[inline]
     pub fn backproject(&self, u: f64, v: f64, depth_m: f64) -> Vec3 {
-        [(u - self.cx) * depth_m / self.fx, (v - self.cy) * depth_m / self.fy, depth_m]
+        [
+            (u - self.cx) * depth_m / self.fx,
+            (v - self.cy) * depth_m / self.fy,
+            depth_m,
+        ]
     }
 
     /// These intrinsics for an image scaled by `s` (e.g. 0.5 for half resolution), keeping the

@@ -3,9 +3,9 @@
 //!
 //! All distances are in metres, all point sets in the model frame; poses map model -> camera.
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use serde::{Deserialize, Serialize};
 
+use crate::kdtree::KdTree;
 use crate::pose::{re, te};
 use crate::{Intrinsics, ModelPoints, Pose, Vec3};
 
@@ -56,10 +56,13 @@ pub fn add(est: &Pose, gt: &Pose, points: &[Vec3]) -> f64 {
     }
     // `R_e p + t_e - (R_g p + t_g) = (R_e - R_g) p + (t_e - t_g)`: one matrix per pose pair.
     let d = Pose::new(est.r - gt.r, est.t - gt.t);
-    let sum: f64 = points.iter().map(|p| {
-        let v = d.transform(p);
-        (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
-    }).sum();
+    let sum: f64 = points
+        .iter()
+        .map(|p| {
+            let v = d.transform(p);
+            (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+        })
+        .sum();
     sum / points.len() as f64
 }
 
@@ -77,19 +80,19 @@ pub fn adi(est: &Pose, gt: &Pose, model: &ModelPoints, direction: AdiDirection) 
         // The model-frame tree needs a distance-preserving `to`; real annotations can be a few
         // per mille off (LM-O GT), so search among the posed points themselves, as bop_toolkit
         // does for every pose.
-        let queries = from.transform_all(points);
-        let targets = to.transform_all(points);
-        if let Ok(tree) = ImmutableKdTree::<f64, 3>::new_from_slice(&targets) {
-            let sum: f64 = queries
-                .iter()
-                .map(|q| tree.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().distance.sqrt())
-                .sum();
-            return sum / points.len() as f64;
-        }
-        return adi_brute_force(est, gt, points, direction);
+        let tree = KdTree::new(&to.transform_all(points));
+        let sum: f64 = from
+            .transform_all(points)
+            .iter()
+            .map(|q| tree.nearest_sq(q).sqrt())
+            .sum();
+        return sum / points.len() as f64;
     }
     let rel = to.inverse().compose(from);
-    let sum: f64 = points.iter().map(|p| model.nearest_sq(&rel.transform(p)).sqrt()).sum();
+    let sum: f64 = points
+        .iter()
+        .map(|p| model.nearest_sq(&rel.transform(p)).sqrt())
+        .sum();
     sum / points.len() as f64
 }
 
@@ -103,7 +106,13 @@ pub fn adi_brute_force(est: &Pose, gt: &Pose, points: &[Vec3], direction: AdiDir
     };
     let sum: f64 = queries
         .iter()
-        .map(|q| targets.iter().map(|t| dist_sq(q, t)).fold(f64::INFINITY, f64::min).sqrt())
+        .map(|q| {
+            targets
+                .iter()
+                .map(|t| dist_sq(q, t))
+                .fold(f64::INFINITY, f64::min)
+                .sqrt()
+        })
         .sum();
     sum / points.len() as f64
 }
@@ -129,7 +138,10 @@ pub fn mssd(est: &Pose, gt: &Pose, points: &[Vec3], syms: &[Pose]) -> f64 {
     syms.iter()
         .map(|s| {
             let g = gt.compose(s);
-            e.iter().zip(points).map(|(pe, p)| dist_sq(pe, &g.transform(p))).fold(0.0, f64::max)
+            e.iter()
+                .zip(points)
+                .map(|(pe, p)| dist_sq(pe, &g.transform(p)))
+                .fold(0.0, f64::max)
         })
         .fold(f64::INFINITY, f64::min)
         .sqrt()
@@ -137,7 +149,10 @@ pub fn mssd(est: &Pose, gt: &Pose, points: &[Vec3], syms: &[Pose]) -> f64 {
 
 /// bop_toolkit `mspd`: as [`mssd`] with 2D projection distances, pixels.
 pub fn mspd(est: &Pose, gt: &Pose, points: &[Vec3], k: &Intrinsics, syms: &[Pose]) -> f64 {
-    let e: Vec<[f64; 2]> = points.iter().map(|p| k.project_unchecked(&est.transform(p))).collect();
+    let e: Vec<[f64; 2]> = points
+        .iter()
+        .map(|p| k.project_unchecked(&est.transform(p)))
+        .collect();
     syms.iter()
         .map(|s| {
             let g = gt.compose(s);
@@ -226,7 +241,20 @@ mod tests {
     fn vocap_worked_examples() {
         assert!(close(vocap_auc(&[0.05]), 1.0, 1e-12));
         assert!(close(vocap_auc(&[0.02, 0.04, 0.06, 0.08]), 0.7, 1e-12));
-        let d = [0.001, 0.005, 0.005, 0.012, 0.019, 0.02, 0.03, 0.05, 0.0999, 0.1, 0.15, f64::INFINITY];
+        let d = [
+            0.001,
+            0.005,
+            0.005,
+            0.012,
+            0.019,
+            0.02,
+            0.03,
+            0.05,
+            0.0999,
+            0.1,
+            0.15,
+            f64::INFINITY,
+        ];
         assert!(close(vocap_auc(&d), 0.63175, 1e-12), "{}", vocap_auc(&d));
         assert!(close(rate_below(&d, YCB_2CM_M), 5.0 / 12.0, 1e-15));
         assert!(close(vocap_auc(&[0.0, 0.0, 0.0]), 1.0, 1e-12));
@@ -242,27 +270,40 @@ mod tests {
     #[test]
     fn vocap_upper_sum_bound() {
         let n = 1000;
-        let d: Vec<f64> = (0..n).map(|i| -0.015 * (1.0 - (i as f64 + 0.5) / n as f64).ln()).collect();
+        let d: Vec<f64> = (0..n)
+            .map(|i| -0.015 * (1.0 - (i as f64 + 0.5) / n as f64).ln())
+            .collect();
         let auc = vocap_auc(&d);
         // Exact area under the empirical step CDF on [0, 0.1].
         let mut s = d.clone();
         s.sort_by(f64::total_cmp);
         let mut exact = 0.0;
         for (k, &x) in s.iter().enumerate() {
-            let next = s.get(k + 1).copied().unwrap_or(AUC_MAX_DISTANCE_M).min(AUC_MAX_DISTANCE_M);
+            let next = s
+                .get(k + 1)
+                .copied()
+                .unwrap_or(AUC_MAX_DISTANCE_M)
+                .min(AUC_MAX_DISTANCE_M);
             if x < AUC_MAX_DISTANCE_M {
                 exact += (next - x) * (k + 1) as f64 / n as f64;
             }
         }
         exact /= AUC_MAX_DISTANCE_M;
-        assert!(auc >= exact && auc - exact <= 1.0 / n as f64 + 1e-12, "{auc} vs {exact}");
+        assert!(
+            auc >= exact && auc - exact <= 1.0 / n as f64 + 1e-12,
+            "{auc} vs {exact}"
+        );
     }
 
     fn cloud() -> Vec<Vec3> {
         (0..400)
             .map(|i| {
                 let f = i as f64;
-                [(f * 0.731).sin() * 0.05, (f * 1.37).cos() * 0.03, (f * 0.19).sin() * 0.04]
+                [
+                    (f * 0.731).sin() * 0.05,
+                    (f * 1.37).cos() * 0.03,
+                    (f * 0.19).sin() * 0.04,
+                ]
             })
             .collect()
     }
@@ -270,7 +311,10 @@ mod tests {
     #[test]
     fn add_of_a_pure_translation_is_its_length() {
         let pts = cloud();
-        let gt = Pose::new(axis_angle([0.1, 0.2, 0.3], 0.4), Vector3::new(0.0, 0.0, 0.7));
+        let gt = Pose::new(
+            axis_angle([0.1, 0.2, 0.3], 0.4),
+            Vector3::new(0.0, 0.0, 0.7),
+        );
         let est = Pose::new(gt.r, gt.t + Vector3::new(0.003, 0.004, 0.0));
         assert!(close(add(&est, &gt, &pts), 0.005, 1e-15));
         assert!(close(add(&gt, &gt, &pts), 0.0, 0.0));
@@ -280,7 +324,10 @@ mod tests {
     fn adi_tree_equals_brute_force_in_both_directions() {
         let pts = cloud();
         let model = ModelPoints::new(pts.clone(), None).unwrap();
-        let gt = Pose::new(axis_angle([0.1, 0.2, 0.3], 0.4), Vector3::new(0.0, 0.0, 0.7));
+        let gt = Pose::new(
+            axis_angle([0.1, 0.2, 0.3], 0.4),
+            Vector3::new(0.0, 0.0, 0.7),
+        );
         for (i, angle) in [0.0, 0.05, 0.3, 1.5, 3.0].iter().enumerate() {
             let est = Pose::new(
                 axis_angle([1.0, -0.5, 0.2], *angle) * gt.r,
@@ -289,7 +336,10 @@ mod tests {
             for dir in [AdiDirection::GtToEst, AdiDirection::EstToGt] {
                 let tree = adi(&est, &gt, &model, dir);
                 let brute = adi_brute_force(&est, &gt, &pts, dir);
-                assert!(close(tree, brute, 1e-12), "angle {angle} {dir:?}: {tree} vs {brute}");
+                assert!(
+                    close(tree, brute, 1e-12),
+                    "angle {angle} {dir:?}: {tree} vs {brute}"
+                );
             }
             // ADD-S never exceeds ADD.
             assert!(adi(&est, &gt, &model, AdiDirection::GtToEst) <= add(&est, &gt, &pts) + 1e-15);
@@ -331,9 +381,20 @@ mod tests {
 
     #[test]
     fn mssd_sees_through_a_discrete_symmetry() {
-        let pts: Vec<Vec3> = vec![[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.02, 0.01], [0.0, -0.02, 0.01]];
-        let flip = Pose::new(axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI), Vector3::zeros());
-        let gt = Pose::new(axis_angle([0.3, 0.1, 0.0], 0.5), Vector3::new(0.0, 0.0, 0.6));
+        let pts: Vec<Vec3> = vec![
+            [0.05, 0.0, 0.0],
+            [-0.05, 0.0, 0.0],
+            [0.0, 0.02, 0.01],
+            [0.0, -0.02, 0.01],
+        ];
+        let flip = Pose::new(
+            axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI),
+            Vector3::zeros(),
+        );
+        let gt = Pose::new(
+            axis_angle([0.3, 0.1, 0.0], 0.5),
+            Vector3::new(0.0, 0.0, 0.6),
+        );
         let est = gt.compose(&flip);
         let none = [Pose::identity()];
         let with = [Pose::identity(), flip];
@@ -353,7 +414,8 @@ mod tests {
         // A rigid shift along x at fixed depth moves every point's image by fx * dx / z only
         // for points at z = 1; points at other depths move by fx * dx / z.
         let est = Pose::new(gt.r, Vector3::new(0.01, 0.0, 1.0));
-        let expect: f64 = pts.iter().map(|p| 500.0 * 0.01 / (1.0 + p[2])).sum::<f64>() / pts.len() as f64;
+        let expect: f64 =
+            pts.iter().map(|p| 500.0 * 0.01 / (1.0 + p[2])).sum::<f64>() / pts.len() as f64;
         assert!(close(proj(&est, &gt, &pts, &k), expect, 1e-9));
     }
 
@@ -367,6 +429,9 @@ mod tests {
 
     #[test]
     fn rate_below_is_strict() {
-        assert_eq!(rate_below(&[0.02, 0.019_999, f64::INFINITY, f64::NAN], 0.02), 0.25);
+        assert_eq!(
+            rate_below(&[0.02, 0.019_999, f64::INFINITY, f64::NAN], 0.02),
+            0.25
+        );
     }
 }

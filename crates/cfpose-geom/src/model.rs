@@ -1,8 +1,6 @@
 //! Object model points with a k-d tree built once per model, for ADD-S nearest neighbours.
 
-use kiddo::ImmutableKdTree;
-use kiddo::SquaredEuclidean;
-
+use crate::kdtree::KdTree;
 use crate::{GeomError, Vec3};
 
 /// An object's evaluation points (model frame, metres) and a k-d tree over them.
@@ -10,16 +8,17 @@ use crate::{GeomError, Vec3};
 /// The tree lives in the model frame, so it serves every pose: a nearest-neighbour query
 /// against the points under pose `P` is a query of `P^-1 x` against the model points, because
 /// rigid motions preserve distances. It is therefore built once per object, never per estimate.
+/// [`ModelPoints::points`] are in the tree's leaf order (not the file's), which keeps the
+/// queries of one evaluation spatially coherent; every metric is order-independent.
 pub struct ModelPoints {
-    points: Vec<Vec3>,
-    tree: ImmutableKdTree<f64, 3>,
+    tree: KdTree,
     diameter_m: f64,
 }
 
 impl std::fmt::Debug for ModelPoints {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ModelPoints")
-            .field("points", &self.points.len())
+            .field("points", &self.tree.points().len())
             .field("diameter_m", &self.diameter_m)
             .finish()
     }
@@ -30,26 +29,31 @@ impl ModelPoints {
     /// `None` to compute the largest point-to-point distance.
     pub fn new(points: Vec<Vec3>, diameter_m: Option<f64>) -> Result<Self, GeomError> {
         if points.is_empty() {
-            return Err(GeomError::Model { reason: "no points".into() });
+            return Err(GeomError::Model {
+                reason: "no points".into(),
+            });
         }
         if points.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(GeomError::NonFinite { what: "model points" });
+            return Err(GeomError::NonFinite {
+                what: "model points",
+            });
         }
         let diameter_m = match diameter_m {
             Some(d) if d.is_finite() && d > 0.0 => d,
             Some(d) => {
-                return Err(GeomError::Model { reason: format!("diameter must be positive, got {d}") });
+                return Err(GeomError::Model {
+                    reason: format!("diameter must be positive, got {d}"),
+                });
             }
             None => diameter(&points),
         };
-        let tree = ImmutableKdTree::new_from_slice(&points)
-            .map_err(|e| GeomError::Model { reason: format!("k-d tree construction failed: {e:?}") })?;
-        Ok(Self { points, tree, diameter_m })
+        let tree = KdTree::new(&points);
+        Ok(Self { tree, diameter_m })
     }
 
-    /// The points, model frame, metres.
+    /// The points, model frame, metres, in the tree's leaf order.
     pub fn points(&self) -> &[Vec3] {
-        &self.points
+        self.tree.points()
     }
 
     /// The object diameter in metres.
@@ -60,7 +64,7 @@ impl ModelPoints {
     /// Squared distance from `q` (model frame) to the nearest model point.
     #[inline]
     pub fn nearest_sq(&self, q: &Vec3) -> f64 {
-        self.tree.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().distance
+        self.tree.nearest_sq(q)
     }
 }
 
@@ -85,13 +89,21 @@ mod tests {
         let pts: Vec<Vec3> = (0..500)
             .map(|i| {
                 let f = i as f64;
-                [(f * 0.731).sin() * 0.1, (f * 1.37).cos() * 0.05, (f * 0.19).sin() * 0.08]
+                [
+                    (f * 0.731).sin() * 0.1,
+                    (f * 1.37).cos() * 0.05,
+                    (f * 0.19).sin() * 0.08,
+                ]
             })
             .collect();
         let m = ModelPoints::new(pts.clone(), None).unwrap();
         for j in 0..100 {
             let f = j as f64;
-            let q = [(f * 0.5).cos() * 0.12, (f * 0.3).sin() * 0.07, (f * 0.11).cos() * 0.1];
+            let q = [
+                (f * 0.5).cos() * 0.12,
+                (f * 0.3).sin() * 0.07,
+                (f * 0.11).cos() * 0.1,
+            ];
             let brute = pts
                 .iter()
                 .map(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))

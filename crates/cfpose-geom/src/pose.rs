@@ -40,7 +40,10 @@ impl Default for Pose {
 impl Pose {
     /// The identity transform.
     pub fn identity() -> Self {
-        Self { r: Matrix3::identity(), t: Vector3::zeros() }
+        Self {
+            r: Matrix3::identity(),
+            t: Vector3::zeros(),
+        }
     }
 
     /// A pose from a rotation matrix and a translation in metres (no checks).
@@ -51,7 +54,10 @@ impl Pose {
     /// A pose from a row-major 3x3 rotation (as BOP/LineMOD/CSV write it) and a translation
     /// in metres, checked to be a finite proper rotation within `tolerance`.
     pub fn from_row_major(r: &[f64; 9], t_m: Vec3, tolerance: f64) -> Result<Self, GeomError> {
-        let pose = Self { r: Matrix3::from_row_slice(r), t: Vector3::from(t_m) };
+        let pose = Self {
+            r: Matrix3::from_row_slice(r),
+            t: Vector3::from(t_m),
+        };
         pose.validate(tolerance)?;
         Ok(pose)
     }
@@ -59,7 +65,17 @@ impl Pose {
     /// The rotation as 9 numbers, row-major.
     pub fn r_row_major(&self) -> [f64; 9] {
         let r = &self.r;
-        [r[(0, 0)], r[(0, 1)], r[(0, 2)], r[(1, 0)], r[(1, 1)], r[(1, 2)], r[(2, 0)], r[(2, 1)], r[(2, 2)]]
+        [
+            r[(0, 0)],
+            r[(0, 1)],
+            r[(0, 2)],
+            r[(1, 0)],
+            r[(1, 1)],
+            r[(1, 2)],
+            r[(2, 0)],
+            r[(2, 1)],
+            r[(2, 2)],
+        ]
     }
 
     /// The translation as an array, metres.
@@ -74,11 +90,16 @@ impl Pose {
             return Err(GeomError::NonFinite { what: "rotation" });
         }
         if self.t.iter().any(|v| !v.is_finite()) {
-            return Err(GeomError::NonFinite { what: "translation" });
+            return Err(GeomError::NonFinite {
+                what: "translation",
+            });
         }
         let deviation = self.orthonormality_error();
         if deviation > tolerance {
-            return Err(GeomError::NotOrthonormal { deviation, tolerance });
+            return Err(GeomError::NotOrthonormal {
+                deviation,
+                tolerance,
+            });
         }
         let det = self.r.determinant();
         if det <= 0.0 {
@@ -95,13 +116,19 @@ impl Pose {
 
     /// `self ∘ other`: first `other`, then `self` (`x -> R_s (R_o x + t_o) + t_s`).
     pub fn compose(&self, other: &Pose) -> Pose {
-        Pose { r: self.r * other.r, t: self.r * other.t + self.t }
+        Pose {
+            r: self.r * other.r,
+            t: self.r * other.t + self.t,
+        }
     }
 
     /// The inverse transform (`R^T`, `-R^T t`), exact for a proper rotation.
     pub fn inverse(&self) -> Pose {
         let rt = self.r.transpose();
-        Pose { r: rt, t: -(rt * self.t) }
+        Pose {
+            r: rt,
+            t: -(rt * self.t),
+        }
     }
 
     /// Applies the pose to one point.
@@ -124,7 +151,10 @@ impl Pose {
     ///
     /// The matrix is the reference's (`reference_spec.md` §6). A zero quaternion is an error.
     pub fn from_quaternion_wxyz(q: [f64; 4], t_m: Vec3) -> Result<Pose, GeomError> {
-        Ok(Pose { r: quaternion_to_matrix(q)?, t: Vector3::from(t_m) })
+        Ok(Pose {
+            r: quaternion_to_matrix(q)?,
+            t: Vector3::from(t_m),
+        })
     }
 
     /// The rotation as a unit quaternion (w, x, y, z) with w >= 0.
@@ -249,7 +279,12 @@ mod tests {
     #[test]
     fn quaternion_sign_is_normalised_for_180_degree_turns() {
         // trace <= 0 branch: 180 deg about x, y, z and a skew axis.
-        for axis in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, -2.0, 0.5]] {
+        for axis in [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, -2.0, 0.5],
+        ] {
             let r = axis_angle(axis, PI);
             let q = matrix_to_quaternion(&r);
             assert!(q[0] >= 0.0);
@@ -280,14 +315,23 @@ mod tests {
         let a = quaternion_to_matrix([2.0, 0.0, 0.0, 2.0]).unwrap();
         let b = quaternion_to_matrix([1.0, 0.0, 0.0, 1.0]).unwrap();
         assert!((a - b).abs().max() < 1e-15);
-        assert_eq!(quaternion_to_matrix([0.0; 4]), Err(GeomError::ZeroQuaternion));
+        assert_eq!(
+            quaternion_to_matrix([0.0; 4]),
+            Err(GeomError::ZeroQuaternion)
+        );
         assert!(quaternion_to_matrix([f64::NAN, 0.0, 0.0, 1.0]).is_err());
     }
 
     #[test]
     fn compose_and_inverse() {
-        let a = Pose::new(axis_angle([0.3, 1.0, -0.2], 0.7), Vector3::new(0.1, -0.2, 0.9));
-        let b = Pose::new(axis_angle([1.0, 0.0, 0.4], -1.1), Vector3::new(-0.05, 0.3, 0.2));
+        let a = Pose::new(
+            axis_angle([0.3, 1.0, -0.2], 0.7),
+            Vector3::new(0.1, -0.2, 0.9),
+        );
+        let b = Pose::new(
+            axis_angle([1.0, 0.0, 0.4], -1.1),
+            Vector3::new(-0.05, 0.3, 0.2),
+        );
         let p = [0.02, -0.03, 0.05];
         let ab = a.compose(&b).transform(&p);
         let a_b = a.transform(&b.transform(&p));
@@ -335,6 +379,10 @@ mod tests {
         let b = axis_angle([0.0, 1.0, 0.0], -0.15);
         assert!(close(re(&a, &b), 0.4, 1e-12));
         assert!(close(re(&a, &a), 0.0, 1e-7));
-        assert!(close(te(&Vector3::new(0.0, 0.0, 1.0), &Vector3::new(0.0, 0.03, 0.96)), 0.05, 1e-12));
+        assert!(close(
+            te(&Vector3::new(0.0, 0.0, 1.0), &Vector3::new(0.0, 0.03, 0.96)),
+            0.05,
+            1e-12
+        ));
     }
 }

@@ -76,8 +76,14 @@ mod tests {
 
     #[test]
     fn discrete_symmetry_adds_to_identity() {
-        let flip = Pose::new(axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI), [0.0; 3].into());
-        let s = Symmetries { discrete: vec![flip], continuous: vec![] };
+        let flip = Pose::new(
+            axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI),
+            [0.0; 3].into(),
+        );
+        let s = Symmetries {
+            discrete: vec![flip],
+            continuous: vec![],
+        };
         assert_eq!(s.transformations(BOP19_MAX_SYM_DISC_STEP).len(), 2);
     }
 
@@ -85,7 +91,10 @@ mod tests {
     fn continuous_symmetry_count_and_offset() {
         let s = Symmetries {
             discrete: vec![],
-            continuous: vec![ContinuousSymmetry { axis: [0.0, 0.0, 1.0], offset_m: [0.01, 0.0, 0.0] }],
+            continuous: vec![ContinuousSymmetry {
+                axis: [0.0, 0.0, 1.0],
+                offset_m: [0.01, 0.0, 0.0],
+            }],
         };
         let t = s.transformations(BOP19_MAX_SYM_DISC_STEP);
         // ceil(pi / 0.01) = 315 steps, the loop skips i = 0.
@@ -93,11 +102,19 @@ mod tests {
         // Every transform fixes the points of the axis through the offset.
         for p in &t {
             let q = p.transform(&[0.01, 0.0, 0.3]);
-            assert!((q[0] - 0.01).abs() < 1e-15 && q[1].abs() < 1e-15 && (q[2] - 0.3).abs() < 1e-15);
+            assert!(
+                (q[0] - 0.01).abs() < 1e-15 && q[1].abs() < 1e-15 && (q[2] - 0.3).abs() < 1e-15
+            );
         }
         // With a discrete symmetry too: every combination.
-        let flip = Pose::new(axis_angle([1.0, 0.0, 0.0], std::f64::consts::PI), [0.0; 3].into());
-        let s2 = Symmetries { discrete: vec![flip], ..s };
+        let flip = Pose::new(
+            axis_angle([1.0, 0.0, 0.0], std::f64::consts::PI),
+            [0.0; 3].into(),
+        );
+        let s2 = Symmetries {
+            discrete: vec![flip],
+            ..s
+        };
         assert_eq!(s2.transformations(BOP19_MAX_SYM_DISC_STEP).len(), 2 * 314);
     }
 }
