@@ -1,10 +1,13 @@
 //! Triangle meshes and point models: PLY (ASCII and binary little-endian), OBJ, YCB
 //! `points.xyz`. The unit of a file is stated by the caller at load and converted to metres.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use cfpose_geom::Vec3;
 use serde::{Deserialize, Serialize};
+
+use crate::{DataError, Result};
 
 /// The length unit a mesh file is written in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -26,6 +29,30 @@ impl LengthUnit {
     }
 }
 
+/// The spellings [`LengthUnit::from_str`] accepts, listed in its error.
+const LENGTH_UNIT_NAMES: &str = "m, metre, meter, metres, meters, cm, centimetre, centimeter, centimetres, centimeters, \
+     mm, millimetre, millimeter, millimetres, millimeters";
+
+impl FromStr for LengthUnit {
+    type Err = String;
+
+    /// Parses a unit name, case-insensitively (`"mm"`, `"Metre"`, `"centimeters"`, ...).
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "m" | "metre" | "meter" | "metres" | "meters" => Ok(Self::Metre),
+            "cm" | "centimetre" | "centimeter" | "centimetres" | "centimeters" => {
+                Ok(Self::Centimetre)
+            }
+            "mm" | "millimetre" | "millimeter" | "millimetres" | "millimeters" => {
+                Ok(Self::Millimetre)
+            }
+            _ => Err(format!(
+                "unknown length unit {s:?}; expected one of: {LENGTH_UNIT_NAMES}"
+            )),
+        }
+    }
+}
+
 /// A mesh or point model in metres. Faces index `vertices_m`; per-vertex attributes, when
 /// present, have one entry per vertex.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -43,5 +70,97 @@ pub struct Mesh {
     pub texture_path: Option<PathBuf>,
 }
 
+pub mod obj;
+pub mod ply;
 mod xyz;
+pub use obj::load_obj;
+pub use ply::{PlyEncoding, load_ply, parse_ply, write_ply};
 pub use xyz::{load_points_xyz, parse_points_xyz};
+
+/// Loads a mesh or point model by file extension (case-insensitive), converting `unit` to
+/// metres: `.ply` ([`load_ply`]), `.obj` ([`load_obj`]), `.xyz` ([`load_points_xyz`]: points
+/// only, no faces; the file's numbers are taken to be in `unit`, metres for YCB-Video).
+pub fn load_mesh(path: &Path, unit: LengthUnit) -> Result<Mesh> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "ply" => load_ply(path, unit),
+        "obj" => load_obj(path, unit),
+        "xyz" => {
+            let scale = unit.to_metres();
+            let points = load_points_xyz(path)?;
+            Ok(Mesh {
+                vertices_m: points.iter().map(|p| p.map(|c| c * scale)).collect(),
+                ..Mesh::default()
+            })
+        }
+        _ => Err(DataError::invalid(
+            path,
+            "extension",
+            format!("unknown mesh extension {ext:?}; expected ply, obj or xyz"),
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn length_units_parse() {
+        assert_eq!("mm".parse::<LengthUnit>(), Ok(LengthUnit::Millimetre));
+        assert_eq!(
+            " Millimetre".parse::<LengthUnit>(),
+            Ok(LengthUnit::Millimetre)
+        );
+        assert_eq!("meter".parse::<LengthUnit>(), Ok(LengthUnit::Metre));
+        assert_eq!("M".parse::<LengthUnit>(), Ok(LengthUnit::Metre));
+        assert_eq!(
+            "centimetres".parse::<LengthUnit>(),
+            Ok(LengthUnit::Centimetre)
+        );
+        let e = "inch".parse::<LengthUnit>().unwrap_err();
+        assert!(
+            e.contains("\"inch\"") && e.contains("mm") && e.contains("metre"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn load_mesh_dispatches_on_extension() {
+        let dir = tempfile::tempdir().unwrap();
+        let xyz = dir.path().join("points.XYZ");
+        std::fs::write(&xyz, "1 2 3\n").unwrap();
+        let m = load_mesh(&xyz, LengthUnit::Millimetre).unwrap();
+        assert_eq!(m.vertices_m, vec![[0.001, 0.002, 0.003]]);
+        assert!(m.faces.is_empty());
+        let ply = dir.path().join("tri.ply");
+        std::fs::write(
+            &ply,
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+             property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n\
+             0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+        )
+        .unwrap();
+        assert_eq!(
+            load_mesh(&ply, LengthUnit::Metre).unwrap().faces,
+            vec![[0, 1, 2]]
+        );
+        let obj = dir.path().join("tri.obj");
+        std::fs::write(&obj, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        assert_eq!(
+            load_mesh(&obj, LengthUnit::Metre).unwrap().faces,
+            vec![[0, 1, 2]]
+        );
+        let e = load_mesh(Path::new("a/model.stl"), LengthUnit::Metre)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("a/model.stl") && e.contains("\"stl\""), "{e}");
+        let e = load_mesh(Path::new("a/model"), LengthUnit::Metre)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("a/model"), "{e}");
+    }
+}
