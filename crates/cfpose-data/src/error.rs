@@ -21,16 +21,29 @@ pub enum DataError {
     },
     /// Text or binary content that does not parse: names the line (when known) and the field.
     #[error("{}{}: {field}: {reason}", .path.display(), at_line(.line))]
-    Parse { path: PathBuf, line: Option<usize>, field: String, reason: String },
+    Parse {
+        path: PathBuf,
+        line: Option<usize>,
+        field: String,
+        reason: String,
+    },
     /// An image that cannot be decoded or has the wrong size, depth or channel count.
     #[error("{}: image: {reason}", .path.display())]
     Image { path: PathBuf, reason: String },
     /// Content that parses but contradicts itself or another file (sizes, counts, ids).
     #[error("{}: {field}: {reason}", .path.display())]
-    Invalid { path: PathBuf, field: String, reason: String },
+    Invalid {
+        path: PathBuf,
+        field: String,
+        reason: String,
+    },
     /// An object id that the dataset does not define.
     #[error("{}{}: unknown object id {obj_id}", .path.display(), at_line(.line))]
-    UnknownObject { path: PathBuf, line: Option<usize>, obj_id: u32 },
+    UnknownObject {
+        path: PathBuf,
+        line: Option<usize>,
+        obj_id: u32,
+    },
     /// A pose, camera or model rejected by the geometry checks (e.g. a non-orthonormal rotation).
     #[error("{}{}: {field}: {source}", .path.display(), at_line(.line))]
     Geometry {
@@ -51,7 +64,10 @@ pub type Result<T, E = DataError> = std::result::Result<T, E>;
 impl DataError {
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     /// A parse error on `path` at an optional line, naming the field.
@@ -61,11 +77,24 @@ impl DataError {
         field: impl Into<String>,
         reason: impl Into<String>,
     ) -> Self {
-        Self::Parse { path: path.into(), line, field: field.into(), reason: reason.into() }
+        Self::Parse {
+            path: path.into(),
+            line,
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 
     /// An inconsistency in `path`, naming the field.
-    pub fn invalid(path: impl Into<PathBuf>, field: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self::Invalid { path: path.into(), field: field.into(), reason: reason.into() }
+    pub fn invalid(
+        path: impl Into<PathBuf>,
+        field: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Self {
+        Self::Invalid {
+            path: path.into(),
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 }

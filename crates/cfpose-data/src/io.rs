@@ -36,7 +36,10 @@ pub fn write_atomic_with(
         _ => std::path::PathBuf::from("."),
     };
     fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let result = (|| {
         let mut f = fs::File::create(&tmp)?;
@@ -63,7 +66,10 @@ mod tests {
         write_atomic(&p, b"one").unwrap();
         write_atomic(&p, b"two").unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"two");
-        let names: Vec<_> = fs::read_dir(p.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = fs::read_dir(p.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names.len(), 1, "{names:?}");
     }
 
@@ -80,6 +86,9 @@ mod tests {
     #[test]
     fn missing_file_error_names_the_path() {
         let err = read_text(Path::new("/nonexistent/dir/x.json")).unwrap_err();
-        assert!(err.to_string().starts_with("/nonexistent/dir/x.json"), "{err}");
+        assert!(
+            err.to_string().starts_with("/nonexistent/dir/x.json"),
+            "{err}"
+        );
     }
 }

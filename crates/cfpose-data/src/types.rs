@@ -74,6 +74,20 @@ pub struct GtInstance {
     pub mask_path: Option<PathBuf>,
     /// Visible-part mask file, when the dataset has one.
     pub mask_visib_path: Option<PathBuf>,
+    /// Silhouette pixel counts (BOP `scene_gt_info`), when known.
+    #[serde(default)]
+    pub px_counts: Option<PxCounts>,
+}
+
+/// The pixel counts BOP's `scene_gt_info.json` stores per instance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PxCounts {
+    /// Silhouette pixels, including the part truncated by the image border (`px_count_all`).
+    pub all: u64,
+    /// Silhouette pixels with a nonzero sensor depth (`px_count_valid`).
+    pub valid: u64,
+    /// Visible silhouette pixels (`px_count_visib`).
+    pub visib: u64,
 }
 
 /// A detector region of interest in a frame (YCB-Video `-box.txt`, PoseCNN-style), in file
