@@ -11,6 +11,7 @@ pub mod eval;
 pub mod imageio;
 pub mod io;
 pub mod mesh;
+pub mod plot;
 pub mod results;
 pub mod types;
 
