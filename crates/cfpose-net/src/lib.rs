@@ -1,1 +1,10 @@
-//! engine
+//! The Correlation Fusion network in tch/libtorch (paper Section III, `reference_spec.md`).
+//!
+//! Tensor, device and optimiser calls go through [`engine`], so the models do not depend on
+//! the engine's API directly (DESIGN.md engine notes).
+
+pub mod engine;
+pub mod error;
+
+pub use engine::{DeviceSpec, EngineInfo};
+pub use error::{NetError, Result};
