@@ -1,1 +1,65 @@
-fn main() {}
+//! `cfpose`: 6D object pose estimation from RGB-D images with Correlation Fusion.
+//!
+//! Subcommands are added as the project grows (DESIGN.md); each lives in `cmd/`.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+use tracing_subscriber::EnvFilter;
+
+/// 6D object pose estimation from RGB-D images (Correlation Fusion, ICPR 2020).
+#[derive(Debug, Parser)]
+#[command(name = "cfpose", version, about, long_about = None)]
+struct Cli {
+    /// Log filter (`error`, `warn`, `info`, `debug`, `trace`, or a tracing filter); RUST_LOG
+    /// overrides it.
+    #[arg(long, global = true, default_value = "info")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Score pose results against a dataset's ground truth (ADD, ADD-S, AUC, <2 cm,
+    /// ADD(-S)<0.1d, BOP MSSD/MSPD).
+    Eval(cmd::eval::EvalArgs),
+    /// Show what the linked libtorch provides (threads, CUDA devices).
+    Info,
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let filter = EnvFilter::try_from_default_env()
+        .or_else(|_| EnvFilter::try_new(&cli.log))
+        .unwrap_or_else(|_| EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match cli.command {
+        Command::Eval(args) => cmd::eval::run(&args),
+        Command::Info => cmd::info::run(),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", error_chain(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// The error and its causes on one line, skipping a cause whose text the message already
+/// holds (library errors print their source inline).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
+}
