@@ -71,6 +71,30 @@ fn bench(c: &mut Criterion) {
             adi(&est[i], &gt, &model, AdiDirection::GtToEst)
         })
     });
+    // The same queries (GT-posed points mapped into the estimate's model frame, in our leaf
+    // order) against kiddo 6.3's ImmutableKdTree, the crate we replaced.
+    let kiddo_tree =
+        kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(model.points()).expect("kiddo tree");
+    g.bench_function("kiddo_gt_to_est", |b| {
+        let mut i = 0;
+        b.iter(|| {
+            i = (i + 1) % est.len();
+            let rel = est[i].inverse().compose(&gt);
+            let sum: f64 = model
+                .points()
+                .iter()
+                .map(|p| {
+                    kiddo_tree
+                        .query(&rel.transform(p))
+                        .nearest_one::<kiddo::SquaredEuclidean<f64>>()
+                        .execute()
+                        .distance
+                        .sqrt()
+                })
+                .sum();
+            sum / model.points().len() as f64
+        })
+    });
     g.bench_function("brute_force_gt_to_est", |b| {
         let mut i = 0;
         b.iter(|| {

@@ -45,9 +45,15 @@ fn tiny_bop(root: &Path) {
             "2": {"diameter": 173.205, "min_x": -50, "min_y": -50, "min_z": -50, "size_x": 100, "size_y": 100, "size_z": 100,
                   "symmetries_discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}}"#,
     );
-    w("camera.json", r#"{"cx": 320.0, "cy": 240.0, "fx": 600.0, "fy": 600.0, "width": 640, "height": 480, "depth_scale": 1.0}"#);
+    w(
+        "camera.json",
+        r#"{"cx": 320.0, "cy": 240.0, "fx": 600.0, "fy": 600.0, "width": 640, "height": 480, "depth_scale": 1.0}"#,
+    );
     let k = r#""cam_K": [600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0], "depth_scale": 1.0"#;
-    w("test/000000/scene_camera.json", &format!(r#"{{"1": {{{k}}}, "2": {{{k}}}}}"#));
+    w(
+        "test/000000/scene_camera.json",
+        &format!(r#"{{"1": {{{k}}}, "2": {{{k}}}}}"#),
+    );
     let id = "[1, 0, 0, 0, 1, 0, 0, 0, 1]";
     w(
         "test/000000/scene_gt.json",
@@ -88,7 +94,14 @@ fn ground_truth_scores_100_and_hand_made_results_score_as_computed() {
     assert!(ok, "{stderr}");
     assert!(stdout.contains("ADD-S AUC 100.00"), "{stdout}");
     let r = report(&out);
-    for key in ["add_auc", "adi_auc", "adi_lt_2cm", "ad_lt_0.1d", "mssd_recall", "mspd_recall"] {
+    for key in [
+        "add_auc",
+        "adi_auc",
+        "adi_lt_2cm",
+        "ad_lt_0.1d",
+        "mssd_recall",
+        "mspd_recall",
+    ] {
         assert_eq!(r["overall"][key], 100.0, "{key}");
     }
     assert_eq!(r["overall"]["count"], 3);
@@ -161,7 +174,11 @@ fn bad_results_are_clear_errors_naming_file_line_and_field() {
     let cases = [
         ("0,1,1,0.9,1 0 0 0 1 0 0 0 2,0 0 800,0.5\n", "line 1", "R"),
         ("0,1,1,0.9,1 0 0 0 1 0 0 0 1,0 0,0.5\n", "line 1", "t"),
-        ("0,1,1,NaN,1 0 0 0 1 0 0 0 1,0 0 800,0.5\n", "line 1", "score"),
+        (
+            "0,1,1,NaN,1 0 0 0 1 0 0 0 1,0 0 800,0.5\n",
+            "line 1",
+            "score",
+        ),
         ("0,1,77,0.9,1 0 0 0 1 0 0 0 1,0 0 800,0.5\n", "77", "object"),
     ];
     for (i, (row, where_, what)) in cases.iter().enumerate() {
@@ -178,12 +195,23 @@ fn bad_results_are_clear_errors_naming_file_line_and_field() {
         ]);
         assert!(!ok, "case {i} should fail");
         assert!(
-            stderr.contains(&format!("bad{i}.csv")) && stderr.contains(where_) && stderr.contains(what),
+            stderr.contains(&format!("bad{i}.csv"))
+                && stderr.contains(where_)
+                && stderr.contains(what),
             "case {i}: {stderr}"
         );
-        assert!(!out.join("report.json").exists(), "no report after an error");
+        assert!(
+            !out.join("report.json").exists(),
+            "no report after an error"
+        );
     }
-    let (ok, _, stderr) = run_eval(&["--dataset", "/nonexistent/ds", "--gt-as-results", "--out", "x"]);
+    let (ok, _, stderr) = run_eval(&[
+        "--dataset",
+        "/nonexistent/ds",
+        "--gt-as-results",
+        "--out",
+        "x",
+    ]);
     assert!(!ok && stderr.contains("/nonexistent/ds"), "{stderr}");
 }
 
@@ -203,7 +231,14 @@ fn real_samples_score_100_with_their_own_ground_truth() {
         assert!(ok, "{name}: {stderr}");
         let r = report(&out);
         assert_eq!(r["overall"]["count"], instances, "{name}");
-        for key in ["add_auc", "adi_auc", "adi_lt_2cm", "ad_lt_0.1d", "mssd_recall", "mspd_recall"] {
+        for key in [
+            "add_auc",
+            "adi_auc",
+            "adi_lt_2cm",
+            "ad_lt_0.1d",
+            "mssd_recall",
+            "mspd_recall",
+        ] {
             assert_eq!(r["overall"][key], 100.0, "{name} {key}");
         }
     }
