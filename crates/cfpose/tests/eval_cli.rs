@@ -1,6 +1,9 @@
 //! `cfpose eval` end to end: a tiny BOP dataset written here by hand (so the test needs no
 //! download), the LM-O and YCB-V samples when `../shared/data` is present, and bad input.
 
+// Fixture helpers outside #[test] functions may fail loudly too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
