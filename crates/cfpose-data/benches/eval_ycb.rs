@@ -160,17 +160,7 @@ fn main() {
                 obj_id,
                 inst_count: 1,
             });
-            instances.push(GtInstance {
-                obj_id,
-                gt_index: instances.len(),
-                pose,
-                bbox_obj: None,
-                bbox_visib: None,
-                visib_fract: None,
-                mask_path: None,
-                mask_visib_path: None,
-                px_counts: None,
-            });
+            instances.push(GtInstance::new(obj_id, instances.len(), pose));
         }
         frames.push(FrameInfo {
             scene_id: 48,

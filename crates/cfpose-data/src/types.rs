@@ -79,6 +79,24 @@ pub struct GtInstance {
     pub px_counts: Option<PxCounts>,
 }
 
+impl GtInstance {
+    /// An instance with only its object, index and pose known (boxes, visibility, masks and
+    /// pixel counts unset).
+    pub fn new(obj_id: u32, gt_index: usize, pose: Pose) -> Self {
+        Self {
+            obj_id,
+            gt_index,
+            pose,
+            bbox_obj: None,
+            bbox_visib: None,
+            visib_fract: None,
+            mask_path: None,
+            mask_visib_path: None,
+            px_counts: None,
+        }
+    }
+}
+
 /// The pixel counts BOP's `scene_gt_info.json` stores per instance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PxCounts {

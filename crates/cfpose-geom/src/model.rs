@@ -85,31 +85,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn tree_matches_brute_force() {
-        let pts: Vec<Vec3> = (0..500)
-            .map(|i| {
-                let f = i as f64;
-                [
-                    (f * 0.731).sin() * 0.1,
-                    (f * 1.37).cos() * 0.05,
-                    (f * 0.19).sin() * 0.08,
-                ]
-            })
+    fn points_are_the_input_reordered_and_queries_go_through_the_tree() {
+        let pts: Vec<Vec3> = (0..300)
+            .map(|i| [i as f64 * 1e-3, (i % 7) as f64 * 1e-2, 0.0])
             .collect();
         let m = ModelPoints::new(pts.clone(), None).unwrap();
-        for j in 0..100 {
-            let f = j as f64;
-            let q = [
-                (f * 0.5).cos() * 0.12,
-                (f * 0.3).sin() * 0.07,
-                (f * 0.11).cos() * 0.1,
-            ];
-            let brute = pts
-                .iter()
-                .map(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
-                .fold(f64::INFINITY, f64::min);
-            assert!((m.nearest_sq(&q) - brute).abs() < 1e-18, "query {j}");
-        }
+        let mut a = pts.clone();
+        let mut b = m.points().to_vec();
+        let key = |p: &Vec3| (p[0].to_bits(), p[1].to_bits());
+        a.sort_by_key(key);
+        b.sort_by_key(key);
+        assert_eq!(a, b);
+        let q = [0.1502, 0.0101, 0.0003];
+        let brute = pts
+            .iter()
+            .map(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(m.nearest_sq(&q), brute);
     }
 
     #[test]

@@ -34,17 +34,7 @@ struct Fixture {
 }
 
 fn gt(obj_id: u32, gt_index: usize, pose: Pose) -> GtInstance {
-    GtInstance {
-        obj_id,
-        gt_index,
-        pose,
-        bbox_obj: None,
-        bbox_visib: None,
-        visib_fract: None,
-        mask_path: None,
-        mask_visib_path: None,
-        px_counts: None,
-    }
+    GtInstance::new(obj_id, gt_index, pose)
 }
 
 fn pose_at(x: f64, y: f64, z: f64) -> Pose {
