@@ -11,8 +11,11 @@ pub mod eval;
 pub mod imageio;
 pub mod io;
 pub mod mesh;
+pub mod objects;
 pub mod plot;
+pub mod render;
 pub mod results;
+pub mod synth;
 pub mod types;
 
 pub use error::{DataError, Result};

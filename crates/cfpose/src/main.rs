@@ -26,6 +26,8 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Show what the linked libtorch provides (threads, CUDA devices).
     Info,
+    /// Render a synthetic RGB-D dataset (BOP format) from built-in objects or meshes.
+    Synth(cmd::synth::SynthArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -40,6 +42,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Info => cmd::info::run(),
+        Command::Synth(args) => cmd::synth::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

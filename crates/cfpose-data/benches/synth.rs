@@ -1,0 +1,119 @@
+//! The whole `synth` pipeline at 640x480 with 5 annotated objects on the table: scene
+//! sampling, rendering (scene + one solo render per object), the sensor model, the bop19
+//! visibility test, PNG writing (rgb, 16-bit depth, two masks per object) and the BOP JSON.
+//! Reported single-threaded (one rayon thread) and multi-threaded (frames in parallel), with
+//! the fast PNG setting the generator uses and with the `png` crate's default for comparison;
+//! plus the scene render alone.
+//!
+//! `cargo bench -p cfpose-data --bench synth` — target: >= 25 frames/s on 2 cores.
+
+// A benchmark may stop at the first broken fixture.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+use std::time::Instant;
+
+use cfpose_data::render::{Camera, Light, RenderObject, RenderOptions, render};
+use cfpose_data::synth::{
+    self, OutputMode, PngCompression, SynthConfig, builtin_synth_objects, rng_for,
+};
+
+const SCENES: u32 = 4;
+const FRAMES_PER_SCENE: u32 = 10;
+const OBJECTS: usize = 5;
+const RENDER_REPEATS: u32 = 40;
+
+fn config(compression: PngCompression, parallel: bool) -> SynthConfig {
+    SynthConfig {
+        scenes: SCENES,
+        frames_per_scene: FRAMES_PER_SCENE,
+        objects_per_frame: (OBJECTS, OBJECTS),
+        distractors: (0, 0),
+        parallel_frames: parallel,
+        png_compression: compression,
+        ..SynthConfig::default()
+    }
+}
+
+fn run(label: &str, threads: usize, cfg: &SynthConfig) {
+    let objects = builtin_synth_objects();
+    let dir = tempfile::tempdir().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let out = dir.path().join("ds");
+    let s = pool
+        .install(|| synth::generate(&out, &objects, cfg, OutputMode::Create, &|| {}))
+        .unwrap();
+    println!(
+        "{label:<44} {threads} thread(s): {:>3} frames in {:6.2} s = {:6.1} frames/s (mean visib {:.2})",
+        s.frames,
+        s.seconds,
+        s.frames_per_second(),
+        s.mean_visib_fract
+    );
+}
+
+fn render_only() {
+    let objects = builtin_synth_objects();
+    let cfg = config(PngCompression::Fast, false);
+    let mut rng = rng_for(cfg.seed, 0, None);
+    let scene = synth::scene::sample_scene(&mut rng, &objects, &cfg);
+    let view = synth::scene::sample_view(&mut rng, &scene, &cfg);
+    let camera = Camera {
+        intrinsics: cfg.intrinsics,
+        width: cfg.width,
+        height: cfg.height,
+    };
+    let list: Vec<RenderObject> = scene
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, p)| RenderObject {
+            mesh: &objects[p.index].mesh,
+            pose: view.camera_from_world.compose(&p.world_from_model),
+            shading: objects[p.index].shading(),
+            instance_id: i as u16 + 1,
+        })
+        .collect();
+    let triangles: usize = list.iter().map(|o| o.mesh.faces.len()).sum();
+    for parallel in [false, true] {
+        let opts = RenderOptions {
+            parallel,
+            ..RenderOptions::default()
+        };
+        let t = Instant::now();
+        for _ in 0..RENDER_REPEATS {
+            std::hint::black_box(render(&camera, &list, &Light::default(), &opts));
+        }
+        let s = t.elapsed().as_secs_f64() / f64::from(RENDER_REPEATS);
+        println!(
+            "scene render alone ({} objects, {triangles} triangles, colour, parallel {parallel}): {:.2} ms",
+            list.len(),
+            s * 1e3
+        );
+    }
+}
+
+fn main() {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "synth pipeline, 640x480, {OBJECTS} objects, {SCENES} scenes x {FRAMES_PER_SCENE} frames, {cores} cores"
+    );
+    render_only();
+    run(
+        "whole pipeline, PNG fast",
+        1,
+        &config(PngCompression::Fast, false),
+    );
+    run(
+        "whole pipeline, PNG fast",
+        cores,
+        &config(PngCompression::Fast, true),
+    );
+    run(
+        "whole pipeline, PNG balanced (png default)",
+        cores,
+        &config(PngCompression::Balanced, true),
+    );
+}

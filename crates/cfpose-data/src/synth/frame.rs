@@ -1,0 +1,262 @@
+//! One synthetic frame: the scene rendered with colour, the sensor model applied, and per
+//! annotated object its solo render for the full silhouette, the bop19 visibility test
+//! against the noisy sensor depth, boxes and pixel counts (bop_toolkit `calc_gt_info`).
+
+use cfpose_geom::{Intrinsics, Pose};
+use image::{GrayImage, RgbImage};
+use rand::Rng;
+
+use super::scene::{Scene, View};
+use super::sensor::{GaussTable, degrade_rgb, sensor_depth};
+use super::{SynthConfig, SynthObject};
+use crate::dataset::bop::EMPTY_BBOX;
+use crate::imageio::{DepthImage, MASK_ON};
+use crate::render::{
+    Camera, Light, RenderObject, RenderOptions, Shading, render, render_silhouette_bbox,
+};
+use crate::types::PxCounts;
+
+/// Millimetres per metre.
+const MM_PER_M: f64 = 1000.0;
+
+/// One annotated instance of a frame.
+#[derive(Debug, Clone)]
+pub struct FrameInstance {
+    pub obj_id: u32,
+    /// Model -> camera, metres.
+    pub pose: Pose,
+    pub bbox_obj: [i32; 4],
+    pub bbox_visib: [i32; 4],
+    pub px_counts: PxCounts,
+    pub visib_fract: f64,
+    /// Full silhouette clipped to the image (255 = object).
+    pub mask: GrayImage,
+    /// Visible part by the bop19 rule.
+    pub mask_visib: GrayImage,
+}
+
+/// A finished frame, ready to write.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub rgb: RgbImage,
+    /// Raw units of the config's depth scale, 0 = missing.
+    pub depth: DepthImage,
+    pub instances: Vec<FrameInstance>,
+}
+
+/// BOP box `[x, y, w, h]` with `w = x_max - x_min` of the set pixels of a row-major mask.
+pub fn mask_bbox(mask: &[bool], width: u32) -> Option<[i32; 4]> {
+    let w = width as usize;
+    let mut b: Option<[usize; 4]> = None;
+    for (y, row) in mask.chunks_exact(w.max(1)).enumerate() {
+        let Some(x0) = row.iter().position(|&m| m) else {
+            continue;
+        };
+        let x1 = row.iter().rposition(|&m| m).unwrap_or(x0);
+        b = Some(match b {
+            None => [x0, y, x1, y],
+            Some([a, y0, c, _]) => [a.min(x0), y0, c.max(x1), y],
+        });
+    }
+    b.map(|[x0, y0, x1, y1]| [x0 as i32, y0 as i32, (x1 - x0) as i32, (y1 - y0) as i32])
+}
+
+/// Whether a box touches the image border (the silhouette may continue outside).
+fn touches_border(b: [i32; 4], width: u32, height: u32) -> bool {
+    b[0] <= 0 || b[1] <= 0 || b[0] + b[2] >= width as i32 - 1 || b[1] + b[3] >= height as i32 - 1
+}
+
+fn to_mask(mask: &[bool], width: u32, height: u32) -> GrayImage {
+    let data = mask.iter().map(|&m| if m { MASK_ON } else { 0 }).collect();
+    // The length is width * height by construction.
+    GrayImage::from_raw(width, height, data).unwrap_or_else(|| GrayImage::new(width, height))
+}
+
+/// Ray length per unit z at pixel (x, y): distance = z * factor.
+fn ray_factor(k: &Intrinsics, x: usize, y: usize) -> f64 {
+    let (a, b) = ((x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy);
+    (a * a + b * b + 1.0).sqrt()
+}
+
+/// Renders and annotates one frame.
+pub fn render_frame(
+    objects: &[SynthObject],
+    scene: &Scene,
+    view: &View,
+    cfg: &SynthConfig,
+    gauss: &GaussTable,
+    rng: &mut impl Rng,
+) -> Frame {
+    let camera = Camera {
+        intrinsics: cfg.intrinsics,
+        width: cfg.width,
+        height: cfg.height,
+    };
+    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let cam_from_world = view.camera_from_world;
+    let mut list: Vec<RenderObject> = Vec::new();
+    for (i, p) in scene.objects.iter().enumerate() {
+        let o = &objects[p.index];
+        list.push(RenderObject {
+            mesh: &o.mesh,
+            pose: cam_from_world.compose(&p.world_from_model),
+            shading: o.shading(),
+            instance_id: i as u16 + 1,
+        });
+    }
+    for d in &scene.distractors {
+        list.push(RenderObject {
+            mesh: &d.mesh,
+            pose: cam_from_world.compose(&d.world_from_model),
+            shading: Shading::Flat(d.color),
+            instance_id: list.len() as u16 + 1,
+        });
+    }
+    list.push(RenderObject {
+        mesh: &scene.table,
+        pose: cam_from_world,
+        shading: Shading::Texture(&scene.table_texture),
+        instance_id: list.len() as u16 + 1,
+    });
+    let light = Light {
+        direction_cam: view.light_dir_cam,
+        ambient: view.ambient,
+        diffuse: view.diffuse,
+    };
+    let options = RenderOptions {
+        color: true,
+        parallel: cfg.parallel_render,
+        ..RenderOptions::default()
+    };
+    let full = render(&camera, &list, &light, &options);
+
+    // Colour: background where nothing was drawn, gain, sensor noise and blur.
+    let mut rgb = full
+        .rgb
+        .unwrap_or_else(|| RgbImage::new(cfg.width, cfg.height));
+    {
+        let bg = scene.background.as_raw();
+        let px = rgb.as_mut();
+        for (i, &id) in full.instance.iter().enumerate() {
+            for c in 0..3 {
+                let v = if id == 0 {
+                    bg.get(i * 3 + c).copied().unwrap_or(0)
+                } else {
+                    px[i * 3 + c]
+                };
+                px[i * 3 + c] = (f32::from(v) * view.gain[c]).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    degrade_rgb(
+        &mut rgb,
+        cfg.sensor.rgb_noise_sigma,
+        cfg.sensor.rgb_blur_passes,
+        gauss,
+        rng,
+    );
+
+    let raw = sensor_depth(
+        &full.depth_m,
+        &camera,
+        cfg.depth_scale_mm,
+        &cfg.sensor,
+        gauss,
+        rng,
+    );
+    let sensor_m: Vec<f64> = raw
+        .iter()
+        .map(|&r| f64::from(r) * cfg.depth_scale_mm / MM_PER_M)
+        .collect();
+
+    let solo_options = RenderOptions {
+        color: false,
+        // As bop_toolkit's renderer and `render_silhouette_bbox`: no culling.
+        cull_back_faces: false,
+        parallel: cfg.parallel_render,
+        ..RenderOptions::default()
+    };
+    let mut instances = Vec::with_capacity(scene.objects.len());
+    for (i, p) in scene.objects.iter().enumerate() {
+        let o = &objects[p.index];
+        let pose = list[i].pose;
+        let solo = render(
+            &camera,
+            &[RenderObject {
+                instance_id: 1,
+                ..list[i]
+            }],
+            &light,
+            &solo_options,
+        );
+        let mask: Vec<bool> = solo.depth_m.iter().map(|&d| d > 0.0).collect();
+        let mut visib = vec![false; w * h];
+        let (mut valid, mut n_visib, mut n_in) = (0u64, 0u64, 0u64);
+        for y in 0..h {
+            for x in 0..w {
+                let idx = y * w + x;
+                if !mask[idx] {
+                    continue;
+                }
+                n_in += 1;
+                let s = sensor_m[idx];
+                if s > 0.0 {
+                    valid += 1;
+                }
+                let diff = (f64::from(solo.depth_m[idx]) - s) * ray_factor(&cfg.intrinsics, x, y);
+                if s == 0.0 || diff <= cfg.visib_delta_m {
+                    visib[idx] = true;
+                    n_visib += 1;
+                }
+            }
+        }
+        let in_image_box = mask_bbox(&mask, cfg.width);
+        let (bbox_obj, all) = match in_image_box {
+            Some(b) if !touches_border(b, cfg.width, cfg.height) => (Some(b), n_in),
+            _ => render_silhouette_bbox(&camera, &o.mesh, &pose),
+        };
+        let visib_fract = if all > 0 {
+            n_visib as f64 / all as f64
+        } else {
+            0.0
+        };
+        instances.push(FrameInstance {
+            obj_id: o.obj_id,
+            pose,
+            bbox_obj: bbox_obj.unwrap_or(EMPTY_BBOX),
+            bbox_visib: mask_bbox(&visib, cfg.width).unwrap_or(EMPTY_BBOX),
+            px_counts: PxCounts {
+                all,
+                valid,
+                visib: n_visib,
+            },
+            visib_fract,
+            mask: to_mask(&mask, cfg.width, cfg.height),
+            mask_visib: to_mask(&visib, cfg.width, cfg.height),
+        });
+    }
+    let depth = DepthImage::from_raw(cfg.width, cfg.height, raw)
+        .unwrap_or_else(|| DepthImage::new(cfg.width, cfg.height));
+    Frame {
+        rgb,
+        depth,
+        instances,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mask_bbox_uses_the_bop_width_rule() {
+        let mut m = vec![false; 6 * 4];
+        m[6 + 2] = true;
+        m[2 * 6 + 4] = true;
+        assert_eq!(mask_bbox(&m, 6), Some([2, 1, 2, 1]));
+        assert_eq!(mask_bbox(&[false; 24], 6), None);
+        assert!(touches_border([0, 3, 2, 2], 10, 10));
+        assert!(touches_border([3, 3, 6, 2], 10, 10));
+        assert!(!touches_border([1, 1, 7, 7], 10, 10));
+    }
+}

@@ -1,0 +1,809 @@
+//! Synthetic RGB-D training and test data (issue 3, "Scene sampler"): objects on a textured
+//! table seen from random viewpoints, rendered by [`crate::render`], degraded by a sensor
+//! model, and written as a BOP scenewise dataset with full ground truth.
+//!
+//! A scene is a fixed arrangement (objects, distractors, table, background); its frames are
+//! views of it (camera, light, colour gain), as in BOP. Every random draw comes from a
+//! ChaCha8 generator seeded from `(seed, scene)` or `(seed, scene, frame)`, so the output is
+//! byte-identical for a given seed whatever the thread count.
+//!
+//! Run it with `cfpose synth`; speed: `cargo bench -p cfpose-data --bench synth`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cfpose_geom::{Intrinsics, Symmetries, Vec3};
+use image::RgbImage;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::bop::{
+    self, BopWriteOptions, MODELS_DIR, MODELS_EVAL_DIR, MODELS_INFO, ModelBox, SCENE_CAMERA,
+    SCENE_GT, SCENE_GT_INFO, TEST_TARGETS_BOP19,
+};
+use crate::mesh::{LengthUnit, Mesh, PlyEncoding, load_mesh, write_ply};
+use crate::objects::BuiltinObject;
+use crate::render::{DEFAULT_ALBEDO, Shading};
+use crate::{
+    DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, MM_PER_M, ObjectInfo, Result, Target,
+    imageio,
+};
+
+pub mod frame;
+pub mod output;
+pub mod scene;
+pub mod sensor;
+
+pub use output::{CONTACT_SHEET, PngCompression};
+pub use sensor::SensorConfig;
+
+/// BOP's visibility tolerance for the bop19 rule (metres along the ray).
+pub const VISIB_DELTA_M: f64 = 0.015;
+/// Instances at least this visible become BOP19 test targets.
+pub const TARGET_MIN_VISIB_FRACT: f64 = 0.1;
+/// Millimetres per raw depth unit (0.1 mm, as YCB-V): 6.5 m of range in 16 bits.
+pub const DEFAULT_DEPTH_SCALE_MM: f64 = 0.1;
+/// Focal length of the default camera per pixel of image width (572.4 px at 640, LineMOD).
+const DEFAULT_FOCAL_PER_WIDTH: f64 = 572.4 / 640.0;
+/// Models with more vertices get their diameter from extreme points along fixed directions.
+const EXACT_DIAMETER_MAX_VERTICES: usize = 6000;
+/// Directions for the approximate diameter.
+const DIAMETER_DIRECTIONS: usize = 256;
+/// Twice the area (m^2) below which a triangle is degenerate.
+const DEGENERATE_AREA2_M2: f64 = 1e-14;
+/// Scenes sampled and rendered per parallel batch (bounds memory for huge runs).
+const SCENES_PER_BATCH: usize = 16;
+
+/// How objects are posed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Placement {
+    /// Resting on the table: a random box face down, a random turn about the up axis.
+    #[default]
+    Table,
+    /// Random rotation, floating above the table.
+    FreeFloating,
+}
+
+/// Everything that shapes a synthetic dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthConfig {
+    pub width: u32,
+    pub height: u32,
+    pub intrinsics: Intrinsics,
+    pub scenes: u32,
+    pub frames_per_scene: u32,
+    pub seed: u64,
+    /// BOP split folder (`train`, `test`, ...); `test*` splits get `test_targets_bop19.json`.
+    pub split: String,
+    /// Annotated objects per scene, inclusive range.
+    pub objects_per_frame: (usize, usize),
+    /// Unannotated distractor primitives per scene, inclusive range.
+    pub distractors: (usize, usize),
+    pub placement: Placement,
+    /// Radius of the disc objects are placed in, metres.
+    pub scene_radius_m: f64,
+    /// Camera elevation above the table, degrees.
+    pub elevation_deg: (f64, f64),
+    /// Camera distance to the scene centre, metres.
+    pub distance_m: (f64, f64),
+    /// Largest camera roll about the optical axis, degrees.
+    pub max_roll_deg: f64,
+    /// Per-channel colour gain drawn from `1 +- color_gain`.
+    pub color_gain: f64,
+    pub sensor: SensorConfig,
+    /// Millimetres per raw depth unit.
+    pub depth_scale_mm: f64,
+    /// bop19 visibility tolerance, metres.
+    pub visib_delta_m: f64,
+    /// Render frames in parallel on the rayon pool.
+    pub parallel_frames: bool,
+    /// Let the rasteriser split one frame across threads too (off when frames run in
+    /// parallel: that already fills the cores).
+    pub parallel_render: bool,
+    pub png_compression: PngCompression,
+}
+
+/// Intrinsics of the default camera for an image size: LineMOD's focal length scaled to the
+/// width, principal point at the image centre.
+pub fn default_intrinsics(width: u32, height: u32) -> Intrinsics {
+    let f = DEFAULT_FOCAL_PER_WIDTH * f64::from(width);
+    Intrinsics {
+        fx: f,
+        fy: f,
+        cx: (f64::from(width) - 1.0) / 2.0,
+        cy: (f64::from(height) - 1.0) / 2.0,
+    }
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        let (width, height) = (640, 480);
+        Self {
+            width,
+            height,
+            intrinsics: default_intrinsics(width, height),
+            scenes: 1,
+            frames_per_scene: 10,
+            seed: 0,
+            split: "train".into(),
+            objects_per_frame: (3, 6),
+            distractors: (1, 4),
+            placement: Placement::Table,
+            scene_radius_m: 0.2,
+            elevation_deg: (25.0, 80.0),
+            distance_m: (0.55, 1.0),
+            max_roll_deg: 10.0,
+            color_gain: 0.12,
+            sensor: SensorConfig::default(),
+            depth_scale_mm: DEFAULT_DEPTH_SCALE_MM,
+            visib_delta_m: VISIB_DELTA_M,
+            parallel_frames: true,
+            parallel_render: false,
+            png_compression: PngCompression::Fast,
+        }
+    }
+}
+
+/// An object the sampler can place: a built-in or a user mesh.
+#[derive(Debug, Clone)]
+pub struct SynthObject {
+    pub obj_id: u32,
+    pub name: String,
+    /// Metres, model frame.
+    pub mesh: Mesh,
+    pub symmetries: Symmetries,
+    /// Texture for the mesh's UVs, when it has one that loaded.
+    pub texture: Option<RgbImage>,
+}
+
+impl SynthObject {
+    /// How the renderer colours it: texture, else vertex colours, else a flat grey.
+    pub fn shading(&self) -> Shading<'_> {
+        match (&self.texture, &self.mesh.uvs, &self.mesh.colors) {
+            (Some(t), Some(_), _) => Shading::Texture(t),
+            (_, _, Some(_)) => Shading::VertexColors,
+            _ => Shading::Flat(DEFAULT_ALBEDO),
+        }
+    }
+
+    /// From a built-in object.
+    pub fn from_builtin(b: BuiltinObject) -> Self {
+        Self {
+            obj_id: b.obj_id,
+            name: b.name.to_string(),
+            mesh: b.mesh,
+            symmetries: b.symmetries,
+            texture: b.texture,
+        }
+    }
+}
+
+/// The built-in set as synth objects.
+pub fn builtin_synth_objects() -> Vec<SynthObject> {
+    crate::objects::builtin_objects()
+        .into_iter()
+        .map(SynthObject::from_builtin)
+        .collect()
+}
+
+/// Checks a loaded mesh: non-finite vertices and out-of-range indices are errors naming the
+/// file, degenerate triangles are dropped with a warning, and a mesh left with no faces is an
+/// error.
+pub fn sanitize_mesh(mut mesh: Mesh, path: &Path) -> Result<Mesh> {
+    if let Some(i) = mesh
+        .vertices_m
+        .iter()
+        .position(|v| v.iter().any(|c| !c.is_finite()))
+    {
+        return Err(DataError::invalid(
+            path,
+            "vertices",
+            format!("vertex {i} is not finite: {:?}", mesh.vertices_m[i]),
+        ));
+    }
+    let n = mesh.vertices_m.len();
+    if let Some(f) = mesh
+        .faces
+        .iter()
+        .find(|f| f.iter().any(|&i| i as usize >= n))
+    {
+        return Err(DataError::invalid(
+            path,
+            "faces",
+            format!("face {f:?} indexes past {n} vertices"),
+        ));
+    }
+    let before = mesh.faces.len();
+    let v = &mesh.vertices_m;
+    mesh.faces.retain(|f| {
+        let [a, b, c] = f.map(|i| v[i as usize]);
+        let (e1, e2) = (
+            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+        );
+        let cr = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let area2 = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+        f[0] != f[1] && f[1] != f[2] && f[0] != f[2] && area2 > DEGENERATE_AREA2_M2
+    });
+    let dropped = before - mesh.faces.len();
+    if dropped > 0 {
+        tracing::warn!(
+            "{}: skipped {dropped} degenerate triangle(s) of {before}",
+            path.display()
+        );
+    }
+    if mesh.faces.is_empty() {
+        return Err(DataError::invalid(
+            path,
+            "faces",
+            if before == 0 {
+                "the mesh has no faces (a point cloud cannot be rendered)".to_string()
+            } else {
+                format!("all {before} triangles are degenerate")
+            },
+        ));
+    }
+    Ok(mesh)
+}
+
+/// Loads every `.ply` and `.obj` in `dir` (sorted by name) as objects, converting `unit` to
+/// metres. Files named `obj_NNNNNN.*` keep id NNNNNN; the others are numbered 1.. in order.
+/// A texture that is missing or cannot be read, or a texture without UVs, falls back to
+/// vertex colours (or a flat colour) with a warning.
+pub fn load_object_dir(dir: &Path, unit: LengthUnit) -> Result<Vec<SynthObject>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| DataError::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .map(|e| e.to_string_lossy().to_ascii_lowercase())
+                    .is_some_and(|e| e == "ply" || e == "obj")
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(DataError::invalid(
+            dir,
+            "objects",
+            "no .ply or .obj meshes in this folder",
+        ));
+    }
+    let named_ids: Vec<Option<u32>> = files
+        .iter()
+        .map(|p| {
+            p.file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.strip_prefix("obj_"))
+                .and_then(|s| s.parse().ok())
+        })
+        .collect();
+    let all_named = named_ids.iter().all(Option::is_some);
+    let mut out = Vec::with_capacity(files.len());
+    let mut seen = std::collections::BTreeSet::new();
+    for (i, path) in files.iter().enumerate() {
+        let mesh = sanitize_mesh(load_mesh(path, unit)?, path)?;
+        let obj_id = match named_ids[i] {
+            Some(id) if all_named => id,
+            _ => i as u32 + 1,
+        };
+        if !seen.insert(obj_id) {
+            return Err(DataError::invalid(
+                path,
+                "obj_id",
+                format!("object id {obj_id} appears twice"),
+            ));
+        }
+        let texture = load_texture(&mesh, path);
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| format!("obj_{obj_id:06}"));
+        out.push(SynthObject {
+            obj_id,
+            name,
+            mesh,
+            symmetries: Symmetries::default(),
+            texture,
+        });
+    }
+    Ok(out)
+}
+
+fn load_texture(mesh: &Mesh, path: &Path) -> Option<RgbImage> {
+    let tex = mesh.texture_path.as_ref()?;
+    let fallback = if mesh.colors.is_some() {
+        "vertex colours"
+    } else {
+        "a flat colour"
+    };
+    if mesh.uvs.is_none() {
+        tracing::warn!(
+            "{}: texture {} but no UVs; using {fallback}",
+            path.display(),
+            tex.display()
+        );
+        return None;
+    }
+    match imageio::read_rgb(tex, None) {
+        Ok(img) => Some(img),
+        Err(e) => {
+            tracing::warn!(
+                "{}: texture unusable ({e}); using {fallback}",
+                path.display()
+            );
+            None
+        }
+    }
+}
+
+/// Largest vertex distance: exact for small models, else exact among the extreme vertices
+/// along [`DIAMETER_DIRECTIONS`] fixed directions (within a fraction of a percent).
+pub fn model_diameter(vertices: &[Vec3]) -> f64 {
+    if vertices.len() <= EXACT_DIAMETER_MAX_VERTICES {
+        return cfpose_geom::model::diameter(vertices);
+    }
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut picks = Vec::with_capacity(2 * DIAMETER_DIRECTIONS);
+    for i in 0..DIAMETER_DIRECTIONS {
+        // Fibonacci sphere directions.
+        let z = 1.0 - 2.0 * (i as f64 + 0.5) / DIAMETER_DIRECTIONS as f64;
+        let r = (1.0 - z * z).sqrt();
+        let d = [
+            r * (golden * i as f64).cos(),
+            r * (golden * i as f64).sin(),
+            z,
+        ];
+        let proj = |v: &Vec3| v[0] * d[0] + v[1] * d[1] + v[2] * d[2];
+        let (mut lo, mut hi) = (0, 0);
+        for (k, v) in vertices.iter().enumerate() {
+            if proj(v) < proj(&vertices[lo]) {
+                lo = k;
+            }
+            if proj(v) > proj(&vertices[hi]) {
+                hi = k;
+            }
+        }
+        picks.push(vertices[lo]);
+        picks.push(vertices[hi]);
+    }
+    cfpose_geom::model::diameter(&picks)
+}
+
+/// What to do when the output folder already holds something.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OutputMode {
+    /// Refuse a non-empty folder.
+    #[default]
+    Create,
+    /// Add scenes after the existing ones (same objects required).
+    Append,
+    /// Replace the folder.
+    Overwrite,
+}
+
+/// What a run produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthSummary {
+    pub frames: usize,
+    pub instances: usize,
+    /// Mean `visib_fract` over the instances (0 when none).
+    pub mean_visib_fract: f64,
+    pub seconds: f64,
+    /// First and last scene id written.
+    pub scene_ids: (u32, u32),
+    pub contact_sheet: PathBuf,
+}
+
+impl SynthSummary {
+    /// Frames per second of wall time.
+    pub fn frames_per_second(&self) -> f64 {
+        if self.seconds > 0.0 {
+            self.frames as f64 / self.seconds
+        } else {
+            0.0
+        }
+    }
+}
+
+/// SplitMix64 finaliser, to derive independent seeds from (seed, scene, frame).
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The generator of a scene (`frame = None`) or of one frame.
+pub fn rng_for(seed: u64, scene_id: u32, frame: Option<u32>) -> ChaCha8Rng {
+    let f = frame.map_or(u64::MAX, u64::from);
+    ChaCha8Rng::seed_from_u64(mix(mix(mix(seed) ^ u64::from(scene_id)) ^ f))
+}
+
+fn is_dataset(dir: &Path) -> bool {
+    dir.join(MODELS_DIR).join(MODELS_INFO).is_file()
+}
+
+fn is_empty_dir(dir: &Path) -> Result<bool> {
+    Ok(std::fs::read_dir(dir)
+        .map_err(|e| DataError::io(dir, e))?
+        .next()
+        .is_none())
+}
+
+fn object_infos(root: &Path, objects: &[SynthObject]) -> BTreeMap<u32, ObjectInfo> {
+    objects
+        .iter()
+        .map(|o| {
+            let file = format!("obj_{:06}.ply", o.obj_id);
+            (
+                o.obj_id,
+                ObjectInfo {
+                    obj_id: o.obj_id,
+                    name: o.name.clone(),
+                    diameter_m: model_diameter(&o.mesh.vertices_m),
+                    symmetric: o.symmetries.is_symmetric(),
+                    symmetries: o.symmetries.clone(),
+                    eval_model_path: root.join(MODELS_EVAL_DIR).join(&file),
+                    eval_model_unit: LengthUnit::Millimetre,
+                    mesh_path: Some(root.join(MODELS_DIR).join(&file)),
+                },
+            )
+        })
+        .collect()
+}
+
+/// Writes `models/` (full mesh with colours and UVs) and `models_eval/` (geometry only), in
+/// millimetres, plus both `models_info.json`.
+fn write_models(
+    root: &Path,
+    objects: &[SynthObject],
+    infos: &BTreeMap<u32, ObjectInfo>,
+) -> Result<()> {
+    let mut boxes = BTreeMap::new();
+    for o in objects {
+        let file = format!("obj_{:06}.ply", o.obj_id);
+        write_ply(
+            &root.join(MODELS_DIR).join(&file),
+            &o.mesh,
+            LengthUnit::Millimetre,
+            PlyEncoding::Ascii,
+        )?;
+        let eval = Mesh {
+            vertices_m: o.mesh.vertices_m.clone(),
+            faces: o.mesh.faces.clone(),
+            ..Mesh::default()
+        };
+        write_ply(
+            &root.join(MODELS_EVAL_DIR).join(&file),
+            &eval,
+            LengthUnit::Millimetre,
+            PlyEncoding::BinaryLittleEndian,
+        )?;
+        if let Some(b) = ModelBox::from_points(&o.mesh.vertices_m) {
+            boxes.insert(o.obj_id, b);
+        }
+    }
+    for dir in [MODELS_DIR, MODELS_EVAL_DIR] {
+        bop::write_models_info(&root.join(dir).join(MODELS_INFO), infos, &boxes)?;
+    }
+    Ok(())
+}
+
+/// Checks that an existing dataset has the same objects (ids and diameters) before appending.
+fn check_same_objects(out: &Path, infos: &BTreeMap<u32, ObjectInfo>) -> Result<()> {
+    let existing = bop::read_objects(out)?;
+    let same = existing.len() == infos.len()
+        && existing.iter().zip(infos).all(|((ia, a), (ib, b))| {
+            ia == ib && (a.diameter_m - b.diameter_m).abs() * MM_PER_M < 1e-3
+        });
+    if same {
+        Ok(())
+    } else {
+        Err(DataError::invalid(
+            out,
+            "objects",
+            "cannot append: the dataset holds different objects (ids or diameters differ)",
+        ))
+    }
+}
+
+/// BOP19 targets of `frames`: instances with `visib_fract >= TARGET_MIN_VISIB_FRACT`, one
+/// target per (scene, image, object) with their count.
+pub fn targets_of(frames: &[FrameInfo]) -> Vec<Target> {
+    let mut counts: BTreeMap<(u32, u32, u32), u32> = BTreeMap::new();
+    for f in frames {
+        for i in &f.instances {
+            if i.visib_fract.unwrap_or(0.0) >= TARGET_MIN_VISIB_FRACT {
+                *counts.entry((f.scene_id, f.im_id, i.obj_id)).or_default() += 1;
+            }
+        }
+    }
+    counts
+        .into_iter()
+        .map(|((scene_id, im_id, obj_id), inst_count)| Target {
+            scene_id,
+            im_id,
+            obj_id,
+            inst_count,
+        })
+        .collect()
+}
+
+/// Generates the dataset into `out`. `on_frame` is called once per finished frame (from any
+/// thread), for progress reporting.
+pub fn generate(
+    out: &Path,
+    objects: &[SynthObject],
+    cfg: &SynthConfig,
+    mode: OutputMode,
+    on_frame: &(dyn Fn() + Sync),
+) -> Result<SynthSummary> {
+    let started = Instant::now();
+    if objects.is_empty() {
+        return Err(DataError::invalid(out, "objects", "no objects to place"));
+    }
+    if cfg.width == 0 || cfg.height == 0 || cfg.scenes == 0 || cfg.frames_per_scene == 0 {
+        return Err(DataError::invalid(
+            out,
+            "config",
+            "image size, scenes and frames must all be at least 1",
+        ));
+    }
+    let exists = out.exists();
+    if exists && !out.is_dir() {
+        return Err(DataError::invalid(
+            out,
+            "output",
+            "exists and is not a folder",
+        ));
+    }
+    let occupied = exists && !is_empty_dir(out)?;
+    if occupied && mode == OutputMode::Create {
+        let what = if is_dataset(out) {
+            "already holds a dataset"
+        } else {
+            "is not empty"
+        };
+        return Err(DataError::invalid(
+            out,
+            "output",
+            format!("{what}; pass --append to add scenes or --overwrite to replace it"),
+        ));
+    }
+    let appending = mode == OutputMode::Append && occupied;
+    if appending && !is_dataset(out) {
+        return Err(DataError::invalid(
+            out,
+            "output",
+            "cannot append: no models/models_info.json here",
+        ));
+    }
+
+    let tmp = output::TempDir::beside(out, "synth-tmp")?;
+    let final_infos = object_infos(out, objects);
+    let first_scene = if appending {
+        check_same_objects(out, &final_infos)?;
+        let split_dir = out.join(&cfg.split);
+        if split_dir.is_dir() {
+            crate::dataset::numeric_subdirs(&split_dir)?
+                .last()
+                .map_or(0, |(id, _)| id + 1)
+        } else {
+            0
+        }
+    } else {
+        0
+    };
+    let last_scene = first_scene + cfg.scenes - 1;
+    let gauss = sensor::GaussTable::new();
+
+    // Render in batches of scenes; frames of a batch run in parallel.
+    let mut frames: Vec<FrameInfo> = Vec::new();
+    let mut sheet_tiles: Vec<RgbImage> = Vec::new();
+    let scene_ids: Vec<u32> = (first_scene..=last_scene).collect();
+    for batch in scene_ids.chunks(SCENES_PER_BATCH) {
+        let scenes: Vec<(u32, scene::Scene)> = batch
+            .iter()
+            .map(|&s| {
+                let mut rng = rng_for(cfg.seed, s, None);
+                (s, scene::sample_scene(&mut rng, objects, cfg))
+            })
+            .collect();
+        for (s, _) in &scenes {
+            output::create_scene_dirs(&tmp.path.join(&cfg.split).join(format!("{s:06}")))?;
+        }
+        let jobs: Vec<(usize, u32)> = (0..scenes.len())
+            .flat_map(|i| (0..cfg.frames_per_scene).map(move |f| (i, f)))
+            .collect();
+        let want_tiles = output::CONTACT_SHEET_FRAMES.saturating_sub(sheet_tiles.len());
+        let run =
+            |(job, &(i, im_id)): (usize, &(usize, u32))| -> Result<(FrameInfo, Option<RgbImage>)> {
+                let (scene_id, sc) = (&scenes[i].0, &scenes[i].1);
+                let mut rng = rng_for(cfg.seed, *scene_id, Some(im_id));
+                let view = scene::sample_view(&mut rng, sc, cfg);
+                let fr = frame::render_frame(objects, sc, &view, cfg, &gauss, &mut rng);
+                let dir = tmp.path.join(&cfg.split).join(format!("{scene_id:06}"));
+                output::write_frame_images(&dir, im_id, &fr, cfg.png_compression)?;
+                let tile = (job < want_tiles).then(|| output::outlined(&fr));
+                let info = frame_info(*scene_id, im_id, cfg, &dir, &fr);
+                on_frame();
+                Ok((info, tile))
+            };
+        let results: Vec<Result<(FrameInfo, Option<RgbImage>)>> = if cfg.parallel_frames {
+            jobs.par_iter().enumerate().map(run).collect()
+        } else {
+            jobs.iter().enumerate().map(run).collect()
+        };
+        for r in results {
+            let (info, tile) = r?;
+            frames.push(info);
+            sheet_tiles.extend(tile);
+        }
+    }
+
+    // Ground truth, models and the contact sheet into the temporary folder.
+    let tmp_infos = object_infos(&tmp.path, objects);
+    let mut targets = targets_of(&frames);
+    let split_is_test = cfg.split.starts_with("test");
+    if appending && split_is_test {
+        let existing = out.join(TEST_TARGETS_BOP19);
+        if existing.is_file() {
+            let mut old = bop::read_targets(&existing)?;
+            old.extend(targets);
+            targets = old;
+        }
+    }
+    let dataset = Dataset {
+        root: tmp.path.clone(),
+        format: DatasetFormat::Bop,
+        split: cfg.split.clone(),
+        objects: tmp_infos.clone(),
+        frames: frames.clone(),
+        targets: targets.clone(),
+    };
+    if appending {
+        let mut by_scene: BTreeMap<u32, Vec<FrameInfo>> = BTreeMap::new();
+        for f in &frames {
+            by_scene.entry(f.scene_id).or_default().push(f.clone());
+        }
+        for (s, fs) in &by_scene {
+            let dir = tmp.path.join(&cfg.split).join(format!("{s:06}"));
+            bop::write_scene_camera(&dir.join(SCENE_CAMERA), fs)?;
+            bop::write_scene_gt(&dir.join(SCENE_GT), fs)?;
+            bop::write_scene_gt_info(&dir.join(SCENE_GT_INFO), fs)?;
+        }
+    } else {
+        write_models(&tmp.path, objects, &tmp_infos)?;
+        let boxes: BTreeMap<u32, ModelBox> = objects
+            .iter()
+            .filter_map(|o| ModelBox::from_points(&o.mesh.vertices_m).map(|b| (o.obj_id, b)))
+            .collect();
+        bop::write_bop_split(
+            &tmp.path,
+            &cfg.split,
+            &dataset,
+            &BopWriteOptions {
+                copy_images: false,
+                model_boxes: Some(&boxes),
+            },
+        )?;
+    }
+    let sheet = output::contact_sheet(&sheet_tiles);
+    output::write_rgb_png(&tmp.path.join(CONTACT_SHEET), &sheet, cfg.png_compression)?;
+
+    commit(
+        out,
+        tmp,
+        &cfg.split,
+        &scene_ids,
+        appending,
+        split_is_test,
+        &targets,
+    )?;
+
+    let instances: Vec<f64> = frames
+        .iter()
+        .flat_map(|f| f.instances.iter().map(|i| i.visib_fract.unwrap_or(0.0)))
+        .collect();
+    Ok(SynthSummary {
+        frames: frames.len(),
+        instances: instances.len(),
+        mean_visib_fract: if instances.is_empty() {
+            0.0
+        } else {
+            instances.iter().sum::<f64>() / instances.len() as f64
+        },
+        seconds: started.elapsed().as_secs_f64(),
+        scene_ids: (first_scene, last_scene),
+        contact_sheet: out.join(CONTACT_SHEET),
+    })
+}
+
+/// Moves the finished temporary folder into place.
+fn commit(
+    out: &Path,
+    tmp: output::TempDir,
+    split: &str,
+    scene_ids: &[u32],
+    appending: bool,
+    split_is_test: bool,
+    targets: &[Target],
+) -> Result<()> {
+    if appending {
+        let split_dir = out.join(split);
+        std::fs::create_dir_all(&split_dir).map_err(|e| DataError::io(&split_dir, e))?;
+        for s in scene_ids {
+            let name = format!("{s:06}");
+            output::rename(&tmp.path.join(split).join(&name), &split_dir.join(&name))?;
+        }
+        if split_is_test {
+            bop::write_targets(&out.join(TEST_TARGETS_BOP19), targets)?;
+        }
+        output::rename(&tmp.path.join(CONTACT_SHEET), &out.join(CONTACT_SHEET))?;
+        return Ok(());
+    }
+    if out.exists() {
+        let old = output::sibling(out, "synth-old");
+        output::rename(out, &old)?;
+        if let Err(e) = output::rename(&tmp.path, out) {
+            // Put the previous dataset back; the temporary is removed by its guard.
+            let _ = output::rename(&old, out);
+            return Err(e);
+        }
+        tmp.keep();
+        std::fs::remove_dir_all(&old).map_err(|e| DataError::io(&old, e))?;
+    } else {
+        output::rename(&tmp.path, out)?;
+        tmp.keep();
+    }
+    Ok(())
+}
+
+/// The annotations of a finished frame as the BOP writer takes them.
+fn frame_info(
+    scene_id: u32,
+    im_id: u32,
+    cfg: &SynthConfig,
+    dir: &Path,
+    fr: &frame::Frame,
+) -> FrameInfo {
+    FrameInfo {
+        scene_id,
+        im_id,
+        intrinsics: cfg.intrinsics,
+        depth_scale_mm: cfg.depth_scale_mm,
+        width: cfg.width,
+        height: cfg.height,
+        rgb_path: dir.join(format!("rgb/{im_id:06}.png")),
+        depth_path: Some(dir.join(format!("depth/{im_id:06}.png"))),
+        label_path: None,
+        instances: fr
+            .instances
+            .iter()
+            .enumerate()
+            .map(|(gt_index, i)| GtInstance {
+                obj_id: i.obj_id,
+                gt_index,
+                pose: i.pose,
+                bbox_obj: Some(i.bbox_obj),
+                bbox_visib: Some(i.bbox_visib),
+                visib_fract: Some(i.visib_fract),
+                mask_path: None,
+                mask_visib_path: None,
+                px_counts: Some(i.px_counts),
+            })
+            .collect(),
+        rois: Vec::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,370 @@
+//! Scene sampling: a textured table plane at world `z = 0` (z up), objects resting on it in
+//! random stable-ish poses (a random box face down, a random turn about the up axis) or
+//! floating above it, non-overlapping footprints, random primitive distractors, and per frame
+//! a camera on a hemisphere looking at the scene centre, a light and a colour gain.
+//!
+//! Footprints do not overlap: interpenetrating objects would make ground truth no real
+//! sensor could see; occlusion still comes from the viewpoint (objects behind others).
+
+use cfpose_geom::pose::axis_angle;
+use cfpose_geom::{Pose, Vec3};
+use image::RgbImage;
+use nalgebra::{Matrix3, Vector3};
+use rand::Rng;
+use rand::seq::SliceRandom;
+
+use super::{Placement, SynthConfig, SynthObject};
+use crate::mesh::Mesh;
+use crate::objects::shapes::{grid_box, lathe};
+use crate::objects::texture::{self, random_color};
+
+/// Tries per object to find a free spot on the table before it is left out.
+const PLACEMENT_TRIES: u32 = 60;
+/// Gap between footprints, metres.
+const FOOTPRINT_GAP_M: f64 = 0.005;
+/// Probability of the natural resting face (model -z down) among the six box faces.
+const NATURAL_FACE_PROBABILITY: f64 = 0.5;
+/// Height range of free-floating objects above the table, metres.
+const FLOAT_HEIGHT_M: (f64, f64) = (0.02, 0.25);
+/// Side of the square table, metres.
+const TABLE_SIDE_M: f64 = 1.4;
+/// Side lengths of random distractor primitives, metres.
+const DISTRACTOR_SIZE_M: (f64, f64) = (0.03, 0.12);
+/// Segments of round distractors.
+const DISTRACTOR_SEGMENTS: u32 = 24;
+
+/// One object placed in the world (table frame, metres).
+#[derive(Debug, Clone)]
+pub struct Placed {
+    /// Index into the object list, or into the scene's distractors.
+    pub index: usize,
+    /// Model -> world.
+    pub world_from_model: Pose,
+}
+
+/// A distractor: a random primitive with a flat random colour, not annotated.
+#[derive(Debug, Clone)]
+pub struct Distractor {
+    pub mesh: Mesh,
+    pub color: [u8; 3],
+    pub world_from_model: Pose,
+}
+
+/// Everything fixed for the frames of one scene.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub objects: Vec<Placed>,
+    pub distractors: Vec<Distractor>,
+    pub table: Mesh,
+    pub table_texture: RgbImage,
+    pub background: RgbImage,
+    /// Point the camera looks at (world).
+    pub centre: Vec3,
+}
+
+/// The per-frame viewpoint and lighting.
+#[derive(Debug, Clone, Copy)]
+pub struct View {
+    /// World -> camera.
+    pub camera_from_world: Pose,
+    /// Direction towards the light, camera frame.
+    pub light_dir_cam: Vec3,
+    pub ambient: f32,
+    pub diffuse: f32,
+    /// Per-channel multiplier applied to the rendered colour.
+    pub gain: [f32; 3],
+}
+
+fn uniform(rng: &mut impl Rng, (lo, hi): (f64, f64)) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+/// Rotation taking model axis `face` (0..6: +x, -x, +y, -y, +z, -z) to world down (-z).
+fn face_down(face: usize) -> Matrix3<f64> {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    match face {
+        0 => axis_angle([0.0, 1.0, 0.0], FRAC_PI_2),
+        1 => axis_angle([0.0, 1.0, 0.0], -FRAC_PI_2),
+        2 => axis_angle([1.0, 0.0, 0.0], -FRAC_PI_2),
+        3 => axis_angle([1.0, 0.0, 0.0], FRAC_PI_2),
+        4 => axis_angle([1.0, 0.0, 0.0], PI),
+        _ => Matrix3::identity(),
+    }
+}
+
+/// A uniformly random rotation (Shoemake's quaternion method).
+fn random_rotation(rng: &mut impl Rng) -> Matrix3<f64> {
+    let (u1, u2, u3): (f64, f64, f64) = (rng.random(), rng.random(), rng.random());
+    let tau = std::f64::consts::TAU;
+    let (a, b) = ((1.0 - u1).sqrt(), u1.sqrt());
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        b * (tau * u3).cos(),
+        a * (tau * u2).sin(),
+        a * (tau * u2).cos(),
+        b * (tau * u3).sin(),
+    ));
+    *q.to_rotation_matrix().matrix()
+}
+
+/// Rotated vertices' box: (min, max) in world axes.
+fn rotated_extent(r: &Matrix3<f64>, vertices: &[Vec3]) -> (Vector3<f64>, Vector3<f64>) {
+    let mut lo = Vector3::repeat(f64::INFINITY);
+    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+    for v in vertices {
+        let p = r * Vector3::from(*v);
+        lo = lo.inf(&p);
+        hi = hi.sup(&p);
+    }
+    (lo, hi)
+}
+
+/// Places meshes with rejection sampling in the disc of `radius_m`; returns the world poses
+/// of those that fit, in input order.
+fn place_all(
+    rng: &mut impl Rng,
+    meshes: &[&Mesh],
+    radius_m: f64,
+    placement: Placement,
+    taken: &mut Vec<(f64, f64, f64, f64)>,
+) -> Vec<Option<Pose>> {
+    let mut out = Vec::with_capacity(meshes.len());
+    for mesh in meshes {
+        let r = match placement {
+            Placement::Table => {
+                let face = if rng.random::<f64>() < NATURAL_FACE_PROBABILITY {
+                    5
+                } else {
+                    rng.random_range(0..6)
+                };
+                let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+                axis_angle([0.0, 0.0, 1.0], yaw) * face_down(face)
+            }
+            Placement::FreeFloating => random_rotation(rng),
+        };
+        let (lo, hi) = rotated_extent(&r, &mesh.vertices_m);
+        let half = (hi - lo) / 2.0;
+        let foot = (half.x * half.x + half.y * half.y).sqrt();
+        let mut placed = None;
+        for _ in 0..PLACEMENT_TRIES {
+            let rad = radius_m * rng.random::<f64>().sqrt();
+            let ang = rng.random_range(0.0..std::f64::consts::TAU);
+            let (x, y) = (rad * ang.cos(), rad * ang.sin());
+            let base = match placement {
+                Placement::Table => 0.0,
+                Placement::FreeFloating => uniform(rng, FLOAT_HEIGHT_M),
+            };
+            let z_lo = base;
+            let z_hi = base + (hi.z - lo.z);
+            let clear = taken.iter().all(|&(ox, oy, orad, oz_hi)| {
+                let d = ((x - ox).powi(2) + (y - oy).powi(2)).sqrt();
+                // Floating objects may pass over one another when their heights do not meet.
+                d >= foot + orad + FOOTPRINT_GAP_M
+                    || (placement == Placement::FreeFloating && (z_lo > oz_hi || z_hi < 0.0))
+            });
+            if clear {
+                taken.push((x, y, foot, z_hi));
+                let centre = (lo + hi) / 2.0;
+                let t = Vector3::new(x - centre.x, y - centre.y, base - lo.z);
+                placed = Some(Pose::new(r, t));
+                break;
+            }
+        }
+        out.push(placed);
+    }
+    out
+}
+
+/// A random primitive: box, cylinder or sphere-like (a lathe of a half circle).
+fn distractor_mesh(rng: &mut impl Rng) -> Mesh {
+    let s = [0; 3].map(|_| uniform(rng, DISTRACTOR_SIZE_M));
+    let grey = |_: Vec3, _: f64| [128, 128, 128];
+    let mut m = match rng.random_range(0..3u32) {
+        0 => grid_box([0.0; 3], s, 1, &grey),
+        1 => lathe(
+            &[
+                (0.0, -s[2] / 2.0),
+                (s[0] / 2.0, -s[2] / 2.0),
+                (s[0] / 2.0, s[2] / 2.0),
+                (0.0, s[2] / 2.0),
+            ],
+            DISTRACTOR_SEGMENTS,
+            &grey,
+        ),
+        _ => {
+            const RINGS: u32 = 10;
+            let r = s[0] / 2.0;
+            let profile: Vec<(f64, f64)> = (0..=RINGS)
+                .map(|i| {
+                    let a = std::f64::consts::PI * f64::from(i) / f64::from(RINGS);
+                    (
+                        if i == 0 || i == RINGS {
+                            0.0
+                        } else {
+                            r * a.sin()
+                        },
+                        -r * a.cos(),
+                    )
+                })
+                .collect();
+            lathe(&profile, DISTRACTOR_SEGMENTS, &grey)
+        }
+    };
+    m.colors = None;
+    m
+}
+
+/// The table: one textured square at world z = 0, facing up.
+fn table_mesh() -> Mesh {
+    let h = TABLE_SIDE_M / 2.0;
+    Mesh {
+        vertices_m: vec![[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]],
+        uvs: Some(vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]),
+        faces: vec![[0, 1, 2], [0, 2, 3]],
+        ..Mesh::default()
+    }
+}
+
+/// Samples the fixed part of a scene.
+pub fn sample_scene(rng: &mut impl Rng, objects: &[SynthObject], cfg: &SynthConfig) -> Scene {
+    let (lo, hi) = cfg.objects_per_frame;
+    let count = rng.random_range(lo.min(hi)..=hi.max(lo));
+    // Without replacement while the set lasts, then repeated instances.
+    let mut order: Vec<usize> = (0..objects.len()).collect();
+    order.shuffle(rng);
+    let chosen: Vec<usize> = (0..count)
+        .map(|i| {
+            if i < order.len() {
+                order[i]
+            } else {
+                rng.random_range(0..objects.len().max(1))
+            }
+        })
+        .filter(|&i| i < objects.len())
+        .collect();
+    let meshes: Vec<&Mesh> = chosen.iter().map(|&i| &objects[i].mesh).collect();
+    let mut taken = Vec::new();
+    let poses = place_all(rng, &meshes, cfg.scene_radius_m, cfg.placement, &mut taken);
+    let placed: Vec<Placed> = chosen
+        .iter()
+        .zip(poses)
+        .filter_map(|(&index, p)| {
+            p.map(|world_from_model| Placed {
+                index,
+                world_from_model,
+            })
+        })
+        .collect();
+
+    let (dlo, dhi) = cfg.distractors;
+    let n_d = rng.random_range(dlo.min(dhi)..=dhi.max(dlo));
+    let d_meshes: Vec<Mesh> = (0..n_d).map(|_| distractor_mesh(rng)).collect();
+    let d_refs: Vec<&Mesh> = d_meshes.iter().collect();
+    let d_poses = place_all(
+        rng,
+        &d_refs,
+        cfg.scene_radius_m * 1.3,
+        cfg.placement,
+        &mut taken,
+    );
+    let distractors = d_meshes
+        .into_iter()
+        .zip(d_poses)
+        .filter_map(|(mesh, p)| {
+            p.map(|world_from_model| Distractor {
+                mesh,
+                color: random_color(rng, 10, 245),
+                world_from_model,
+            })
+        })
+        .collect();
+    Scene {
+        objects: placed,
+        distractors,
+        table: table_mesh(),
+        table_texture: texture::table_texture(rng),
+        background: texture::background(rng, cfg.width, cfg.height),
+        centre: [0.0, 0.0, 0.03],
+    }
+}
+
+/// World -> camera for a camera at `eye` looking at `target`, world z up, rolled by `roll`
+/// radians about its optical axis (OpenCV axes: x right, y down, z forward).
+pub fn look_at(eye: Vector3<f64>, target: Vector3<f64>, roll: f64) -> Pose {
+    let z = (target - eye).normalize();
+    let up = Vector3::new(0.0, 0.0, 1.0);
+    let x_raw = z.cross(&up);
+    let x = if x_raw.norm() < 1e-9 {
+        Vector3::new(1.0, 0.0, 0.0)
+    } else {
+        x_raw.normalize()
+    };
+    let y = z.cross(&x);
+    let r_cw = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    let r = axis_angle([0.0, 0.0, 1.0], roll) * r_cw;
+    Pose::new(r, -(r * eye))
+}
+
+/// Samples one frame's viewpoint, light and colour gain.
+pub fn sample_view(rng: &mut impl Rng, scene: &Scene, cfg: &SynthConfig) -> View {
+    let el = uniform(rng, cfg.elevation_deg).to_radians();
+    let az = rng.random_range(0.0..std::f64::consts::TAU);
+    let dist = uniform(rng, cfg.distance_m);
+    let roll = uniform(rng, (-cfg.max_roll_deg, cfg.max_roll_deg)).to_radians();
+    let target = Vector3::from(scene.centre);
+    let eye = target + dist * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+    let camera_from_world = look_at(eye, target, roll);
+    // Light from a random direction of the upper hemisphere, in world, then camera frame.
+    let l_el = rng.random_range(0.3..1.5f64);
+    let l_az = rng.random_range(0.0..std::f64::consts::TAU);
+    let l_world = Vector3::new(l_el.cos() * l_az.cos(), l_el.cos() * l_az.sin(), l_el.sin());
+    let l_cam = camera_from_world.r * l_world;
+    let g = cfg.color_gain;
+    View {
+        camera_from_world,
+        light_dir_cam: [l_cam.x, l_cam.y, l_cam.z],
+        ambient: rng.random_range(0.2..0.45),
+        diffuse: rng.random_range(0.5..0.85),
+        gain: [0; 3].map(|_| uniform(rng, (1.0 - g, 1.0 + g)) as f32),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn look_at_puts_the_target_on_the_optical_axis_and_world_up_up() {
+        let eye = Vector3::new(0.5, 0.2, 0.6);
+        let target = Vector3::new(0.0, 0.0, 0.03);
+        let p = look_at(eye, target, 0.0);
+        let t = p.transform(&[target.x, target.y, target.z]);
+        assert!(t[0].abs() < 1e-12 && t[1].abs() < 1e-12 && t[2] > 0.0);
+        // A point above the target appears higher in the image (smaller y).
+        let above = p.transform(&[target.x, target.y, target.z + 0.1]);
+        assert!(above[1] < 0.0);
+        assert!((p.r.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn face_down_rotations_put_that_face_at_the_bottom() {
+        let axes: [Vec3; 6] = [
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, -1.0],
+        ];
+        for (f, a) in axes.iter().enumerate() {
+            let d = face_down(f) * Vector3::from(*a);
+            assert!(
+                (d - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12,
+                "face {f}"
+            );
+        }
+    }
+}

@@ -1,0 +1,189 @@
+//! End-to-end checks of the generator on tiny frames.
+
+use super::*;
+
+fn tiny_cfg(split: &str) -> SynthConfig {
+    let (width, height) = (96, 72);
+    SynthConfig {
+        width,
+        height,
+        intrinsics: default_intrinsics(width, height),
+        scenes: 2,
+        frames_per_scene: 2,
+        seed: 7,
+        split: split.into(),
+        objects_per_frame: (3, 4),
+        distractors: (1, 2),
+        ..SynthConfig::default()
+    }
+}
+
+fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn writes_a_bop_dataset_that_reads_back_deterministically() {
+    let d = tempfile::tempdir().unwrap();
+    let objects = builtin_synth_objects();
+    let cfg = tiny_cfg("test");
+    let a = d.path().join("a");
+    let s = generate(&a, &objects, &cfg, OutputMode::Create, &|| {}).unwrap();
+    assert_eq!(s.frames, 4);
+    assert!(s.instances >= 6);
+    let ds = Dataset::open(&a, None, "test", None).unwrap();
+    assert_eq!(ds.frames.len(), 4);
+    assert_eq!(ds.objects.len(), objects.len());
+    assert!(ds.objects[&1].symmetric && !ds.objects[&2].symmetric);
+    assert_eq!(ds.objects[&5].symmetries.discrete.len(), 1);
+    for f in &ds.frames {
+        assert_eq!(f.depth_scale_mm, DEFAULT_DEPTH_SCALE_MM);
+        assert!(f.depth_path.is_some());
+        for i in &f.instances {
+            let c = i.px_counts.unwrap();
+            assert!(c.visib <= c.all && c.valid <= c.all);
+            assert!(i.mask_path.is_some() && i.mask_visib_path.is_some());
+            let v = i.visib_fract.unwrap();
+            assert!((0.0..=1.0).contains(&v));
+            let mask = imageio::read_mask(i.mask_visib_path.as_ref().unwrap(), None).unwrap();
+            let on = mask.pixels().filter(|p| p.0[0] > 0).count() as u64;
+            assert_eq!(on, c.visib);
+        }
+    }
+    // Targets: exactly the (im, obj) pairs with visible instances.
+    let want = targets_of(&ds.frames);
+    assert_eq!(ds.targets, want);
+    assert!(a.join(CONTACT_SHEET).is_file());
+
+    // Same seed, same bytes; a different seed differs.
+    let b = d.path().join("b");
+    generate(&b, &objects, &cfg, OutputMode::Create, &|| {}).unwrap();
+    assert_eq!(files(&a), files(&b));
+    let serial = d.path().join("serial");
+    let cfg_serial = SynthConfig {
+        parallel_frames: false,
+        ..cfg.clone()
+    };
+    generate(&serial, &objects, &cfg_serial, OutputMode::Create, &|| {}).unwrap();
+    assert_eq!(files(&a), files(&serial), "thread count must not matter");
+}
+
+#[test]
+fn output_folder_rules() {
+    let d = tempfile::tempdir().unwrap();
+    let objects = builtin_synth_objects();
+    let cfg = SynthConfig {
+        scenes: 1,
+        ..tiny_cfg("train")
+    };
+    let out = d.path().join("ds");
+    generate(&out, &objects, &cfg, OutputMode::Create, &|| {}).unwrap();
+    let e = generate(&out, &objects, &cfg, OutputMode::Create, &|| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("already holds a dataset") && e.contains("--overwrite"),
+        "{e}"
+    );
+    generate(&out, &objects, &cfg, OutputMode::Append, &|| {}).unwrap();
+    let ds = Dataset::open(&out, None, "train", None).unwrap();
+    let scenes: std::collections::BTreeSet<u32> = ds.frames.iter().map(|f| f.scene_id).collect();
+    assert_eq!(scenes.into_iter().collect::<Vec<_>>(), vec![0, 1]);
+    generate(&out, &objects, &cfg, OutputMode::Overwrite, &|| {}).unwrap();
+    assert_eq!(
+        Dataset::open(&out, None, "train", None)
+            .unwrap()
+            .frames
+            .len(),
+        2
+    );
+    // Appending different objects is refused and leaves nothing behind.
+    let e = generate(&out, &objects[..3], &cfg, OutputMode::Append, &|| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("different objects"), "{e}");
+    let names: Vec<_> = std::fs::read_dir(d.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+}
+
+#[test]
+fn bad_meshes_are_named_or_repaired() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("m.obj");
+    let tri = |v: Vec<Vec3>, f: Vec<[u32; 3]>| Mesh {
+        vertices_m: v,
+        faces: f,
+        ..Mesh::default()
+    };
+    let e = sanitize_mesh(tri(vec![[0.0; 3]], vec![]), &p)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("m.obj") && e.contains("no faces"), "{e}");
+    let e = sanitize_mesh(tri(vec![[f64::NAN, 0.0, 0.0]], vec![]), &p)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("m.obj") && e.contains("not finite"), "{e}");
+    let v = vec![[0.0; 3], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.2, 0.0, 0.0]];
+    let m = sanitize_mesh(tri(v, vec![[0, 1, 2], [0, 1, 3], [1, 1, 2]]), &p).unwrap();
+    assert_eq!(
+        m.faces,
+        vec![[0, 1, 2]],
+        "collinear and repeated-index faces dropped"
+    );
+
+    // A folder: an OBJ with a missing texture falls back; a point cloud is refused by name.
+    std::fs::write(
+        d.path().join("a.obj"),
+        "mtllib a.mtl\nv 0 0 0\nv 100 0 0\nv 0 100 0\nv 0 0 100\nvt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\nusemtl m\nf 1/1 3/3 2/2\nf 1/1 2/2 4/4\nf 1/1 4/4 3/3\nf 2/2 3/3 4/4\n",
+    )
+    .unwrap();
+    std::fs::write(d.path().join("a.mtl"), "newmtl m\nmap_Kd missing.png\n").unwrap();
+    let objs = load_object_dir(d.path(), LengthUnit::Millimetre).unwrap();
+    assert_eq!(objs.len(), 1);
+    assert!(objs[0].texture.is_none());
+    assert!(matches!(objs[0].shading(), Shading::Flat(_)));
+    assert!((model_diameter(&objs[0].mesh.vertices_m) - 0.1 * 2f64.sqrt()).abs() < 1e-9);
+    std::fs::write(
+        d.path().join("b.ply"),
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n",
+    )
+    .unwrap();
+    let e = load_object_dir(d.path(), LengthUnit::Millimetre)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("b.ply") && e.contains("no faces"), "{e}");
+}
+
+#[test]
+fn approximate_diameter_is_close() {
+    let pts: Vec<Vec3> = (0..20_000)
+        .map(|i| {
+            let a = i as f64 * 0.001;
+            [0.1 * a.cos(), 0.05 * a.sin(), 0.02 * (3.0 * a).sin()]
+        })
+        .collect();
+    let exact = cfpose_geom::model::diameter(&pts[..6000]);
+    let approx = model_diameter(&pts);
+    assert!(
+        approx >= exact * 0.999 && approx <= 0.2 + 1e-9,
+        "{approx} {exact}"
+    );
+}
