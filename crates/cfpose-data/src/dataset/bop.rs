@@ -572,17 +572,7 @@ fn read_gt_entry(
     )?;
     let pose = Pose::from_row_major(&r, mm_to_m(t), ORTHONORMAL_TOLERANCE)
         .map_err(geometry(path, r_field))?;
-    Ok(GtInstance {
-        obj_id,
-        gt_index,
-        pose,
-        bbox_obj: None,
-        bbox_visib: None,
-        visib_fract: None,
-        mask_path: None,
-        mask_visib_path: None,
-        px_counts: None,
-    })
+    Ok(GtInstance::new(obj_id, gt_index, pose))
 }
 
 /// Fills boxes, visible fraction and pixel counts from a `scene_gt_info` entry; each field is

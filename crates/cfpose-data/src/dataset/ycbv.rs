@@ -259,17 +259,7 @@ fn read_frame(
                 ),
             ));
         }
-        instances.push(GtInstance {
-            obj_id: cls,
-            gt_index: k,
-            pose: *pose,
-            bbox_obj: None,
-            bbox_visib: None,
-            visib_fract: None,
-            mask_path: None,
-            mask_visib_path: None,
-            px_counts: None,
-        });
+        instances.push(GtInstance::new(cls, k, *pose));
     }
     let rgb_path = with_suffix(prefix, COLOR_SUFFIX);
     let (width, height) = imageio::png_size(&rgb_path)?;
