@@ -6,6 +6,28 @@ pub enum NetError {
     /// A device string that is not `cpu`, `cuda` or `cuda:N`.
     #[error("device {given:?}: {reason}")]
     Device { given: String, reason: String },
+    /// A model configuration that cannot build a network (unknown preset or fusion name, a
+    /// width or count that is not positive).
+    #[error("model config: {0}")]
+    Config(String),
+    /// Network inputs whose shapes or values do not fit the model.
+    #[error("model input {what}: {reason}")]
+    Input { what: String, reason: String },
+    /// A PyTorch checkpoint that cannot be read: not a checkpoint, truncated, corrupt, or holding
+    /// something the reader does not construct (see [`crate::pth`]). `reason` names the part
+    /// that broke and, where there is one, the tensor key.
+    #[error("checkpoint {}: {reason}", path.display())]
+    Checkpoint {
+        path: std::path::PathBuf,
+        reason: String,
+    },
+    /// A PyTorch checkpoint that cannot be opened or read from disk.
+    #[error("checkpoint {}: {source}", path.display())]
+    CheckpointIo {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     /// An error raised by libtorch.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

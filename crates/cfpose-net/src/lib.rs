@@ -5,6 +5,8 @@
 
 pub mod engine;
 pub mod error;
+pub mod model;
+pub mod pth;
 
 pub use engine::{DeviceSpec, EngineInfo};
 pub use error::{NetError, Result};

@@ -1,0 +1,461 @@
+//! The estimator: colour gather (`reference_spec.md` §3), dense fusion with optional MMCL
+//! (`PoseNetFeat`, §4 and §16), per-point heads with per-object selection (§5) and the
+//! best-confidence hypothesis (§7).
+//!
+//! Batching: the reference uses only batch element 0. Here every element b uses its own object
+//! index `obj[b]`, so B > 1 runs B independent samples whose crops share one size (the batch
+//! builder resizes or buckets crops to a common H×W); at B = 1 this is exactly the reference.
+//!
+//! Variables sit at the root of the estimator's `VarStore`: `cnn.model.module.*` (PSPNet),
+//! `feat.{conv1,conv2,e_conv1,e_conv2,conv5,conv6}.*`, `feat.mmcl{1,2}.*` (only when the fusion
+//! is not DenseFusion) and `conv{1-4}_{r,t,c}.*`.
+
+use tch::{Kind, Tensor, nn};
+
+use super::config::ModelConfig;
+use super::conv1x1;
+use super::mmcl::Mmcl;
+use super::pspnet::PspNet;
+use super::refiner::{BatchPose, quaternion_to_matrix};
+use crate::{NetError, Result};
+
+/// Quaternion components per point (w, x, y, z).
+pub const QUAT_DIM: i64 = 4;
+/// Translation components per point.
+pub const TRANS_DIM: i64 = 3;
+/// Point coordinates.
+pub const POINT_DIM: i64 = 3;
+
+/// The first two per-point levels shared by `PoseNetFeat` and `PoseRefineNetFeat`: geometry
+/// convs conv1/conv2 and colour convs e_conv1/e_conv2 (1×1, ReLU), with the MMCL block(s) of
+/// the config's level on their outputs.
+#[derive(Debug)]
+pub(crate) struct PointColorConvs {
+    conv1: nn::Conv1D,
+    conv2: nn::Conv1D,
+    e_conv1: nn::Conv1D,
+    e_conv2: nn::Conv1D,
+    mmcl1: Option<Mmcl>,
+    mmcl2: Option<Mmcl>,
+}
+
+impl PointColorConvs {
+    pub(crate) fn new(vs: &nn::Path, cfg: &ModelConfig, with_mmcl: bool) -> Self {
+        let w = &cfg.widths;
+        let [p1, p2] = w.point;
+        let mmcl = |name: &str, ch: i64, here: bool| {
+            (with_mmcl && here)
+                .then(|| Mmcl::new(&(vs / name), cfg.fusion, ch, ch, cfg.attn_dim))
+                .flatten()
+        };
+        Self {
+            conv1: conv1x1(&(vs / "conv1"), POINT_DIM, p1),
+            conv2: conv1x1(&(vs / "conv2"), p1, p2),
+            e_conv1: conv1x1(&(vs / "e_conv1"), w.emb, p1),
+            e_conv2: conv1x1(&(vs / "e_conv2"), p1, p2),
+            mmcl1: mmcl("mmcl1", p1, cfg.mmcl_level.at_conv1()),
+            mmcl2: mmcl("mmcl2", p2, cfg.mmcl_level.at_conv2()),
+        }
+    }
+
+    /// Points x [B, 3, N], colour emb [B, emb, N] → (pointfeat_1 [B, 2·p1, N],
+    /// pointfeat_2 [B, 2·p2, N]), geometry first in each concatenation.
+    pub(crate) fn forward(&self, x: &Tensor, emb: &Tensor) -> (Tensor, Tensor) {
+        let mut g = x.apply(&self.conv1).relu(); // [B, p1, N]
+        let mut c = emb.apply(&self.e_conv1).relu(); // [B, p1, N]
+        if let Some(m) = &self.mmcl1 {
+            (c, g) = m.forward(&c, &g);
+        }
+        let pointfeat_1 = Tensor::cat(&[&g, &c], 1); // [B, 2·p1, N]
+        let mut g = g.apply(&self.conv2).relu(); // [B, p2, N]
+        let mut c = c.apply(&self.e_conv2).relu(); // [B, p2, N]
+        if let Some(m) = &self.mmcl2 {
+            (c, g) = m.forward(&c, &g);
+        }
+        let pointfeat_2 = Tensor::cat(&[&g, &c], 1); // [B, 2·p2, N]
+        (pointfeat_1, pointfeat_2)
+    }
+}
+
+/// Dense fusion feature (§4): per-point features at two depths plus a global average feature.
+#[derive(Debug)]
+pub struct PoseNetFeat {
+    convs: PointColorConvs,
+    conv5: nn::Conv1D,
+    conv6: nn::Conv1D,
+}
+
+impl PoseNetFeat {
+    pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Self {
+        let [_, p2] = cfg.widths.point;
+        let [g1, g2] = cfg.widths.global;
+        Self {
+            convs: PointColorConvs::new(vs, cfg, true),
+            conv5: conv1x1(&(vs / "conv5"), 2 * p2, g1),
+            conv6: conv1x1(&(vs / "conv6"), g1, g2),
+        }
+    }
+
+    /// Channels of the output: 2·p1 + 2·p2 + global (1408 at paper widths).
+    pub fn out_dim(cfg: &ModelConfig) -> i64 {
+        let w = &cfg.widths;
+        2 * w.point[0] + 2 * w.point[1] + w.global[1]
+    }
+
+    /// Points x [B, 3, N], colour emb [B, emb, N] → [B, 1408, N].
+    pub fn forward(&self, x: &Tensor, emb: &Tensor) -> Tensor {
+        let n = x.size()[2];
+        let (pointfeat_1, pointfeat_2) = self.convs.forward(x, emb);
+        let h = pointfeat_2
+            .apply(&self.conv5)
+            .relu()
+            .apply(&self.conv6)
+            .relu(); // [B, 1024, N]
+        let global = h
+            .mean_dim([2i64].as_slice(), true, Kind::Float)
+            .repeat([1, 1, n]); // [B, 1024, N]
+        Tensor::cat(&[pointfeat_1, pointfeat_2, global], 1) // [B, 1408, N]
+    }
+}
+
+/// One head branch: three 1×1 convs with ReLU and a linear 1×1 output, num_obj·k channels.
+#[derive(Debug)]
+struct Head {
+    layers: [nn::Conv1D; 4],
+}
+
+impl Head {
+    fn new(vs: &nn::Path, suffix: &str, in_dim: i64, widths: [i64; 3], out_dim: i64) -> Self {
+        let [h1, h2, h3] = widths;
+        let conv = |i: usize, a: i64, b: i64| conv1x1(&(vs / format!("conv{i}_{suffix}")), a, b);
+        Self {
+            layers: [
+                conv(1, in_dim, h1),
+                conv(2, h1, h2),
+                conv(3, h2, h3),
+                conv(4, h3, out_dim),
+            ],
+        }
+    }
+
+    /// [B, 1408, N] → [B, num_obj·k, N].
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let [l1, l2, l3, l4] = &self.layers;
+        x.apply(l1)
+            .relu()
+            .apply(l2)
+            .relu()
+            .apply(l3)
+            .relu()
+            .apply(l4)
+    }
+}
+
+/// Picks each batch element's object slice: [B, num_obj·k, N] → [B, N, k].
+fn select_object(x: &Tensor, obj: &Tensor, num_obj: i64, k: i64) -> Tensor {
+    let (b, n) = (x.size()[0], x.size()[2]);
+    let x = x.view([b, num_obj, k, n]); // [B, num_obj, k, N]
+    let index = obj.view([b, 1, 1, 1]).expand([b, 1, k, n], false); // [B, 1, k, N]
+    x.gather(1, &index, false).squeeze_dim(1).transpose(1, 2) // [B, N, k]
+}
+
+/// Per-point predictions of the estimator for each batch element's object.
+#[derive(Debug)]
+pub struct PoseNetOutput {
+    /// Unnormalised quaternions (w, x, y, z), [B, N, 4].
+    pub pred_r: Tensor,
+    /// Translation offsets from each input point, metres, [B, N, 3].
+    pub pred_t: Tensor,
+    /// Confidences in (0, 1), [B, N, 1].
+    pub pred_c: Tensor,
+    /// The gathered colour embedding, detached (the refiner reuses it), [B, 32, N].
+    pub emb: Tensor,
+}
+
+impl PoseNetOutput {
+    /// The best-confidence hypothesis per batch element (§7): R(q_i*/‖q_i*‖) and
+    /// t = p_i* + t_i*, with `points_cam` the input points [B, N, 3].
+    pub fn best_pose(&self, points_cam: &Tensor) -> BatchPose {
+        let b = self.pred_c.size()[0];
+        let best = self.pred_c.squeeze_dim(2).argmax(1, false); // [B]
+        let pick = |t: &Tensor, k: i64| {
+            t.gather(1, &best.view([b, 1, 1]).expand([b, 1, k], false), false)
+                .squeeze_dim(1) // [B, k]
+        };
+        let q = pick(&self.pred_r, QUAT_DIM);
+        let trans = pick(points_cam, POINT_DIM) + pick(&self.pred_t, TRANS_DIM);
+        BatchPose {
+            rot: quaternion_to_matrix(&q),
+            trans,
+        }
+    }
+}
+
+/// The estimator network (`PoseNet(num_points, num_obj)` of the reference, plus MMCL).
+#[derive(Debug)]
+pub struct PoseNet {
+    cnn: PspNet,
+    feat: PoseNetFeat,
+    head_r: Head,
+    head_t: Head,
+    head_c: Head,
+    num_obj: i64,
+}
+
+impl PoseNet {
+    /// Builds at `vs` (the root of the estimator's `VarStore`).
+    pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Result<Self> {
+        cfg.validate()?;
+        let in_dim = PoseNetFeat::out_dim(cfg);
+        let (h, k) = (cfg.widths.head, cfg.num_objects);
+        Ok(Self {
+            cnn: PspNet::new(&(vs / "cnn" / "model" / "module"), cfg),
+            feat: PoseNetFeat::new(&(vs / "feat"), cfg),
+            head_r: Head::new(vs, "r", in_dim, h, k * QUAT_DIM),
+            head_t: Head::new(vs, "t", in_dim, h, k * TRANS_DIM),
+            head_c: Head::new(vs, "c", in_dim, h, k),
+            num_obj: k,
+        })
+    }
+
+    /// The colour branch alone: crop [B, 3, H, W] → [B, 32, H, W].
+    pub fn colour_map(&self, img: &Tensor, train: bool) -> Tensor {
+        self.cnn.forward(img, train)
+    }
+
+    /// Inputs: normalised crop `img` [B, 3, H, W] (H, W multiples of 8), `points_cam` [B, N, 3]
+    /// (metres, camera frame), `choose` [B, 1, N] (int64 row-major indices into the crop),
+    /// `obj` [B] (int64 0-based class indices). `train` enables dropout.
+    pub fn forward(
+        &self,
+        img: &Tensor,
+        points_cam: &Tensor,
+        choose: &Tensor,
+        obj: &Tensor,
+        train: bool,
+    ) -> Result<PoseNetOutput> {
+        let (b, n, hw) = self.check_inputs(img, points_cam, choose, obj)?;
+        let out_img = self.cnn.forward(img, train); // [B, 32, H, W]
+        let di = out_img.size()[1];
+        let emb = out_img
+            .view([b, di, hw])
+            .gather(2, &choose.expand([b, di, n], false), false); // [B, 32, N]
+        let x = points_cam.transpose(1, 2); // [B, 3, N]
+        let ap_x = self.feat.forward(&x, &emb); // [B, 1408, N]
+        let rx = self.head_r.forward(&ap_x); // [B, num_obj·4, N]
+        let tx = self.head_t.forward(&ap_x); // [B, num_obj·3, N]
+        let cx = self.head_c.forward(&ap_x).sigmoid(); // [B, num_obj, N]
+        Ok(PoseNetOutput {
+            pred_r: select_object(&rx, obj, self.num_obj, QUAT_DIM),
+            pred_t: select_object(&tx, obj, self.num_obj, TRANS_DIM),
+            pred_c: select_object(&cx, obj, self.num_obj, 1),
+            emb: emb.detach(),
+        })
+    }
+
+    /// Returns (B, N, H·W) after checking shapes, kinds and index ranges.
+    fn check_inputs(
+        &self,
+        img: &Tensor,
+        points: &Tensor,
+        choose: &Tensor,
+        obj: &Tensor,
+    ) -> Result<(i64, i64, i64)> {
+        let bad = |what: &str, reason: String| NetError::Input {
+            what: what.into(),
+            reason,
+        };
+        let is = img.size();
+        if is.len() != 4 || is[1] != 3 || is[2] % 8 != 0 || is[3] % 8 != 0 {
+            return Err(bad(
+                "img",
+                format!("expected [B, 3, H, W] with H, W multiples of 8, got {is:?}"),
+            ));
+        }
+        let b = is[0];
+        let hw = is[2] * is[3];
+        let ps = points.size();
+        if ps.len() != 3 || ps[0] != b || ps[2] != POINT_DIM {
+            return Err(bad("points", format!("expected [{b}, N, 3], got {ps:?}")));
+        }
+        let n = ps[1];
+        if choose.size() != [b, 1, n] || choose.kind() != Kind::Int64 {
+            return Err(bad(
+                "choose",
+                format!(
+                    "expected int64 [{b}, 1, {n}], got {:?} {:?}",
+                    choose.kind(),
+                    choose.size()
+                ),
+            ));
+        }
+        if obj.size() != [b] || obj.kind() != Kind::Int64 {
+            return Err(bad(
+                "obj",
+                format!(
+                    "expected int64 [{b}], got {:?} {:?}",
+                    obj.kind(),
+                    obj.size()
+                ),
+            ));
+        }
+        if n == 0 {
+            return Err(bad("points", "no points".into()));
+        }
+        let (lo, hi) = (choose.min().int64_value(&[]), choose.max().int64_value(&[]));
+        if lo < 0 || hi >= hw {
+            return Err(bad(
+                "choose",
+                format!("indices in [{lo}, {hi}] outside the crop's {hw} pixels"),
+            ));
+        }
+        let (lo, hi) = (obj.min().int64_value(&[]), obj.max().int64_value(&[]));
+        if lo < 0 || hi >= self.num_obj {
+            return Err(bad(
+                "obj",
+                format!("class indices in [{lo}, {hi}], model has {}", self.num_obj),
+            ));
+        }
+        Ok((b, n, hw))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Fusion, count_parameters};
+    use tch::Device;
+
+    /// Fixed inputs: B crops of 80×80, N points, ascending choose indices, classes 0, 5, ...
+    pub(crate) fn inputs(b: i64, n: i64) -> (Tensor, Tensor, Tensor, Tensor) {
+        tch::manual_seed(11);
+        let opts = (Kind::Float, Device::Cpu);
+        let img = Tensor::randn([b, 3, 80, 80], opts);
+        let points =
+            Tensor::randn([b, n, 3], opts) * 0.05 + Tensor::from_slice(&[0.0f32, 0.0, 0.8]);
+        let choose = (Tensor::arange(n, (Kind::Int64, Device::Cpu)) * 61).remainder(6400);
+        let choose = choose.view([1, 1, n]).repeat([b, 1, 1]);
+        let obj = Tensor::arange(b, (Kind::Int64, Device::Cpu)) * 5;
+        (img, points, choose, obj)
+    }
+
+    #[test]
+    fn paper_posenet_has_the_spec_parameter_count() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = PoseNet::new(&vs.root(), &ModelConfig::paper_ycbv()).unwrap();
+        assert_eq!(count_parameters(&vs), 21_449_056);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = PoseNet::new(&vs.root(), &ModelConfig::paper_lm()).unwrap();
+        assert_eq!(count_parameters(&vs), 21_440_800);
+        let names = vs.variables();
+        for key in [
+            "cnn.model.module.feats.conv1.weight",
+            "feat.e_conv2.bias",
+            "conv4_c.weight",
+        ] {
+            assert!(names.contains_key(key), "missing {key}");
+        }
+        assert_eq!(names["conv4_r.weight"].size(), [52, 128, 1]);
+    }
+
+    #[test]
+    fn mmcl_parameters_are_extra_and_named_under_feat() {
+        let cfg = ModelConfig::paper_ycbv().with_fusion(Fusion::V3);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = PoseNet::new(&vs.root(), &cfg).unwrap();
+        let mmcl: i64 = vs
+            .variables()
+            .iter()
+            .filter(|(k, _)| k.starts_with("feat.mmcl2."))
+            .map(|(_, t)| t.numel() as i64)
+            .sum();
+        // Two stages × two modalities × (Q, K: 128→16; V: 128→128) + 2 λ per stage.
+        assert_eq!(mmcl, 2 * 2 * (2 * (128 * 16 + 16) + 128 * 128 + 128) + 4);
+        assert_eq!(count_parameters(&vs) - mmcl, 21_449_056);
+    }
+
+    #[test]
+    fn paper_ycbv_outputs_have_the_reference_shapes_at_b1_and_b2() {
+        let cfg = ModelConfig::paper_ycbv();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &cfg).unwrap();
+        let n = 100;
+        let (img, points, choose, obj) = inputs(2, n);
+        let out = tch::no_grad(|| net.forward(&img, &points, &choose, &obj, false)).unwrap();
+        assert_eq!(out.pred_r.size(), [2, n, 4]);
+        assert_eq!(out.pred_t.size(), [2, n, 3]);
+        assert_eq!(out.pred_c.size(), [2, n, 1]);
+        assert_eq!(out.emb.size(), [2, 32, n]);
+        assert!(
+            out.pred_c.min().double_value(&[]) > 0.0 && out.pred_c.max().double_value(&[]) < 1.0
+        );
+        // Batch element 1 alone gives what it gave inside the batch (object 5 selected).
+        let one = |t: &Tensor| t.narrow(0, 1, 1);
+        let single = tch::no_grad(|| {
+            net.forward(&one(&img), &one(&points), &one(&choose), &one(&obj), false)
+        })
+        .unwrap();
+        assert_eq!(single.pred_r.size(), [1, n, 4]);
+        assert!(single.pred_r.allclose(&one(&out.pred_r), 1e-4, 1e-5, false));
+        assert!(single.pred_c.allclose(&one(&out.pred_c), 1e-4, 1e-5, false));
+        let pose = single.best_pose(&one(&points));
+        assert_eq!(pose.rot.size(), [1, 3, 3]);
+        assert_eq!(pose.trans.size(), [1, 3]);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_naming_the_tensor() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &ModelConfig::small()).unwrap();
+        let (img, points, choose, obj) = inputs(1, 20);
+        let e = net
+            .forward(&img, &points, &(&choose + 6400), &obj, false)
+            .unwrap_err();
+        assert!(e.to_string().contains("choose"), "{e}");
+        let e = net
+            .forward(&img, &points, &choose, &(&obj + 21), false)
+            .unwrap_err();
+        assert!(e.to_string().contains("obj"), "{e}");
+        let e = net
+            .forward(&img, &points.narrow(2, 0, 2), &choose, &obj, false)
+            .unwrap_err();
+        assert!(e.to_string().contains("points"), "{e}");
+    }
+
+    #[test]
+    fn every_fusion_at_lambda_zero_equals_densefusion_exactly() {
+        let mut base = ModelConfig::small();
+        base.mmcl_level = crate::model::MmclLevel::Both;
+        let (img, points, choose, obj) = inputs(2, 40);
+        let mut df_vs = nn::VarStore::new(Device::Cpu);
+        let df = PoseNet::new(&df_vs.root(), &base).unwrap();
+        for fusion in Fusion::ALL.into_iter().skip(1) {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let cf = PoseNet::new(&vs.root(), &base.clone().with_fusion(fusion)).unwrap();
+            df_vs.copy(&vs).unwrap();
+            let run = |net: &PoseNet| {
+                tch::no_grad(|| net.forward(&img, &points, &choose, &obj, false)).unwrap()
+            };
+            let (a, c) = (run(&df), run(&cf));
+            for (x, y) in [
+                (&a.pred_r, &c.pred_r),
+                (&a.pred_t, &c.pred_t),
+                (&a.pred_c, &c.pred_c),
+            ] {
+                assert!(x.equal(y), "{fusion}");
+            }
+            assert!(a.emb.equal(&c.emb));
+            // Stage 0 is an InterMCM for inter and v2, which carry no λ_PP there.
+            let key = if matches!(fusion, Fusion::Inter | Fusion::V2) {
+                "feat.mmcl2.0.lambda_cp"
+            } else {
+                "feat.mmcl2.0.lambda_pp"
+            };
+            tch::no_grad(|| {
+                let _ = vs.variables()[key].shallow_clone().fill_(1.0);
+            });
+            let c = run(&cf);
+            assert!(!a.pred_r.allclose(&c.pred_r, 1e-6, 1e-6, false), "{fusion}");
+        }
+    }
+}

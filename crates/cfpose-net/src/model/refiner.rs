@@ -1,0 +1,359 @@
+//! The iterative refiner (`reference_spec.md` §8): `PoseRefineNetFeat` with its own weights and
+//! optional MMCL (§16.2), fully connected Δq/Δt heads, and one refinement step that moves the
+//! cloud into the current estimate's frame and right-multiplies the predicted delta.
+//!
+//! Variables sit at the root of the refiner's `VarStore`: `feat.{conv1,conv2,e_conv1,e_conv2,
+//! conv5,conv6}.*`, `feat.mmcl{1,2}.*` (with `refiner_mmcl` and a fusion other than DenseFusion)
+//! and `conv{1-3}_{r,t}.*` (Linear layers despite the name).
+
+use tch::{Kind, Tensor, nn};
+
+use super::config::ModelConfig;
+use super::posenet::{POINT_DIM, PointColorConvs, QUAT_DIM, TRANS_DIM};
+use super::{conv1x1, linear};
+use crate::{NetError, Result};
+
+/// Refinement iterations in training and YCB evaluation (§8.3).
+pub const TRAIN_ITERATIONS: usize = 2;
+/// Refinement iterations in LineMOD evaluation.
+pub const LM_EVAL_ITERATIONS: usize = 4;
+
+/// A batch of poses x_cam = R x_obj + t: `rot` [B, 3, 3], `trans` [B, 3] (metres).
+#[derive(Debug)]
+pub struct BatchPose {
+    pub rot: Tensor,
+    pub trans: Tensor,
+}
+
+impl BatchPose {
+    /// The identity pose for B elements.
+    pub fn identity(b: i64, device: tch::Device) -> Self {
+        Self {
+            rot: Tensor::eye(3, (Kind::Float, device))
+                .unsqueeze(0)
+                .repeat([b, 1, 1]),
+            trans: Tensor::zeros([b, 3], (Kind::Float, device)),
+        }
+    }
+
+    /// The same tensors, shared (no copy).
+    pub fn shallow_clone(&self) -> Self {
+        Self {
+            rot: self.rot.shallow_clone(),
+            trans: self.trans.shallow_clone(),
+        }
+    }
+
+    /// Observed points [B, N, 3] expressed in this pose's frame: p' = Rᵀ (p − t).
+    pub fn to_local(&self, points_cam: &Tensor) -> Tensor {
+        // Row vectors: (p − t)ᵀ R = (Rᵀ (p − t))ᵀ.
+        (points_cam - self.trans.unsqueeze(1)).bmm(&self.rot) // [B, N, 3]
+    }
+
+    /// This pose right-multiplied by a delta in its own frame: R·ΔR, R·Δt + t (§8.3).
+    pub fn compose(&self, delta: &RefineDelta) -> Self {
+        let d_rot = quaternion_to_matrix(&delta.dq); // [B, 3, 3]
+        Self {
+            rot: self.rot.bmm(&d_rot),
+            trans: self.rot.bmm(&delta.dt.unsqueeze(2)).squeeze_dim(2) + &self.trans, // [B, 3]
+        }
+    }
+}
+
+/// Rotation matrices of quaternions (w, x, y, z) [B, 4], normalised first (§6) → [B, 3, 3].
+pub fn quaternion_to_matrix(q: &Tensor) -> Tensor {
+    let norm = q.norm_scalaropt_dim(2, [1i64].as_slice(), true);
+    let q = q / norm; // [B, 4]
+    let c = |i: i64| q.select(1, i);
+    let (q0, q1, q2, q3) = (c(0), c(1), c(2), c(3));
+    let two = |a: &Tensor, b: &Tensor| a * b * 2.0;
+    let rows = [
+        1.0 - (two(&q2, &q2) + two(&q3, &q3)),
+        two(&q1, &q2) - two(&q0, &q3),
+        two(&q0, &q2) + two(&q1, &q3),
+        two(&q1, &q2) + two(&q0, &q3),
+        1.0 - (two(&q1, &q1) + two(&q3, &q3)),
+        two(&q2, &q3) - two(&q0, &q1),
+        two(&q1, &q3) - two(&q0, &q2),
+        two(&q0, &q1) + two(&q2, &q3),
+        1.0 - (two(&q1, &q1) + two(&q2, &q2)),
+    ];
+    let b = q.size()[0];
+    Tensor::stack(&rows, 1).view([b, 3, 3]) // [B, 3, 3]
+}
+
+/// The refiner's feature net (§8.1): the estimator's first levels (own weights), then
+/// conv5/conv6 on [pointfeat_1, pointfeat_2] and an average pool to one global vector.
+#[derive(Debug)]
+pub struct PoseRefineNetFeat {
+    convs: PointColorConvs,
+    conv5: nn::Conv1D,
+    conv6: nn::Conv1D,
+}
+
+impl PoseRefineNetFeat {
+    pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Self {
+        let [p1, p2] = cfg.widths.point;
+        let [g1, g2] = cfg.widths.global;
+        Self {
+            convs: PointColorConvs::new(vs, cfg, cfg.refiner_mmcl),
+            conv5: conv1x1(&(vs / "conv5"), 2 * (p1 + p2), g1),
+            conv6: conv1x1(&(vs / "conv6"), g1, g2),
+        }
+    }
+
+    /// Points x [B, 3, N] (estimate frame), emb [B, 32, N] → global feature [B, 1024].
+    pub fn forward(&self, x: &Tensor, emb: &Tensor) -> Tensor {
+        let (pointfeat_1, pointfeat_2) = self.convs.forward(x, emb);
+        Tensor::cat(&[pointfeat_1, pointfeat_2], 1) // [B, 384, N]
+            .apply(&self.conv5)
+            .relu()
+            .apply(&self.conv6)
+            .relu() // [B, 1024, N]
+            .mean_dim([2i64].as_slice(), false, Kind::Float) // [B, 1024]
+    }
+}
+
+/// One predicted correction: Δq (w, x, y, z; unnormalised) [B, 4] and Δt [B, 3], an absolute
+/// translation in the current estimate's frame (not a per-point offset).
+#[derive(Debug)]
+pub struct RefineDelta {
+    pub dq: Tensor,
+    pub dt: Tensor,
+}
+
+/// One fully connected head: two Linear+ReLU layers and a linear output of num_obj·k.
+#[derive(Debug)]
+struct FcHead {
+    layers: [nn::Linear; 3],
+}
+
+impl FcHead {
+    fn new(vs: &nn::Path, suffix: &str, in_dim: i64, widths: [i64; 2], out_dim: i64) -> Self {
+        let [h1, h2] = widths;
+        let fc = |i: usize, a: i64, b: i64| linear(&(vs / format!("conv{i}_{suffix}")), a, b);
+        Self {
+            layers: [fc(1, in_dim, h1), fc(2, h1, h2), fc(3, h2, out_dim)],
+        }
+    }
+
+    /// [B, 1024] → [B, num_obj·k].
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let [l1, l2, l3] = &self.layers;
+        x.apply(l1).relu().apply(l2).relu().apply(l3)
+    }
+}
+
+/// Picks each element's object slice: [B, num_obj·k] → [B, k].
+fn select_object(x: &Tensor, obj: &Tensor, num_obj: i64, k: i64) -> Tensor {
+    let b = x.size()[0];
+    let index = obj.view([b, 1, 1]).expand([b, 1, k], false); // [B, 1, k]
+    x.view([b, num_obj, k])
+        .gather(1, &index, false)
+        .squeeze_dim(1) // [B, k]
+}
+
+/// The refiner network (`PoseRefineNet(num_points, num_obj)` of the reference, plus MMCL).
+#[derive(Debug)]
+pub struct PoseRefineNet {
+    feat: PoseRefineNetFeat,
+    head_r: FcHead,
+    head_t: FcHead,
+    num_obj: i64,
+}
+
+impl PoseRefineNet {
+    /// Builds at `vs` (the root of the refiner's `VarStore`).
+    pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Result<Self> {
+        cfg.validate()?;
+        let in_dim = cfg.widths.global[1];
+        let (h, k) = (cfg.widths.refine_head, cfg.num_objects);
+        Ok(Self {
+            feat: PoseRefineNetFeat::new(&(vs / "feat"), cfg),
+            head_r: FcHead::new(vs, "r", in_dim, h, k * QUAT_DIM),
+            head_t: FcHead::new(vs, "t", in_dim, h, k * TRANS_DIM),
+            num_obj: k,
+        })
+    }
+
+    /// Points in the estimate's frame `points_local` [B, N, 3], the estimator's detached
+    /// `emb` [B, 32, N], `obj` [B] (int64) → the delta of each element's object.
+    pub fn forward(
+        &self,
+        points_local: &Tensor,
+        emb: &Tensor,
+        obj: &Tensor,
+    ) -> Result<RefineDelta> {
+        let ps = points_local.size();
+        let es = emb.size();
+        if ps.len() != 3 || ps[2] != POINT_DIM || es.len() != 3 || es[0] != ps[0] || es[2] != ps[1]
+        {
+            return Err(NetError::Input {
+                what: "refiner points/emb".into(),
+                reason: format!("expected [B, N, 3] and [B, emb, N], got {ps:?} and {es:?}"),
+            });
+        }
+        if obj.size() != [ps[0]] || obj.kind() != Kind::Int64 {
+            return Err(NetError::Input {
+                what: "obj".into(),
+                reason: format!(
+                    "expected int64 [{}], got {:?} {:?}",
+                    ps[0],
+                    obj.kind(),
+                    obj.size()
+                ),
+            });
+        }
+        let x = points_local.transpose(1, 2); // [B, 3, N]
+        let ap_x = self.feat.forward(&x, emb); // [B, 1024]
+        Ok(RefineDelta {
+            dq: select_object(&self.head_r.forward(&ap_x), obj, self.num_obj, QUAT_DIM),
+            dt: select_object(&self.head_t.forward(&ap_x), obj, self.num_obj, TRANS_DIM),
+        })
+    }
+
+    /// One refinement step (§8.3): the cloud `points_cam` [B, N, 3] into `pose`'s frame, the
+    /// refiner on it and the fixed `emb`, and the delta right-multiplied onto `pose`.
+    pub fn step(
+        &self,
+        pose: &BatchPose,
+        points_cam: &Tensor,
+        emb: &Tensor,
+        obj: &Tensor,
+    ) -> Result<BatchPose> {
+        let delta = self.forward(&pose.to_local(points_cam), emb, obj)?;
+        Ok(pose.compose(&delta))
+    }
+
+    /// `iterations` steps from `pose` (2 in training and on YCB, 4 on LineMOD evaluation).
+    pub fn refine(
+        &self,
+        pose: BatchPose,
+        points_cam: &Tensor,
+        emb: &Tensor,
+        obj: &Tensor,
+        iterations: usize,
+    ) -> Result<BatchPose> {
+        (0..iterations).try_fold(pose, |p, _| self.step(&p, points_cam, emb, obj))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Fusion, count_parameters};
+    use tch::Device;
+
+    const OPTS: (Kind, Device) = (Kind::Float, Device::Cpu);
+
+    #[test]
+    fn paper_refiner_has_the_spec_parameter_count() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = PoseRefineNet::new(&vs.root(), &ModelConfig::paper_ycbv()).unwrap();
+        assert_eq!(count_parameters(&vs), 1_941_331);
+        assert_eq!(vs.variables()["conv3_t.weight"].size(), [63, 128]);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = PoseRefineNet::new(&vs.root(), &ModelConfig::paper_lm()).unwrap();
+        assert_eq!(count_parameters(&vs), 1_934_107);
+    }
+
+    #[test]
+    fn quaternion_matrix_matches_hand_values() {
+        // 90° about z: q = (cos 45°, 0, 0, sin 45°), scaled by 3 to test the normalisation.
+        let h = std::f32::consts::FRAC_1_SQRT_2 * 3.0;
+        let q = Tensor::from_slice(&[h, 0.0, 0.0, h, 2.0, 0.0, 0.0, 0.0]).view([2, 4]);
+        let r = quaternion_to_matrix(&q);
+        let want =
+            Tensor::from_slice(&[0.0f32, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]).view([1, 3, 3]);
+        assert!(r.narrow(0, 0, 1).allclose(&want, 1e-6, 1e-6, false));
+        assert!(
+            r.narrow(0, 1, 1)
+                .allclose(&Tensor::eye(3, OPTS).unsqueeze(0), 1e-6, 1e-6, false)
+        );
+    }
+
+    #[test]
+    fn zero_delta_step_returns_the_input_pose() {
+        let cfg = ModelConfig::small().with_fusion(Fusion::V2);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseRefineNet::new(&vs.root(), &cfg).unwrap();
+        // Output layers zeroed, Δq bias = identity quaternion for every object: ΔT = I.
+        tch::no_grad(|| {
+            let vars = vs.variables();
+            for key in ["conv3_r.weight", "conv3_t.weight", "conv3_t.bias"] {
+                let _ = vars[key].shallow_clone().zero_();
+            }
+            let id = Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0]).repeat([cfg.num_objects]);
+            vars["conv3_r.bias"].shallow_clone().copy_(&id);
+        });
+        let (b, n) = (2, 30);
+        let q = Tensor::randn([b, 4], OPTS);
+        let pose = BatchPose {
+            rot: quaternion_to_matrix(&q),
+            trans: Tensor::randn([b, 3], OPTS),
+        };
+        let points = Tensor::randn([b, n, 3], OPTS);
+        let emb = Tensor::randn([b, 32, n], OPTS).log_softmax(1, None);
+        let obj = Tensor::from_slice(&[0i64, 7]);
+        let out =
+            tch::no_grad(|| net.refine(pose.shallow_clone(), &points, &emb, &obj, 2)).unwrap();
+        assert!(out.rot.allclose(&pose.rot, 1e-6, 1e-6, false));
+        assert!(out.trans.allclose(&pose.trans, 1e-6, 1e-6, false));
+    }
+
+    #[test]
+    fn step_composes_on_the_right_and_local_points_invert() {
+        let (b, n) = (1, 5);
+        let pose = BatchPose {
+            rot: quaternion_to_matrix(&Tensor::randn([b, 4], OPTS)),
+            trans: Tensor::randn([b, 3], OPTS),
+        };
+        let p_obj = Tensor::randn([b, n, 3], OPTS);
+        let p_cam = p_obj.bmm(&pose.rot.transpose(1, 2)) + pose.trans.unsqueeze(1);
+        assert!(pose.to_local(&p_cam).allclose(&p_obj, 1e-5, 1e-5, false));
+        let delta = RefineDelta {
+            dq: Tensor::randn([b, 4], OPTS),
+            dt: Tensor::randn([b, 3], OPTS),
+        };
+        let new = pose.compose(&delta);
+        // T_new · x = T · (ΔT · x).
+        let d_rot = quaternion_to_matrix(&delta.dq);
+        let via_delta = p_obj.bmm(&d_rot.transpose(1, 2)) + delta.dt.unsqueeze(1);
+        let lhs = p_obj.bmm(&new.rot.transpose(1, 2)) + new.trans.unsqueeze(1);
+        let rhs = via_delta.bmm(&pose.rot.transpose(1, 2)) + pose.trans.unsqueeze(1);
+        assert!(lhs.allclose(&rhs, 1e-5, 1e-5, false));
+    }
+
+    #[test]
+    fn refiner_mmcl_at_lambda_zero_equals_densefusion() {
+        let mut cfg = ModelConfig::small();
+        cfg.mmcl_level = crate::model::MmclLevel::Both;
+        let (b, n) = (2, 40);
+        let points = Tensor::randn([b, n, 3], OPTS);
+        let emb = Tensor::randn([b, 32, n], OPTS).log_softmax(1, None);
+        let obj = Tensor::from_slice(&[3i64, 1]);
+        let mut df_vs = nn::VarStore::new(Device::Cpu);
+        let df = PoseRefineNet::new(&df_vs.root(), &cfg).unwrap();
+        for fusion in [Fusion::Intra, Fusion::V1, Fusion::V3] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let cf = PoseRefineNet::new(&vs.root(), &cfg.clone().with_fusion(fusion)).unwrap();
+            assert!(count_parameters(&vs) > count_parameters(&df_vs));
+            df_vs.copy(&vs).unwrap();
+            let a = tch::no_grad(|| df.forward(&points, &emb, &obj)).unwrap();
+            let c = tch::no_grad(|| cf.forward(&points, &emb, &obj)).unwrap();
+            assert!(a.dq.equal(&c.dq) && a.dt.equal(&c.dt), "{fusion}");
+            tch::no_grad(|| {
+                let _ = vs.variables()["feat.mmcl2.0.lambda_cc"]
+                    .shallow_clone()
+                    .fill_(1.0);
+            });
+            let c = tch::no_grad(|| cf.forward(&points, &emb, &obj)).unwrap();
+            assert!(!a.dq.allclose(&c.dq, 1e-6, 1e-6, false), "{fusion}");
+        }
+        // Without refiner_mmcl the refiner is DenseFusion's whatever the fusion.
+        cfg.refiner_mmcl = false;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = PoseRefineNet::new(&vs.root(), &cfg.with_fusion(Fusion::V2)).unwrap();
+        assert_eq!(count_parameters(&vs), count_parameters(&df_vs));
+    }
+}
