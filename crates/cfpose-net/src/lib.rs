@@ -7,6 +7,7 @@ pub mod engine;
 pub mod error;
 pub mod model;
 pub mod pth;
+pub mod weights;
 
 pub use engine::{DeviceSpec, EngineInfo};
 pub use error::{NetError, Result};
