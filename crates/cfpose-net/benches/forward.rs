@@ -1,0 +1,116 @@
+//! Estimator + 2 refiner iterations at `paper-ycbv` (N = 1000, a 160x160 crop, one object),
+//! the Rust side of the comparison with the PyTorch eager reference
+//! (`tools/reference/bench.py`), which this bench runs in the same process tree right after,
+//! on the same threads, when the project virtualenv has torch.
+//!
+//! `cargo bench -p cfpose-net --bench forward [-- --threads T --reps R]`
+//! Prints the median ms per sample: colour map alone, whole estimator, each refiner step,
+//! total, at B = 1 and B = 8.
+
+// A benchmark may stop at the first broken fixture.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Instant;
+
+use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet};
+use tch::{Device, Kind, Tensor, nn::VarStore};
+
+const CROP: i64 = 160;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn arg(name: &str, default: usize) -> usize {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() {
+    let threads = arg("--threads", 2);
+    let reps = arg("--reps", 10);
+    tch::set_num_threads(threads as i32);
+    tch::manual_seed(0);
+    let cfg = ModelConfig::paper_ycbv();
+    let vs = VarStore::new(Device::Cpu);
+    let est = PoseNet::new(&vs.root(), &cfg).unwrap();
+    let rvs = VarStore::new(Device::Cpu);
+    let refiner = PoseRefineNet::new(&rvs.root(), &cfg).unwrap();
+    let n = cfg.num_points as i64;
+    println!(
+        "Rust (tch), paper-ycbv densefusion, {CROP}x{CROP} crop, N = {n}, {threads} threads, median of {reps}"
+    );
+    for b in [1i64, 8] {
+        let img = Tensor::randn([b, 3, CROP, CROP], (Kind::Float, Device::Cpu));
+        let pts = Tensor::rand([b, n, 3], (Kind::Float, Device::Cpu)) * 0.2
+            + Tensor::from_slice(&[0.0f32, 0.0, 0.8]).view([1, 1, 3]);
+        let choose = Tensor::randperm(CROP * CROP, (Kind::Int64, Device::Cpu))
+            .narrow(0, 0, n)
+            .sort(0, false)
+            .0
+            .view([1, 1, n])
+            .repeat([b, 1, 1]);
+        let obj = Tensor::zeros([b], (Kind::Int64, Device::Cpu));
+        let (mut colour, mut estimator, mut r1, mut r2, mut total) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        tch::no_grad(|| {
+            for rep in 0..reps + 2 {
+                let t0 = Instant::now();
+                let _ = est.colour_map(&img, false);
+                let t1 = Instant::now();
+                let out = est.forward(&img, &pts, &choose, &obj, false).unwrap();
+                let pose = out.best_pose(&pts);
+                let t2 = Instant::now();
+                let p1 = refiner.step(&pose, &pts, &out.emb, &obj).unwrap();
+                let t3 = Instant::now();
+                let _p2 = refiner.step(&p1, &pts, &out.emb, &obj).unwrap();
+                let t4 = Instant::now();
+                if rep >= 2 {
+                    let ms = |a: Instant, z: Instant| (z - a).as_secs_f64() * 1e3 / b as f64;
+                    colour.push(ms(t0, t1));
+                    estimator.push(ms(t1, t2));
+                    r1.push(ms(t2, t3));
+                    r2.push(ms(t3, t4));
+                    total.push(ms(t1, t4));
+                }
+            }
+        });
+        println!(
+            "B = {b}: ms per sample: colour map {:.1} | estimator (colour+geometry+heads) {:.1} | refine 1 {:.1} | refine 2 {:.1} | total {:.1}",
+            median(colour),
+            median(estimator),
+            median(r1),
+            median(r2),
+            median(total)
+        );
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let py = root.join(".venv/bin/python");
+    if py.exists() {
+        println!("PyTorch eager reference, same machine, same threads:");
+        let status = Command::new(py)
+            .arg(root.join("tools/reference/bench.py"))
+            .args([
+                "--preset",
+                "paper-ycbv",
+                "--threads",
+                &threads.to_string(),
+                "--reps",
+                &reps.to_string(),
+            ])
+            .env("PYTHONWARNINGS", "ignore")
+            .status();
+        if !status.is_ok_and(|s| s.success()) {
+            println!("(reference bench failed)");
+        }
+    } else {
+        println!("(no .venv/bin/python: reference not run)");
+    }
+}
