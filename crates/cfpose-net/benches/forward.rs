@@ -43,7 +43,7 @@ fn main() {
     let est = PoseNet::new(&vs.root(), &cfg).unwrap();
     let rvs = VarStore::new(Device::Cpu);
     let refiner = PoseRefineNet::new(&rvs.root(), &cfg).unwrap();
-    let n = cfg.num_points as i64;
+    let n = cfg.num_points;
     println!(
         "Rust (tch), paper-ycbv densefusion, {CROP}x{CROP} crop, N = {n}, {threads} threads, median of {reps}"
     );

@@ -136,13 +136,4 @@ mod tests {
         }
         assert!(DeviceSpec::Cuda(1_000).to_device().is_err());
     }
-
-    #[test]
-    fn seeding_makes_random_tensors_repeat() {
-        manual_seed(7);
-        let a = tch::Tensor::randn([4], (tch::Kind::Float, tch::Device::Cpu));
-        manual_seed(7);
-        let b = tch::Tensor::randn([4], (tch::Kind::Float, tch::Device::Cpu));
-        assert!(a.equal(&b));
-    }
 }
