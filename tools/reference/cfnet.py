@@ -16,24 +16,27 @@ Pieces
 * ``PoseNetFeat`` [4] with the optional MMCL block [16], heads + per-object selection [5],
   best hypothesis [7], ``PoseRefineNet`` [8] and one refinement step [8.3] (``refine_step``).
 
-MMCL (the CF part, spec 16.2 defaults, all *inferred*)
-------------------------------------------------------
+MMCL (the CF part, spec 16.2 defaults, all *inferred*; names and arithmetic = the Rust model)
+---------------------------------------------------------------------------------------------
 * C = colour feature, P = geometry feature, both channel-first (B, W, N).  Default placement
-  ``level='c'``: on g2/c2 (W = 128) right before pointfeat_2 = cat(g2', c2'), so conv5's input stays
-  256 wide; ``level='b'`` puts it on g1/c1 (W = 64) before pointfeat_1 (then conv2/e_conv2 consume
-  the attended features).  The refiner gets the same block at the same level with its own weights.
-* Per block, six 1x1 Conv1d with bias: q_c, k_c (W -> d), v_c (W -> W) on C and q_p, k_p, v_p on P.
-  d = W // 8 (16 at level c) unless ``attn_dim`` is given.  No scaling inside the softmax.
+  ``level='c'``: block ``mmcl2`` on g2/c2 (W = 128) right before pointfeat_2 = cat(g2', c2'), so
+  conv5's input stays 256 wide; ``level='b'``: block ``mmcl1`` on g1/c1 (W = 64) before pointfeat_1
+  (then conv2/e_conv2 consume the attended features); ``level='both'``: both blocks, own weights.
+  The refiner gets the same block(s) at the same level with its own weights (Rust
+  ``refiner_mmcl = true``, the paper presets' setting).
+* Per stage, two ``ModalityAttention``s, ``color`` on C and ``geometry`` on P, each with three 1x1
+  Conv1d with bias: ``query``, ``key`` (W -> d) and ``value`` (W -> W).  d = ``attn_dim``, default
+  16 (Rust ``PAPER_ATTN_DIM``, at every level).  No scaling inside the softmax.
 * A_C = softmax_rows(Q_C^T K_C) (B, N, N), A[i, j] = exp(q_i.k_j)/sum_j' exp(q_i.k_j');
   likewise A_P.  "A x V" in the paper's row-major notation is ``bmm(V, A^T)`` channel-first.
-* Block kinds (each block computes its own A_C, A_P once and uses them for both of its updates):
+* Stage kinds (each stage computes its own A_C, A_P once and uses them for both of its updates):
     intra: C' = C + lambda_cc * bmm(V_C, A_C^T);  P' = P + lambda_pp * bmm(V_P, A_P^T)
     inter: C' = C + lambda_pc * bmm(V_C, A_P^T);  P' = P + lambda_cp * bmm(V_P, A_C^T)
-    par  : C' = (C + lambda_cc * bmm(V_C, A_C^T)) + lambda_pc * bmm(V_C, A_P^T)
-           P' = (P + lambda_pp * bmm(V_P, A_P^T)) + lambda_cp * bmm(V_P, A_C^T)
-  (one residual, the two updates added: spec 16.2 "Fuse_V1").  Both outputs use the block's
-  *input* C and P (the updates of C and P inside one block are simultaneous).
-* Fusion variants -> block list:
+    par  : C' = C + (lambda_cc * bmm(V_C, A_C^T) + lambda_pc * bmm(V_C, A_P^T))
+           P' = P + (lambda_pp * bmm(V_P, A_P^T) + lambda_cp * bmm(V_P, A_C^T))
+  (one residual, the two updates added: spec 16.2 "Fuse_V1").  Both outputs use the stage's
+  *input* C and P (the updates of C and P inside one stage are simultaneous).
+* Fusion variants -> stage list:
     densefusion: []            (no MMCL keys at all; exactly DenseFusion)
     intra: [intra]     inter: [inter]
     v1: [par, par]     (two stacked parallel stages, separate weights, 8 lambdas)
@@ -43,12 +46,13 @@ MMCL (the CF part, spec 16.2 defaults, all *inferred*)
 * Every lambda is a Parameter of shape (1,), initialised to 0, so every variant equals DenseFusion
   with lambda = 0 (bit-identical: the update is finite, 0*x = 0, C + 0 = C).
 
-MMCL state_dict keys (estimator: prefix ``feat.``; refiner: prefix ``feat.`` of the refiner)::
+MMCL state_dict keys (estimator: prefix ``feat.``; refiner: prefix ``feat.`` of the refiner),
+exactly the Rust VarStore names; L = 1 (level b) or 2 (level c), i = stage index 0..::
 
-    feat.mmcl.{i}.{q_c,k_c,v_c,q_p,k_p,v_p}.weight   (out, in, 1)    i = block index 0..
-    feat.mmcl.{i}.{q_c,k_c,v_c,q_p,k_p,v_p}.bias     (out,)
-    feat.mmcl.{i}.lambda_cc / lambda_pp              (1,)  intra and par blocks
-    feat.mmcl.{i}.lambda_pc / lambda_cp              (1,)  inter and par blocks
+    feat.mmclL.{i}.{color,geometry}.{query,key,value}.weight   (out, in, 1)
+    feat.mmclL.{i}.{color,geometry}.{query,key,value}.bias     (out,)
+    feat.mmclL.{i}.lambda_cc / lambda_pp                       (1,)  intra and par stages
+    feat.mmclL.{i}.lambda_pc / lambda_cp                       (1,)  inter and par stages
 
 Batching: batch element b uses its own object index obj[b] (DenseFusion uses element 0 only, which
 is the same computation for B = 1).  All crops in a batch have one common size H x W (callers pad or
@@ -234,59 +238,76 @@ class ModifiedResnet(nn.Module):
 
 
 # --------------------------------------------------------------------------------------------
-# MMCL (spec 16)
+# MMCL (spec 16).  Module and parameter names are those of the Rust model
+# (crates/cfpose-net/src/model/mmcl.rs), so one state_dict loads into either.
 # --------------------------------------------------------------------------------------------
 
-class MMCLBlock(nn.Module):
+LAMBDA_INIT = 0.0
+V1_STAGES = 2
+PAPER_ATTN_DIM = 16
+_LEVELS = {"b": ("mmcl1",), "c": ("mmcl2",), "both": ("mmcl1", "mmcl2")}
+
+
+class ModalityAttention(nn.Module):
+    """Q/K/V 1x1 projections of one modality: X (B, W, N) -> (A (B, N, N) row-softmaxed,
+    V (B, W, N)).  Keys ``{query,key,value}.{weight,bias}``."""
+
+    def __init__(self, width, attn_dim):
+        super().__init__()
+        self.query = nn.Conv1d(width, attn_dim, 1)
+        self.key = nn.Conv1d(width, attn_dim, 1)
+        self.value = nn.Conv1d(width, width, 1)
+
+    def forward(self, x):
+        energy = torch.bmm(self.query(x).transpose(1, 2), self.key(x))  # (B, N, N)
+        return torch.softmax(energy, dim=-1), self.value(x)
+
+
+def _attend(v, a):
+    """update_i = sum_j A[i, j] v_j: V (B, W, N), A (B, N, N) -> (B, W, N)."""
+    return torch.bmm(v, a.transpose(1, 2))
+
+
+class MMCLStage(nn.Module):
+    """One stage: ``color`` and ``geometry`` attentions (computed once, shared by both updates)
+    and the lambdas of its kind (shape (1,), initialised to 0)."""
+
+    LAMBDAS = {"intra": ("cc", "pp"), "inter": ("pc", "cp"), "par": ("cc", "pp", "pc", "cp")}
+
     def __init__(self, kind, width, attn_dim):
         super().__init__()
-        assert kind in ("intra", "inter", "par")
+        assert kind in self.LAMBDAS
         self.kind = kind
-        self.q_c = nn.Conv1d(width, attn_dim, 1)
-        self.k_c = nn.Conv1d(width, attn_dim, 1)
-        self.v_c = nn.Conv1d(width, width, 1)
-        self.q_p = nn.Conv1d(width, attn_dim, 1)
-        self.k_p = nn.Conv1d(width, attn_dim, 1)
-        self.v_p = nn.Conv1d(width, width, 1)
-        if kind in ("intra", "par"):
-            self.lambda_cc = nn.Parameter(torch.zeros(1))
-            self.lambda_pp = nn.Parameter(torch.zeros(1))
-        if kind in ("inter", "par"):
-            self.lambda_pc = nn.Parameter(torch.zeros(1))
-            self.lambda_cp = nn.Parameter(torch.zeros(1))
-
-    @staticmethod
-    def _attn(q, k):
-        # (B, d, N) x (B, d, N) -> (B, N, N), softmax over the last axis (rows)
-        return torch.softmax(torch.bmm(q.transpose(1, 2), k), dim=2)
+        self.color = ModalityAttention(width, attn_dim)
+        self.geometry = ModalityAttention(width, attn_dim)
+        for s in self.LAMBDAS[kind]:
+            setattr(self, f"lambda_{s}", nn.Parameter(torch.full((1,), LAMBDA_INIT)))
 
     def forward(self, c, p):
-        a_c = self._attn(self.q_c(c), self.k_c(c))
-        a_p = self._attn(self.q_p(p), self.k_p(p))
-        v_c = self.v_c(c)
-        v_p = self.v_p(p)
+        a_c, c_v = self.color(c)
+        a_p, p_v = self.geometry(p)
         if self.kind == "intra":
-            c2 = c + self.lambda_cc * torch.bmm(v_c, a_c.transpose(1, 2))
-            p2 = p + self.lambda_pp * torch.bmm(v_p, a_p.transpose(1, 2))
-        elif self.kind == "inter":
-            c2 = c + self.lambda_pc * torch.bmm(v_c, a_p.transpose(1, 2))
-            p2 = p + self.lambda_cp * torch.bmm(v_p, a_c.transpose(1, 2))
-        else:
-            c2 = (c + self.lambda_cc * torch.bmm(v_c, a_c.transpose(1, 2))) \
-                + self.lambda_pc * torch.bmm(v_c, a_p.transpose(1, 2))
-            p2 = (p + self.lambda_pp * torch.bmm(v_p, a_p.transpose(1, 2))) \
-                + self.lambda_cp * torch.bmm(v_p, a_c.transpose(1, 2))
-        return c2, p2
+            return c + self.lambda_cc * _attend(c_v, a_c), p + self.lambda_pp * _attend(p_v, a_p)
+        if self.kind == "inter":
+            return c + self.lambda_pc * _attend(c_v, a_p), p + self.lambda_cp * _attend(p_v, a_c)
+        dc = self.lambda_cc * _attend(c_v, a_c) + self.lambda_pc * _attend(c_v, a_p)
+        dp = self.lambda_pp * _attend(p_v, a_p) + self.lambda_cp * _attend(p_v, a_c)
+        return c + dc, p + dp
 
 
-def _make_mmcl(fusion, level, attn_dim):
+def _make_mmcl(fusion, width, attn_dim):
+    """The stages of ``fusion`` as a ModuleList (keys ``{i}.…``), or None for densefusion."""
     if fusion not in _FUSION_BLOCKS:
         raise ValueError(f"unknown fusion {fusion!r}; expected one of {FUSIONS}")
-    if level not in ("b", "c"):
-        raise ValueError("level must be 'b' (g1/c1, 64 wide) or 'c' (g2/c2, 128 wide)")
-    width = 64 if level == "b" else 128
-    d = attn_dim or width // 8
-    return nn.ModuleList([MMCLBlock(k, width, d) for k in _FUSION_BLOCKS[fusion]])
+    kinds = _FUSION_BLOCKS[fusion]
+    if not kinds:
+        return None
+    return nn.ModuleList([MMCLStage(k, width, attn_dim or PAPER_ATTN_DIM) for k in kinds])
+
+
+def _check_level(level):
+    if level not in _LEVELS:
+        raise ValueError("level must be 'b' (g1/c1, 64 wide), 'c' (g2/c2, 128 wide) or 'both'")
 
 
 def set_lambdas(model, value):
@@ -297,6 +318,11 @@ def set_lambdas(model, value):
                 p.fill_(value)
 
 
+def is_mmcl_key(name):
+    """Whether a state_dict key belongs to an MMCL block (``….mmcl1.…`` / ``….mmcl2.…``)."""
+    return ".mmcl1." in name or ".mmcl2." in name
+
+
 # --------------------------------------------------------------------------------------------
 # Dense fusion, heads, refiner (spec 4, 5, 8)
 # --------------------------------------------------------------------------------------------
@@ -304,6 +330,7 @@ def set_lambdas(model, value):
 class _FeatBase(nn.Module):
     def __init__(self, num_points, conv5_in, fusion, level, attn_dim):
         super().__init__()
+        _check_level(level)
         self.conv1 = nn.Conv1d(3, 64, 1)
         self.conv2 = nn.Conv1d(64, 128, 1)
         self.e_conv1 = nn.Conv1d(32, 64, 1)
@@ -313,23 +340,24 @@ class _FeatBase(nn.Module):
         self.ap1 = nn.AvgPool1d(num_points)
         self.num_points = num_points
         self.level = level
-        self.mmcl = _make_mmcl(fusion, level, attn_dim)
+        here = _LEVELS[level]
+        self.mmcl1 = _make_mmcl(fusion, 64, attn_dim) if "mmcl1" in here else None
+        self.mmcl2 = _make_mmcl(fusion, 128, attn_dim) if "mmcl2" in here else None
 
-    def _mmcl(self, emb, x):
-        for blk in self.mmcl:
-            emb, x = blk(emb, x)  # C = colour (emb side), P = geometry (x side)
+    @staticmethod
+    def _mmcl(stages, emb, x):
+        for stage in stages or ():
+            emb, x = stage(emb, x)  # C = colour (emb side), P = geometry (x side)
         return emb, x
 
     def _trunk(self, x, emb):
         x = F.relu(self.conv1(x))
         emb = F.relu(self.e_conv1(emb))
-        if self.level == "b":
-            emb, x = self._mmcl(emb, x)
+        emb, x = self._mmcl(self.mmcl1, emb, x)
         pointfeat_1 = torch.cat((x, emb), dim=1)
         x = F.relu(self.conv2(x))
         emb = F.relu(self.e_conv2(emb))
-        if self.level == "c":
-            emb, x = self._mmcl(emb, x)
+        emb, x = self._mmcl(self.mmcl2, emb, x)
         pointfeat_2 = torch.cat((x, emb), dim=1)
         return pointfeat_1, pointfeat_2
 
@@ -499,7 +527,7 @@ def count(model, mmcl=None):
     """Parameter count; mmcl=False excludes MMCL params, True counts only them."""
     total = 0
     for n, p in model.named_parameters():
-        is_m = ".mmcl." in n
+        is_m = is_mmcl_key(n)
         if mmcl is None or mmcl == is_m:
             total += p.numel()
     return total

@@ -66,8 +66,8 @@ def main():
     est, _ = cfnet.build("paper-ycbv", "v1")
     print("MMCL keys (v1, estimator):")
     for k, v in est.state_dict().items():
-        if ".mmcl." in k:
-            print(f"  {k:32s} {tuple(v.shape)}")
+        if cfnet.is_mmcl_key(k):
+            print(f"  {k:44s} {tuple(v.shape)}")
     print("OK" if ok else "FAIL")
 
 

@@ -7,8 +7,8 @@ Usage
 
 Options: --preset paper-ycbv|paper-lm|small, --fusion densefusion|intra|inter|v1|v2|v3,
 --batch B, --seed S, --lambda X (value given to every MMCL lambda, default 0), --iters K (refiner
-iterations, default 2), --crop HxW (default the preset's), --level c|b (MMCL placement, default c),
---attn-dim d (default width/8), --safetensors auto|builtin|off (see below), --threads T.
+iterations, default 2), --crop HxW (default the preset's), --level c|b|both (MMCL placement, default c),
+--attn-dim d (default 16), --safetensors auto|builtin|off (see below), --threads T.
 
 Files written to DIR
 --------------------
@@ -167,7 +167,7 @@ def main(argv=None):
     ap.add_argument("--lambda", dest="lam", type=float, default=0.0)
     ap.add_argument("--iters", type=int, default=2)
     ap.add_argument("--crop", default=None, help="HxW, multiples of 40 (default: preset's)")
-    ap.add_argument("--level", default="c", choices=("b", "c"))
+    ap.add_argument("--level", default="c", choices=("b", "c", "both"))
     ap.add_argument("--attn-dim", type=int, default=None)
     ap.add_argument("--safetensors", default="auto", choices=("auto", "builtin", "off"))
     ap.add_argument("--threads", type=int, default=0)
@@ -183,7 +183,8 @@ def main(argv=None):
     img, points, choose, obj = make_inputs(preset, a.batch, a.seed, ch, cw)
     out = run_case(est, ref, img, points, choose, obj, a.iters)
 
-    attn_dim = est.feat.mmcl[0].q_c.out_channels if len(est.feat.mmcl) else None
+    blk = est.feat.mmcl2 if est.feat.mmcl2 is not None else est.feat.mmcl1
+    attn_dim = blk[0].color.query.out_channels if blk is not None else None
     meta = {"preset": a.preset, "fusion": a.fusion, "level": a.level, "attn_dim": str(attn_dim)}
     weights = {}
     for name, m in (("estimator", est), ("refiner", ref)):

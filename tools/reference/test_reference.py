@@ -33,8 +33,8 @@ def outputs(est, ref, inputs):
 
 def shared_densefusion(est_v, ref_v, preset):
     est, ref = cfnet.build(preset, "densefusion")
-    est.load_state_dict({k: v for k, v in est_v.state_dict().items() if ".mmcl." not in k})
-    ref.load_state_dict({k: v for k, v in ref_v.state_dict().items() if ".mmcl." not in k})
+    est.load_state_dict({k: v for k, v in est_v.state_dict().items() if not cfnet.is_mmcl_key(k)})
+    ref.load_state_dict({k: v for k, v in ref_v.state_dict().items() if not cfnet.is_mmcl_key(k)})
     return est.eval(), ref.eval()
 
 
@@ -76,7 +76,7 @@ def test_mmcl_formula():
     torch.manual_seed(0)
     w, n = 8, 6
     for kind in ("intra", "inter", "par"):
-        blk = cfnet.MMCLBlock(kind, w, 2)
+        blk = cfnet.MMCLStage(kind, w, 2)
         with torch.no_grad():
             for name, prm in blk.named_parameters():
                 if name.startswith("lambda_"):
@@ -85,8 +85,9 @@ def test_mmcl_formula():
         with torch.no_grad():
             c2, p2 = blk(c, p)
             lin = lambda conv, x: conv.weight[:, :, 0] @ x[0] + conv.bias[:, None]  # noqa: E731
-            qc, kc, vc = lin(blk.q_c, c), lin(blk.k_c, c), lin(blk.v_c, c)
-            qp, kp, vp = lin(blk.q_p, p), lin(blk.k_p, p), lin(blk.v_p, p)
+            qc, kc, vc = (lin(m, c) for m in (blk.color.query, blk.color.key, blk.color.value))
+            qp, kp, vp = (lin(m, p) for m in (blk.geometry.query, blk.geometry.key,
+                                              blk.geometry.value))
             ac, apm = torch.zeros(n, n), torch.zeros(n, n)
             for i in range(n):
                 ac[i] = torch.softmax(torch.stack([qc[:, i] @ kc[:, j] for j in range(n)]), 0)

@@ -4,9 +4,11 @@
 //! 1e-4 relative. Needs the project virtualenv's torch (made by scripts/setup.sh); skips with a
 //! printed reason without it.
 //!
-//! Covered: the `densefusion` variant at `paper-ycbv`, B = 1 and B = 2. The MMCL variants are
-//! not compared yet: the reference and the Rust model name and arrange the correlation
-//! parameters differently (see the closing note of the network issue).
+//! Covered at `paper-ycbv`: the `densefusion` variant at B = 1 and B = 2, and every MMCL variant
+//! (intra, inter, v1, v2, v3) at B = 1 (v1 also at B = 2) with every λ = 0.5, so the correlation
+//! path changes the outputs. The reference's MMCL modules carry the Rust variable names
+//! (`feat.mmcl2.{i}.{color,geometry}.{query,key,value}.*`, `feat.mmcl2.{i}.lambda_*`) in both the
+//! estimator and the refiner (`refiner_mmcl` is on in the paper presets).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -14,7 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet};
+use cfpose_net::model::{Fusion, ModelConfig, PoseNet, PoseRefineNet};
 use cfpose_net::pth::load_state_dict;
 use cfpose_net::weights::{LoadRules, load_into};
 use tch::{Kind, Tensor, nn::VarStore};
@@ -106,9 +108,10 @@ fn assert_close(name: &str, a: &Tensor, b: &Tensor) {
     );
 }
 
-fn check(case: &Path) {
+fn check(case: &Path, fusion: Fusion) {
     let t = read_case(case);
-    let cfg = ModelConfig::paper_ycbv();
+    let mut cfg = ModelConfig::paper_ycbv();
+    cfg.fusion = fusion;
     let rules = LoadRules::default();
 
     let mut vs = VarStore::new(tch::Device::Cpu);
@@ -119,6 +122,20 @@ fn check(case: &Path) {
     let refiner = PoseRefineNet::new(&rvs.root(), &cfg).unwrap();
     let sd = load_state_dict(&case.join("refiner.pth")).unwrap();
     load_into(&mut rvs, &sd, &case.join("refiner.pth"), &rules).unwrap();
+    // Strict loading (no missing, no unexpected keys): the MMCL variables exist on both sides
+    // under the same names, in the estimator and the refiner alike.
+    for store in [&vs, &rvs] {
+        let n_mmcl = store
+            .variables()
+            .keys()
+            .filter(|k| k.starts_with("feat.mmcl2."))
+            .count();
+        assert_eq!(
+            n_mmcl > 0,
+            fusion != Fusion::DenseFusion,
+            "{fusion}: {n_mmcl}"
+        );
+    }
 
     let obj = t["obj"].flatten(0, -1);
     let out =
@@ -165,6 +182,37 @@ fn densefusion_variant_matches_the_pytorch_reference_at_batch_1_and_2() {
                 "3",
             ],
         );
-        check(case.path());
+        check(case.path(), Fusion::DenseFusion);
+    }
+}
+
+#[test]
+fn mmcl_variants_match_the_pytorch_reference_with_nonzero_lambda() {
+    let Some(py) = python() else { return };
+    let cases = [
+        (Fusion::Intra, "1"),
+        (Fusion::Inter, "1"),
+        (Fusion::V1, "1"),
+        (Fusion::V1, "2"),
+        (Fusion::V2, "1"),
+        (Fusion::V3, "1"),
+    ];
+    for (fusion, batch) in cases {
+        let case = make_case(
+            &py,
+            &[
+                "--preset",
+                "paper-ycbv",
+                "--fusion",
+                fusion.name(),
+                "--batch",
+                batch,
+                "--seed",
+                "5",
+                "--lambda",
+                "0.5",
+            ],
+        );
+        check(case.path(), fusion);
     }
 }
