@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use tch::{Kind, Tensor, nn::VarStore};
+use tch::{Tensor, nn::VarStore};
 
 use crate::{NetError, Result};
 
@@ -65,26 +65,27 @@ pub fn load_into(
     Ok(filled)
 }
 
-/// True when two stores hold the same variable names with equal values (to `tol` absolute).
-pub fn stores_equal(a: &VarStore, b: &VarStore, tol: f64) -> bool {
-    let (va, vb) = (a.variables(), b.variables());
-    va.len() == vb.len()
-        && va.iter().all(|(k, x)| {
-            vb.get(k).is_some_and(|y| {
-                x.size() == y.size()
-                    && (x.to_kind(Kind::Double) - y.to_kind(Kind::Double))
-                        .abs()
-                        .max()
-                        .double_value(&[])
-                        <= tol
-            })
-        })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::{ModelConfig, PoseRefineNet};
+    use tch::Kind;
+
+    /// True when two stores hold the same variable names with equal values (to `tol` absolute).
+    fn stores_equal(a: &VarStore, b: &VarStore, tol: f64) -> bool {
+        let (va, vb) = (a.variables(), b.variables());
+        va.len() == vb.len()
+            && va.iter().all(|(k, x)| {
+                vb.get(k).is_some_and(|y| {
+                    x.size() == y.size()
+                        && (x.to_kind(Kind::Double) - y.to_kind(Kind::Double))
+                            .abs()
+                            .max()
+                            .double_value(&[])
+                            <= tol
+                })
+            })
+    }
 
     fn refiner_store(seed: i64) -> VarStore {
         tch::manual_seed(seed);

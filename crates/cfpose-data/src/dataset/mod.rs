@@ -32,12 +32,13 @@ pub use bop::{BopWriteOptions, ModelBox, write_bop_split};
 impl FromStr for DatasetFormat {
     type Err = String;
 
-    /// Parses `"bop"`, `"ycbv"` or `"linemod"` (case-insensitive).
+    /// Parses `"bop"`, `"ycbv"` (also `ycb`, `ycb-video`) or `"linemod"` (also `lm`),
+    /// case-insensitive.
     fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
         match s.to_ascii_lowercase().as_str() {
             "bop" => Ok(Self::Bop),
-            "ycbv" => Ok(Self::Ycbv),
-            "linemod" => Ok(Self::Linemod),
+            "ycbv" | "ycb" | "ycb-video" => Ok(Self::Ycbv),
+            "linemod" | "lm" => Ok(Self::Linemod),
             other => Err(format!(
                 "unknown dataset format {other:?}; expected bop, ycbv or linemod"
             )),

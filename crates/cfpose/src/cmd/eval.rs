@@ -36,7 +36,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub dataset: PathBuf,
     /// Dataset layout; detected from the folder when omitted.
-    #[arg(long, value_parser = parse_format)]
+    #[arg(long)]
     pub format: Option<DatasetFormat>,
     /// Split to evaluate (BOP split folder, YCB-V image_sets list or list file, LineMOD split).
     #[arg(long, default_value = "test")]
@@ -68,17 +68,6 @@ pub struct EvalArgs {
     /// Output folder for the report.
     #[arg(long)]
     pub out: PathBuf,
-}
-
-fn parse_format(s: &str) -> Result<DatasetFormat, String> {
-    match s.to_ascii_lowercase().as_str() {
-        "bop" => Ok(DatasetFormat::Bop),
-        "ycbv" | "ycb" | "ycb-video" => Ok(DatasetFormat::Ycbv),
-        "linemod" | "lm" => Ok(DatasetFormat::Linemod),
-        other => Err(format!(
-            "unknown format {other:?}; expected bop, ycbv or linemod"
-        )),
-    }
 }
 
 fn read_densefusion_ycb(dir: &Path, dataset: &Dataset) -> anyhow::Result<Vec<Estimate>> {
