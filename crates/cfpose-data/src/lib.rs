@@ -15,6 +15,7 @@ pub mod objects;
 pub mod plot;
 pub mod render;
 pub mod results;
+pub mod sample;
 pub mod synth;
 pub mod types;
 

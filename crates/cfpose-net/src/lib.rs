@@ -3,8 +3,10 @@
 //! Tensor, device and optimiser calls go through [`engine`], so the models do not depend on
 //! the engine's API directly (DESIGN.md engine notes).
 
+pub mod checkpoint;
 pub mod engine;
 pub mod error;
+pub mod loss;
 pub mod model;
 pub mod pth;
 pub mod weights;

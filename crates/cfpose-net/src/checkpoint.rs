@@ -1,0 +1,1 @@
+//! Our own weight files: safetensors with the model config beside them.

@@ -1,0 +1,1 @@
+//! The estimator and refiner losses (`reference_spec.md` §9, §10).
