@@ -4,7 +4,7 @@
 //! on the same threads, when the project virtualenv has torch.
 //!
 //! `cargo bench -p cfpose-net --bench forward [-- --threads T --reps R]`
-//! Prints the median ms per sample: colour map alone, whole estimator, each refiner step,
+//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator (`PoseNet::estimate`), each refiner step,
 //! total, at B = 1 and B = 8.
 
 // A benchmark may stop at the first broken fixture.
@@ -63,10 +63,10 @@ fn main() {
         tch::no_grad(|| {
             for rep in 0..reps + 2 {
                 let t0 = Instant::now();
-                let _ = est.colour_map(&img, false);
+                let _ = est.colour_at(&img, &choose, false);
                 let t1 = Instant::now();
-                let out = est.forward(&img, &pts, &choose, &obj, false).unwrap();
-                let pose = out.best_pose(&pts);
+                let out = est.estimate(&img, &pts, &choose, &obj).unwrap();
+                let pose = out.pose;
                 let t2 = Instant::now();
                 let p1 = refiner.step(&pose, &pts, &out.emb, &obj).unwrap();
                 let t3 = Instant::now();
@@ -83,7 +83,7 @@ fn main() {
             }
         });
         println!(
-            "B = {b}: ms per sample: colour map {:.1} | estimator (colour+geometry+heads) {:.1} | refine 1 {:.1} | refine 2 {:.1} | total {:.1}",
+            "B = {b}: ms per sample: colour {:.1} | estimator (colour+geometry+heads) {:.1} | refine 1 {:.1} | refine 2 {:.1} | total {:.1}",
             median(colour),
             median(estimator),
             median(r1),

@@ -105,16 +105,22 @@ impl PoseNetFeat {
     /// Points x [B, 3, N], colour emb [B, emb, N] → [B, 1408, N].
     pub fn forward(&self, x: &Tensor, emb: &Tensor) -> Tensor {
         let n = x.size()[2];
+        let (local, global) = self.forward_parts(x, emb);
+        Tensor::cat(&[local, global.repeat([1, 1, n])], 1) // [B, 1408, N]
+    }
+
+    /// The two parts of [`Self::forward`]'s output before the global feature is repeated
+    /// over the points: (per-point [pointfeat_1, pointfeat_2] [B, 384, N], global
+    /// [B, 1024, 1]).
+    pub fn forward_parts(&self, x: &Tensor, emb: &Tensor) -> (Tensor, Tensor) {
         let (pointfeat_1, pointfeat_2) = self.convs.forward(x, emb);
         let h = pointfeat_2
             .apply(&self.conv5)
             .relu()
             .apply(&self.conv6)
             .relu(); // [B, 1024, N]
-        let global = h
-            .mean_dim([2i64].as_slice(), true, Kind::Float)
-            .repeat([1, 1, n]); // [B, 1024, N]
-        Tensor::cat(&[pointfeat_1, pointfeat_2, global], 1) // [B, 1408, N]
+        let global = h.mean_dim([2i64].as_slice(), true, Kind::Float); // [B, 1024, 1]
+        (Tensor::cat(&[pointfeat_1, pointfeat_2], 1), global) // [B, 384, N]
     }
 }
 
@@ -139,6 +145,7 @@ impl Head {
     }
 
     /// [B, 1408, N] → [B, num_obj·k, N].
+    #[cfg(test)]
     fn forward(&self, x: &Tensor) -> Tensor {
         let [l1, l2, l3, l4] = &self.layers;
         x.apply(l1)
@@ -148,6 +155,25 @@ impl Head {
             .apply(l3)
             .relu()
             .apply(l4)
+    }
+
+    /// [`Self::forward`] of `cat([local, global repeated over N])` without building it:
+    /// per-point `local` [B, Cl, N] and `global` [B, G, 1] → [B, num_obj·k, N].
+    ///
+    /// The first layer's weight splits into its per-point and global columns; the global
+    /// part is one matrix-vector product per sample, broadcast over the points. At paper
+    /// widths this does 384 of the first layer's 1408 input channels per point (a 3.7×
+    /// smaller first layer, the heads' largest), with the same gradients.
+    fn forward_split(&self, local: &Tensor, global: &Tensor) -> Tensor {
+        let [l1, l2, l3, l4] = &self.layers;
+        let cl = local.size()[1];
+        let w = l1.ws.squeeze_dim(2); // [h1, Cl + G]
+        let g = w.narrow(1, cl, w.size()[1] - cl).matmul(global); // [B, h1, 1]
+        let mut x = w.narrow(1, 0, cl).matmul(local) + g; // [B, h1, N]
+        if let Some(bias) = &l1.bs {
+            x += bias.view([1, -1, 1]);
+        }
+        x.relu().apply(l2).relu().apply(l3).relu().apply(l4)
     }
 }
 
@@ -191,6 +217,19 @@ impl PoseNetOutput {
     }
 }
 
+/// What [`PoseNet::estimate`] returns: the best hypothesis of each batch element.
+#[derive(Debug)]
+pub struct Estimation {
+    /// R(q_i*/‖q_i*‖) and p_i* + t_i*, [B, 3, 3] and [B, 3].
+    pub pose: BatchPose,
+    /// c_i*, [B].
+    pub confidence: Tensor,
+    /// i*, the winning point's index, int64 [B].
+    pub best: Tensor,
+    /// The gathered colour embedding, detached, [B, 32, N] (the refiner's input).
+    pub emb: Tensor,
+}
+
 /// The estimator network (`PoseNet(num_points, num_obj)` of the reference, plus MMCL).
 #[derive(Debug)]
 pub struct PoseNet {
@@ -223,6 +262,12 @@ impl PoseNet {
         self.cnn.forward(img, train)
     }
 
+    /// The colour embedding at the chosen pixels: crop [B, 3, H, W], `choose` [B, 1, N] →
+    /// [B, 32, N] (what [`Self::forward`] feeds the fusion).
+    pub fn colour_at(&self, img: &Tensor, choose: &Tensor, train: bool) -> Tensor {
+        self.cnn.forward_chosen(img, choose, train)
+    }
+
     /// Inputs: normalised crop `img` [B, 3, H, W] (H, W multiples of 8), `points_cam` [B, N, 3]
     /// (metres, camera frame), `choose` [B, 1, N] (int64 row-major indices into the crop),
     /// `obj` [B] (int64 0-based class indices). `train` enables dropout.
@@ -234,21 +279,72 @@ impl PoseNet {
         obj: &Tensor,
         train: bool,
     ) -> Result<PoseNetOutput> {
-        let (b, n, hw) = self.check_inputs(img, points_cam, choose, obj)?;
-        let out_img = self.cnn.forward(img, train); // [B, 32, H, W]
-        let di = out_img.size()[1];
-        let emb = out_img
-            .view([b, di, hw])
-            .gather(2, &choose.expand([b, di, n], false), false); // [B, 32, N]
+        self.check_inputs(img, points_cam, choose, obj)?;
+        let emb = self.cnn.forward_chosen(img, choose, train); // [B, 32, N]
         let x = points_cam.transpose(1, 2); // [B, 3, N]
-        let ap_x = self.feat.forward(&x, &emb); // [B, 1408, N]
-        let rx = self.head_r.forward(&ap_x); // [B, num_obj·4, N]
-        let tx = self.head_t.forward(&ap_x); // [B, num_obj·3, N]
-        let cx = self.head_c.forward(&ap_x).sigmoid(); // [B, num_obj, N]
+        let (local, global) = self.feat.forward_parts(&x, &emb); // [B, 384, N], [B, 1024, 1]
+        let rx = self.head_r.forward_split(&local, &global); // [B, num_obj·4, N]
+        let tx = self.head_t.forward_split(&local, &global); // [B, num_obj·3, N]
+        let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
         Ok(PoseNetOutput {
             pred_r: select_object(&rx, obj, self.num_obj, QUAT_DIM),
             pred_t: select_object(&tx, obj, self.num_obj, TRANS_DIM),
             pred_c: select_object(&cx, obj, self.num_obj, 1),
+            emb: emb.detach(),
+        })
+    }
+
+    /// Inference: the best-confidence pose per batch element without the per-point rotation
+    /// and translation hypotheses nobody reads. Same inputs as [`Self::forward`] (eval mode);
+    /// equals `forward(..).best_pose(..)` and the best confidence.
+    ///
+    /// The confidence head runs on every point; the rotation and translation heads run on the
+    /// winning point only (two of the three heads, ~2/3 of the heads' work, are skipped).
+    pub fn estimate(
+        &self,
+        img: &Tensor,
+        points_cam: &Tensor,
+        choose: &Tensor,
+        obj: &Tensor,
+    ) -> Result<Estimation> {
+        let (b, _, _) = self.check_inputs(img, points_cam, choose, obj)?;
+        let emb = self.cnn.forward_chosen(img, choose, false); // [B, 32, N]
+        let x = points_cam.transpose(1, 2); // [B, 3, N]
+        let (local, global) = self.feat.forward_parts(&x, &emb);
+        let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
+        let conf = select_object(&cx, obj, self.num_obj, 1).squeeze_dim(2); // [B, N]
+        let best = conf.argmax(1, false); // [B]
+        let confidence = conf.gather(1, &best.view([b, 1]), false).squeeze_dim(1); // [B]
+        let cl = local.size()[1];
+        let at_best = local.gather(2, &best.view([b, 1, 1]).expand([b, cl, 1], false), false); // [B, 384, 1]
+        let r = select_object(
+            &self.head_r.forward_split(&at_best, &global),
+            obj,
+            self.num_obj,
+            QUAT_DIM,
+        )
+        .squeeze_dim(1); // [B, 4]
+        let t = select_object(
+            &self.head_t.forward_split(&at_best, &global),
+            obj,
+            self.num_obj,
+            TRANS_DIM,
+        )
+        .squeeze_dim(1); // [B, 3]
+        let p = points_cam
+            .gather(
+                1,
+                &best.view([b, 1, 1]).expand([b, 1, POINT_DIM], false),
+                false,
+            )
+            .squeeze_dim(1); // [B, 3]
+        Ok(Estimation {
+            pose: BatchPose {
+                rot: quaternion_to_matrix(&r),
+                trans: p + t,
+            },
+            confidence,
+            best,
             emb: emb.detach(),
         })
     }
@@ -401,6 +497,55 @@ mod tests {
         let pose = single.best_pose(&one(&points));
         assert_eq!(pose.rot.size(), [1, 3, 3]);
         assert_eq!(pose.trans.size(), [1, 3]);
+    }
+
+    #[test]
+    fn estimate_equals_the_best_hypothesis_of_the_full_forward() {
+        let cfg = ModelConfig::small().with_fusion(Fusion::V2);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &cfg).unwrap();
+        // λ ≠ 0, so the MMCL path is exercised too.
+        tch::no_grad(|| {
+            for (k, v) in vs.variables() {
+                if k.contains("lambda") {
+                    let _ = v.shallow_clone().fill_(0.7);
+                }
+            }
+        });
+        let (img, points, choose, obj) = inputs(3, 50);
+        let (full, fast) = tch::no_grad(|| {
+            let full = net.forward(&img, &points, &choose, &obj, false).unwrap();
+            (full, net.estimate(&img, &points, &choose, &obj).unwrap())
+        });
+        let want = full.best_pose(&points);
+        assert!(fast.pose.rot.allclose(&want.rot, 1e-5, 1e-6, false));
+        assert!(fast.pose.trans.allclose(&want.trans, 1e-5, 1e-6, false));
+        let best_c = full.pred_c.squeeze_dim(2).amax([1i64].as_slice(), false);
+        assert!(fast.confidence.allclose(&best_c, 1e-6, 1e-7, false));
+        assert!(
+            fast.best
+                .equal(&full.pred_c.squeeze_dim(2).argmax(1, false))
+        );
+        assert!(fast.emb.allclose(&full.emb, 1e-6, 1e-7, false));
+    }
+
+    #[test]
+    fn split_heads_equal_the_heads_on_the_concatenated_feature() {
+        let cfg = ModelConfig::small();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &cfg).unwrap();
+        let (_, points, _, _) = inputs(2, 30);
+        let emb = Tensor::randn([2, cfg.widths.emb, 30], (Kind::Float, Device::Cpu));
+        let x = points.transpose(1, 2);
+        tch::no_grad(|| {
+            let (local, global) = net.feat.forward_parts(&x, &emb);
+            let ap_x = net.feat.forward(&x, &emb);
+            for head in [&net.head_r, &net.head_t, &net.head_c] {
+                let a = head.forward(&ap_x);
+                let b = head.forward_split(&local, &global);
+                assert!(a.allclose(&b, 1e-5, 1e-6, false));
+            }
+        });
     }
 
     #[test]

@@ -209,6 +209,44 @@ impl PspUpsample {
             .apply(&self.conv)
             .prelu(&self.prelu)
     }
+
+    /// The same map at the chosen output pixels only: x [B, in, h, w], `choose` [B, 1, N]
+    /// (row-major indices into the 2h×2w output) → [B, out, N].
+    ///
+    /// The 3×3 conv runs on the gathered neighbourhoods of the N pixels instead of all 4hw
+    /// (the last stage of the decoder is full crop resolution, and the estimator only ever
+    /// reads N of its pixels). Same values as [`Self::forward`] followed by a gather, up to
+    /// float summation order.
+    pub fn forward_at(&self, x: &Tensor, choose: &Tensor) -> Tensor {
+        let s = x.size();
+        let (b, c, hh, ww) = (s[0], s[1], 2 * s[2], 2 * s[3]);
+        let n = choose.size()[2];
+        let k = self.conv.ws.size()[2];
+        let pad = k / 2;
+        let stride = ww + 2 * pad;
+        let up = x
+            .upsample_bilinear2d([hh, ww], true, None, None)
+            .constant_pad_nd([pad, pad, pad, pad]) // [B, C, 2h+2, 2w+2], the conv's zero padding
+            .view([b, c, (hh + 2 * pad) * stride]);
+        // Padded index of pixel (r, c) shifted by (dy, dx) ∈ [0, k)²: (r + dy)·stride + c + dx.
+        let base = choose.divide_scalar_mode(ww, "floor") * stride + choose.remainder(ww); // [B, 1, N]
+        let offsets: Vec<i64> = (0..k)
+            .flat_map(|dy| (0..k).map(move |dx| dy * stride + dx))
+            .collect();
+        let offsets = Tensor::from_slice(&offsets)
+            .to_device(x.device())
+            .view([1, k * k, 1]);
+        let index = (base + offsets)
+            .view([b, 1, k * k * n])
+            .expand([b, c, k * k * n], false);
+        let patches = up.gather(2, &index, false).view([b, c * k * k, n]); // [B, C·k·k, N], (c, dy, dx)
+        let out = self.conv.ws.size()[0];
+        let mut y = self.conv.ws.view([out, c * k * k]).matmul(&patches); // [B, out, N]
+        if let Some(bias) = &self.conv.bs {
+            y += bias.view([1, out, 1]);
+        }
+        y.prelu(&self.prelu)
+    }
 }
 
 /// PSPNet(sizes=(1,2,3,6), psp_size=512, deep_features_size=256, backend='resnet18').
@@ -253,6 +291,25 @@ impl PspNet {
         let p = self.up_2.forward(&p).feature_dropout(DROP_2_P, train); // [B, 64, H/2, W/2]
         let p = self.up_3.forward(&p); // [B, 64, H, W]
         p.apply(&self.final_conv).log_softmax(1, None) // [B, 32, H, W]
+    }
+
+    /// The colour embedding at the chosen pixels: crop [B, 3, H, W], `choose` [B, 1, N]
+    /// (row-major indices into H×W) → [B, 32, N], equal to [`Self::forward`] gathered at
+    /// `choose`. The full-resolution stage (up_3, the final 1×1 conv and the log-softmax, all
+    /// per pixel) is computed at the N chosen pixels only, which skips about 8% of the
+    /// colour branch's work at a 160×160 crop with N = 1000, in training as in inference.
+    pub fn forward_chosen(&self, img: &Tensor, choose: &Tensor, train: bool) -> Tensor {
+        let f = self.feats.forward(img); // [B, 512, H/8, W/8]
+        let p = self.psp.forward(&f).feature_dropout(DROP_1_P, train); // [B, 1024, H/8, W/8]
+        let p = self.up_1.forward(&p).feature_dropout(DROP_2_P, train); // [B, 256, H/4, W/4]
+        let p = self.up_2.forward(&p).feature_dropout(DROP_2_P, train); // [B, 64, H/2, W/2]
+        let p = self.up_3.forward_at(&p, choose); // [B, 64, N]
+        let emb = self.final_conv.ws.size()[0];
+        let mut y = self.final_conv.ws.view([emb, -1]).matmul(&p); // [B, 32, N]
+        if let Some(bias) = &self.final_conv.bs {
+            y += bias.view([1, emb, 1]);
+        }
+        y.log_softmax(1, None) // [B, 32, N]
     }
 }
 
@@ -308,5 +365,31 @@ mod tests {
         // Eval mode is deterministic; train mode applies dropout.
         assert!(out.equal(&net.forward(&img, false)));
         assert!(!out.equal(&net.forward(&img, true)));
+    }
+
+    #[test]
+    fn chosen_pixels_equal_the_gathered_full_map() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PspNet::new(&vs.root(), &ModelConfig::small());
+        let img = Tensor::randn([2, 3, 40, 80], (Kind::Float, Device::Cpu));
+        // Every border and corner pixel, where the zero padding matters, plus interior ones.
+        let (h, w) = (40i64, 80i64);
+        let mut idx: Vec<i64> = vec![0, w - 1, (h - 1) * w, h * w - 1, w, 2 * w - 1, 5 * w + 7];
+        idx.extend((0..w).map(|c| (h - 1) * w + c));
+        idx.extend((0..h).map(|r| r * w));
+        let n = idx.len() as i64;
+        let choose = Tensor::from_slice(&idx)
+            .view([1, 1, n])
+            .repeat([2, 1, 1])
+            .flip([2]);
+        let full = net.forward(&img, false).view([2, 32, h * w]);
+        let want = full.gather(2, &choose.expand([2, 32, n], false), false);
+        let got = net.forward_chosen(&img, &choose, false);
+        assert_eq!(got.size(), [2, 32, n]);
+        let err = (&got - &want).abs().max().double_value(&[]);
+        assert!(err < 1e-5, "max |Δ| {err}");
+        // Not trivially equal: a shifted choice gives other values.
+        let other = net.forward_chosen(&img, &(&choose + 1).clamp(0, h * w - 1), false);
+        assert!((&other - &want).abs().max().double_value(&[]) > 1e-3);
     }
 }
