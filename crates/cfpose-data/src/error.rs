@@ -1,4 +1,5 @@
-//! The one error type of `cfpose-data`, grouped by cause. Every variant names the file.
+//! The one error type of `cfpose-data`, grouped by cause. Every variant names the file (or,
+//! for in-memory input, the field).
 
 use std::path::PathBuf;
 
@@ -53,6 +54,10 @@ pub enum DataError {
         #[source]
         source: GeomError,
     },
+    /// A setting, or an in-memory input (sample builder, loader), that cannot work: no file
+    /// is involved, so it names the field.
+    #[error("{field}: {reason}")]
+    Config { field: String, reason: String },
     /// A dataset folder whose layout matches none of the known formats.
     #[error("{}: not a recognised dataset ({reason})", .path.display())]
     UnknownFormat { path: PathBuf, reason: String },
