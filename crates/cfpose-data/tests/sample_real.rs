@@ -227,7 +227,11 @@ fn synthetic_clouds_lie_on_the_posed_model() {
         assert!(check_geometry(&set, &surfaces, SYNTH_MEDIAN_MAX_M, 0).0 >= 8);
         // Training: occluders, jitter and translation noise change nothing geometric.
         let set = SampleSet::new(ds.clone(), train_config(crop)).unwrap();
-        assert!(check_geometry(&set, &surfaces, SYNTH_MEDIAN_MAX_M, 1).0 >= 8);
+        // One item per frame there, so several epochs.
+        let judged: usize = (1..=4)
+            .map(|epoch| check_geometry(&set, &surfaces, SYNTH_MEDIAN_MAX_M, epoch).0)
+            .sum();
+        assert!(judged >= 16, "{judged}");
     }
 }
 
@@ -264,6 +268,13 @@ fn loader_is_deterministic_for_any_worker_count() {
     assert_eq!(seen, (0..set.len()).collect::<Vec<_>>());
     let next = collect(&set, 2, 1);
     assert_ne!(next, serial);
+    // Training items are frames; each epoch draws one of the frame's objects.
+    assert_eq!(set.len(), set.dataset().frames.len());
+    let objects_seen: std::collections::BTreeSet<(u32, u32, Option<usize>)> = (0..8)
+        .filter_map(|epoch| set.get(0, epoch).unwrap().sample())
+        .map(|s| (s.id.scene_id, s.id.im_id, s.id.gt_index))
+        .collect();
+    assert!(objects_seen.len() > 1, "{objects_seen:?}");
     // Reference crops: a batch shares the largest snapped size of its items.
     for b in &serial {
         let (h, w) = b.crop_hw().unwrap();
@@ -340,19 +351,23 @@ fn augmentation_layers_touch_only_what_they_should() {
         c
     })
     .unwrap();
-    let mut occluded = 0;
-    for i in 0..occ.len() {
-        let (Some(a), Some(b)) = (
-            plain_train.get(i, 0).unwrap().sample(),
-            occ.get(i, 0).unwrap().sample(),
-        ) else {
-            continue;
-        };
-        if a.id == b.id {
+    let (mut occluded, mut compared) = (0, 0);
+    for epoch in 0..3 {
+        for i in 0..occ.len() {
+            let (Some(a), Some(b)) = (
+                plain_train.get(i, epoch).unwrap().sample(),
+                occ.get(i, epoch).unwrap().sample(),
+            ) else {
+                continue;
+            };
+            // Same seed, same object drawn (the augmentation draws come later).
+            assert_eq!(a.id, b.id);
             assert!(b.num_valid <= a.num_valid);
             occluded += usize::from(b.num_valid < a.num_valid);
+            compared += 1;
         }
     }
+    assert!(compared >= 12, "{compared}");
     assert!(occluded > 0, "no occluder was ever accepted");
 }
 

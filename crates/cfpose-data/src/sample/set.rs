@@ -55,6 +55,18 @@ pub enum BoxSource {
     GtFull,
 }
 
+/// What one item of a set is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ItemMode {
+    /// Every (frame, GT instance) pair (evaluation).
+    #[default]
+    PerInstance,
+    /// One item per frame, its object drawn per epoch among the frame's instances, as the
+    /// reference trains ("one (frame, randomly chosen object) pair").
+    PerFrame,
+}
+
 /// Which frames count as synthetic (background replacement and RGB noise apply to them).
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -85,6 +97,7 @@ pub struct SampleSetConfig {
     pub sample: SampleConfig,
     pub mask: MaskSource,
     pub bbox: BoxSource,
+    pub items: ItemMode,
     /// Object ids in network order (class index = position); `None` = every object of the
     /// dataset in ascending id order (YCB-V: id - 1, LineMOD: the position in objlist).
     pub classes: Option<Vec<u32>>,
@@ -102,8 +115,8 @@ pub struct SampleSetConfig {
 impl SampleSetConfig {
     /// The reference's choices for a dataset format, for evaluation (`train = false`: no
     /// augmentation, nothing re-drawn, any non-empty selection accepted) or training
-    /// (augmentation of §12.3 / §12.6, items with fewer than
-    /// [`TRAIN_MIN_VALID_PIXELS`] re-drawn).
+    /// (augmentation of §12.3 / §12.6, one item per frame with a random object, objects with
+    /// fewer than [`TRAIN_MIN_VALID_PIXELS`] re-drawn).
     ///
     /// YCB-Video: label masks, boxes from the mask, the reference's symmetric list,
     /// `data_syn` frames synthetic. LineMOD: its masks and GT boxes, jitter and translation
@@ -114,6 +127,11 @@ impl SampleSetConfig {
             sample,
             mask: MaskSource::Visible,
             bbox: BoxSource::Mask,
+            items: if train {
+                ItemMode::PerFrame
+            } else {
+                ItemMode::PerInstance
+            },
             classes: None,
             symmetric_obj_ids: None,
             augment: None,
@@ -145,7 +163,8 @@ impl SampleSetConfig {
     }
 }
 
-/// One (frame, GT instance) pair of the set.
+/// One (frame, GT instance) pair of the set (with [`ItemMode::PerFrame`], the instance is
+/// the frame's first usable one; the sampled one is drawn per epoch).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct SampleItem {
     /// Index into `dataset.frames`.
@@ -236,6 +255,10 @@ pub struct SampleSet {
     cfg: SampleSetConfig,
     classes: Vec<u32>,
     items: Vec<SampleItem>,
+    /// Every usable (frame, instance), ordered by frame.
+    usable: Vec<SampleItem>,
+    /// Per frame, its range in `usable`.
+    frame_usable: Vec<std::ops::Range<usize>>,
     /// Model points per object id, metres (empty when `num_model_points` is 0).
     models: BTreeMap<u32, Vec<[f32; 3]>>,
     synthetic: Vec<bool>,
@@ -323,9 +346,11 @@ impl SampleSet {
                 reason: "must be at least 1".into(),
             });
         }
-        let mut items = Vec::new();
+        let mut usable = Vec::new();
+        let mut frame_usable = Vec::with_capacity(dataset.frames.len());
         let mut skipped = 0usize;
         for (fi, frame) in dataset.frames.iter().enumerate() {
+            let start = usable.len();
             if frame.depth_path.is_none() {
                 return Err(DataError::invalid(
                     &frame.rgb_path,
@@ -339,7 +364,7 @@ impl SampleSet {
                         .px_counts
                         .is_some_and(|c| (c.visib as usize) < cfg.sample.min_valid_pixels);
                 if classes.contains(&inst.obj_id) && Self::usable(&cfg, frame, inst) && !too_small {
-                    items.push(SampleItem {
+                    usable.push(SampleItem {
                         frame: fi,
                         instance: ii,
                     });
@@ -347,7 +372,16 @@ impl SampleSet {
                     skipped += 1;
                 }
             }
+            frame_usable.push(start..usable.len());
         }
+        let items: Vec<SampleItem> = match cfg.items {
+            ItemMode::PerInstance => usable.clone(),
+            ItemMode::PerFrame => frame_usable
+                .iter()
+                .filter(|r| !r.is_empty())
+                .map(|r| usable[r.start])
+                .collect(),
+        };
         if items.is_empty() {
             return Err(DataError::invalid(
                 &dataset.root,
@@ -420,6 +454,8 @@ impl SampleSet {
             cfg,
             classes,
             items,
+            usable,
+            frame_usable,
             models,
             synthetic,
             occluder_frames,
@@ -560,27 +596,45 @@ impl SampleSet {
         Ok(union)
     }
 
+    /// The instance an item samples: its own, or with [`ItemMode::PerFrame`] a random usable
+    /// instance of its frame.
+    fn draw_instance(&self, item: SampleItem, rng: &mut ChaCha8Rng) -> SampleItem {
+        match self.cfg.items {
+            ItemMode::PerInstance => item,
+            ItemMode::PerFrame => {
+                let range = self.frame_usable[item.frame].clone();
+                if range.is_empty() {
+                    item
+                } else {
+                    self.usable[rng.random_range(range)]
+                }
+            }
+        }
+    }
+
     /// Loads item `index`, re-drawing in training, and draws its augmentation.
     fn prepare(&self, index: usize, epoch: u64) -> Result<Prepare> {
         let mut rng = self.rng(index, epoch);
         let build_seed: u64 = rng.random();
         let min_valid = self.cfg.sample.min_valid_pixels.max(1);
-        let first = self.items[index];
+        let first = self.draw_instance(self.items[index], &mut rng);
 
         // The reference re-draws its object until it has enough valid pixels: first the
         // other instances of the same frame, then random items.
         let mut candidates: Vec<SampleItem> = Vec::new();
         if self.cfg.redraw_lost {
-            let mut same: Vec<SampleItem> = self
-                .items
+            let mut same: Vec<SampleItem> = self.usable[self.frame_usable[first.frame].clone()]
                 .iter()
-                .filter(|it| it.frame == first.frame && it.instance != first.instance)
+                .filter(|it| it.instance != first.instance)
                 .copied()
                 .collect();
             same.shuffle(&mut rng);
             candidates.extend(same);
-            candidates
-                .extend((0..MAX_REDRAWS).filter_map(|_| self.items.choose(&mut rng).copied()));
+            for _ in 0..MAX_REDRAWS {
+                if let Some(&it) = self.items.choose(&mut rng) {
+                    candidates.push(self.draw_instance(it, &mut rng));
+                }
+            }
             candidates.truncate(MAX_REDRAWS);
         }
         let mut loaded: Option<(usize, FrameImages, Option<GrayImage>)> = None;
