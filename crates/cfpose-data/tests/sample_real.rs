@@ -266,6 +266,10 @@ fn loader_is_deterministic_for_any_worker_count() {
     assert_ne!(seen, (0..set.len()).collect::<Vec<_>>());
     seen.sort_unstable();
     assert_eq!(seen, (0..set.len()).collect::<Vec<_>>());
+    // Dropping an epoch early stops its workers (no hang), and a new epoch starts clean.
+    let loader = Loader::new(set.clone(), LoaderConfig::default()).unwrap();
+    let first = loader.epoch(0).next().unwrap().unwrap();
+    assert_eq!(first.len(), 1);
     let next = collect(&set, 2, 1);
     assert_ne!(next, serial);
     // Training items are frames; each epoch draws one of the frame's objects.

@@ -6,6 +6,7 @@
 //! on the number of workers or their timing.
 
 use std::collections::BTreeMap;
+use std::panic::AssertUnwindSafe;
 use std::sync::mpsc::{Receiver, channel};
 use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use std::thread::JoinHandle;
@@ -144,7 +145,17 @@ impl Loader {
                 );
                 std::thread::spawn(move || {
                     while let Some(k) = schedule.claim(batches.len()) {
-                        let out = set.get_batch(&batches[k], epoch);
+                        // A panic becomes this batch's error: a worker that died silently
+                        // would leave the others waiting on a batch never consumed.
+                        let out = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                            set.get_batch(&batches[k], epoch)
+                        }))
+                        .unwrap_or_else(|_| {
+                            Err(DataError::Config {
+                                field: "loader".into(),
+                                reason: format!("a worker panicked building batch {k}"),
+                            })
+                        });
                         if tx.send((k, out)).is_err() {
                             break;
                         }
@@ -253,7 +264,8 @@ impl Iterator for EpochBatches {
                     Ok((j, b)) => {
                         self.pending.insert(j, b);
                     }
-                    // Every worker is gone without sending batch k: one panicked.
+                    // Every worker is gone without sending batch k (cannot happen while
+                    // panics are caught; kept as an error rather than a hang).
                     Err(_) => {
                         break Err(DataError::Config {
                             field: "loader".into(),
