@@ -639,7 +639,8 @@ impl SampleSet {
         }
         let mut loaded: Option<(usize, FrameImages, Option<GrayImage>)> = None;
         let mut chosen = None;
-        let mut last_lost = None;
+        // What is reported when every candidate fails: the requested item's reason.
+        let mut first_lost = None;
         for item in std::iter::once(first).chain(candidates) {
             let info = &self.dataset.frames[item.frame];
             if loaded.as_ref().is_none_or(|(f, _, _)| *f != item.frame) {
@@ -658,8 +659,11 @@ impl SampleSet {
                 chosen = Some((item, m));
                 break;
             }
+            if first_lost.is_some() {
+                continue;
+            }
             let (id, obj_id) = self.sample_id(item);
-            last_lost = Some(LostSample {
+            first_lost = Some(LostSample {
                 id,
                 obj_id,
                 reason: if valid == 0 {
@@ -674,7 +678,7 @@ impl SampleSet {
         }
         let (Some((item, m)), Some((_, frame, label))) = (chosen, loaded) else {
             let (id, obj_id) = self.sample_id(first);
-            return Ok(Prepare::Lost(last_lost.unwrap_or(LostSample {
+            return Ok(Prepare::Lost(first_lost.unwrap_or(LostSample {
                 id,
                 obj_id,
                 reason: LostReason::NoValidPixels,
