@@ -270,6 +270,10 @@ fn loader_is_deterministic_for_any_worker_count() {
     let loader = Loader::new(set.clone(), LoaderConfig::default()).unwrap();
     let first = loader.epoch(0).next().unwrap().unwrap();
     assert_eq!(first.len(), 1);
+    // A resumed epoch gives the same batches from where it starts.
+    let full: Vec<_> = loader.epoch(0).map(Result::unwrap).collect();
+    let resumed: Vec<_> = loader.epoch_from(0, 2).map(Result::unwrap).collect();
+    assert_eq!(resumed, full[2..]);
     let next = collect(&set, 2, 1);
     assert_ne!(next, serial);
     // Training items are frames; each epoch draws one of the frame's objects.
