@@ -21,12 +21,20 @@ pub enum NetError {
         path: std::path::PathBuf,
         reason: String,
     },
-    /// A PyTorch checkpoint that cannot be opened or read from disk.
+    /// A checkpoint file (PyTorch's, or our weights and model card, see [`crate::checkpoint`])
+    /// that cannot be opened, read or written.
     #[error("checkpoint {}: {source}", path.display())]
     CheckpointIo {
         path: std::path::PathBuf,
         #[source]
         source: std::io::Error,
+    },
+    /// A model card (`model.toml`) that does not parse or describes no valid model. `reason`
+    /// names the field (`config.num_points`, `objects[3].obj_id`) and, when parsing, the line.
+    #[error("model card {}: {reason}", path.display())]
+    ModelCard {
+        path: std::path::PathBuf,
+        reason: String,
     },
     /// An error raised by libtorch.
     #[error("libtorch: {0}")]

@@ -24,6 +24,8 @@ enum Command {
     /// Score pose results against a dataset's ground truth (ADD, ADD-S, AUC, <2 cm,
     /// ADD(-S)<0.1d, BOP MSSD/MSPD).
     Eval(cmd::eval::EvalArgs),
+    /// Convert DenseFusion's released PyTorch checkpoints (.pth) into a cfpose weights folder.
+    ImportDensefusion(cmd::import::ImportArgs),
     /// Show what the linked libtorch provides (threads, CUDA devices).
     Info,
     /// Render a synthetic RGB-D dataset (BOP format) from built-in objects or meshes.
@@ -44,6 +46,7 @@ fn main() -> std::process::ExitCode {
         .init();
     let result = match cli.command {
         Command::Eval(args) => cmd::eval::run(&args),
+        Command::ImportDensefusion(args) => cmd::import::run(&args),
         Command::Info => cmd::info::run(),
         Command::Synth(args) => cmd::synth::run(&args),
     };

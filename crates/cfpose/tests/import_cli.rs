@@ -1,0 +1,404 @@
+//! `cfpose import-densefusion` end to end against the PyTorch reference (`tools/reference/`):
+//! `make_case.py` writes random weights under DenseFusion's key names as legacy `.pth` files
+//! (as the released checkpoints are) plus the outputs for fixed inputs; the test re-saves them
+//! wrapped as a whole-model `DataParallel` (`module.` on every key) and in the zip layout, runs
+//! the binary, loads the bundle it wrote and checks the Rust outputs against the reference to
+//! 1e-4 relative, for `--fusion densefusion` and for `--fusion v2` (λ = 0: still DenseFusion's
+//! outputs). Also: wrong preset, existing output, missing input. Needs the project
+//! virtualenv's torch; skips with a printed reason without it.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use cfpose_net::checkpoint::{Bundle, ESTIMATOR_FILE, MODEL_CARD_FILE, REFINER_FILE};
+use cfpose_net::model::{Fusion, ModelConfig};
+use tch::{Device, Kind, Tensor};
+
+/// Refiner iterations `make_case.py` runs by default.
+const REFINE_ITERS: usize = 2;
+
+fn cfpose(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cfpose"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn python() -> Option<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let candidates = [
+        std::env::var_os("VIRTUAL_ENV").map(|v| PathBuf::from(v).join("bin/python")),
+        Some(root.join(".venv/bin/python")),
+        Some(PathBuf::from("/work/main/.venv/bin/python")),
+    ];
+    for c in candidates.into_iter().flatten() {
+        let ok = Command::new(&c)
+            .args(["-c", "import torch"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if ok {
+            return Some(c);
+        }
+    }
+    println!("skipping: no python with torch (run scripts/setup.sh)");
+    None
+}
+
+fn run_python(py: &Path, args: &[&std::ffi::OsStr]) {
+    let out = Command::new(py)
+        .args(args)
+        .env("PYTHONWARNINGS", "ignore")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Runs `make_case.py` (paper-lm, DenseFusion weights, B = 2) into a fresh folder.
+fn make_case(py: &Path, seed: &str) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/reference/make_case.py");
+    let args = [
+        "--preset",
+        "paper-lm",
+        "--fusion",
+        "densefusion",
+        "--batch",
+        "2",
+        "--seed",
+        seed,
+        "--safetensors",
+        "off",
+        "--out",
+    ];
+    let mut all: Vec<&std::ffi::OsStr> = vec![script.as_os_str()];
+    all.extend(args.iter().map(std::ffi::OsStr::new));
+    all.push(dir.path().as_os_str());
+    run_python(py, &all);
+    dir
+}
+
+/// Re-saves the state dict at `src` to `dst`: keys prefixed with `module.` (a model wrapped
+/// whole in DataParallel) when `prefix`, in the legacy layout when `legacy`, else zip.
+fn resave(py: &Path, src: &Path, dst: &Path, prefix: bool, legacy: bool) {
+    let code = "import sys, collections, torch\n\
+                src, dst, prefix, legacy = sys.argv[1], sys.argv[2], sys.argv[3] == '1', sys.argv[4] == '1'\n\
+                sd = torch.load(src, weights_only=True)\n\
+                out = collections.OrderedDict((('module.' if prefix else '') + k, v) for k, v in sd.items())\n\
+                torch.save(out, dst, _use_new_zipfile_serialization=not legacy)\n";
+    let flag = |b: bool| std::ffi::OsStr::new(if b { "1" } else { "0" });
+    run_python(
+        py,
+        &[
+            "-c".as_ref(),
+            code.as_ref(),
+            src.as_os_str(),
+            dst.as_os_str(),
+            flag(prefix),
+            flag(legacy),
+        ],
+    );
+}
+
+/// The tensors of a case (`case.json` + raw little-endian `.bin` files).
+fn read_case(dir: &Path) -> BTreeMap<String, Tensor> {
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("case.json")).unwrap()).unwrap();
+    let mut out = BTreeMap::new();
+    for (name, t) in json["tensors"].as_object().unwrap() {
+        let bytes = std::fs::read(dir.join(t["file"].as_str().unwrap())).unwrap();
+        let shape: Vec<i64> = t["shape"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap())
+            .collect();
+        let tensor = match t["dtype"].as_str().unwrap() {
+            "float32" => {
+                let v: Vec<f32> = bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                    .collect();
+                Tensor::from_slice(&v)
+            }
+            "int64" => {
+                let v: Vec<i64> = bytes
+                    .chunks_exact(8)
+                    .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+                    .collect();
+                Tensor::from_slice(&v)
+            }
+            other => panic!("dtype {other}"),
+        };
+        out.insert(name.clone(), tensor.reshape(shape.as_slice()));
+    }
+    out
+}
+
+/// max |a - b| <= 1e-4 * max(1e-3, max |b|): 1e-4 relative to the tensor's scale.
+fn assert_close(name: &str, a: &Tensor, b: &Tensor) {
+    assert_eq!(a.size(), b.size(), "{name}: shapes");
+    let a = a.to_kind(Kind::Double);
+    let b = b.to_kind(Kind::Double);
+    let diff = (&a - &b).abs().max().double_value(&[]);
+    let scale = b.abs().max().double_value(&[]).max(1e-3);
+    assert!(
+        diff <= 1e-4 * scale,
+        "{name}: max |diff| {diff:e} vs scale {scale:e}"
+    );
+}
+
+/// The bundle's estimator and refiner on the case inputs; returns (pred_r, best [B,3,4],
+/// refined [B,3,4]) after checking all of them against the reference outputs.
+fn check_bundle(bundle: &Bundle, t: &BTreeMap<String, Tensor>) -> Vec<Tensor> {
+    let obj = t["obj"].flatten(0, -1);
+    let out = tch::no_grad(|| {
+        bundle
+            .estimator
+            .net
+            .forward(&t["img"], &t["points"], &t["choose"], &obj, false)
+    })
+    .unwrap();
+    assert_close("pred_r", &out.pred_r, &t["pred_r"]);
+    assert_close("pred_t", &out.pred_t, &t["pred_t"]);
+    assert_close("pred_c", &out.pred_c, &t["pred_c"]);
+    assert_close("emb", &out.emb, &t["emb"]);
+    let pose34 = |rot: &Tensor, trans: &Tensor| {
+        let b = rot.size()[0];
+        Tensor::cat(&[rot.shallow_clone(), trans.view([b, 3, 1])], 2) // [B, 3, 4]
+    };
+    let top = |m: &Tensor| m.narrow(1, 0, 3); // [B, 3, 4] of a [B, 4, 4]
+    let best = out.best_pose(&t["points"]);
+    let best34 = pose34(&best.rot, &best.trans);
+    assert_close("best_pose", &best34, &top(&t["best_pose"]));
+    let refiner = &bundle.refiner.as_ref().unwrap().net;
+    let refined =
+        tch::no_grad(|| refiner.refine(best, &t["points"], &out.emb, &obj, REFINE_ITERS)).unwrap();
+    let refined34 = pose34(&refined.rot, &refined.trans);
+    assert_close("refined_pose", &refined34, &top(&t["refined_pose"]));
+    vec![out.pred_r, out.pred_t, out.pred_c, best34, refined34]
+}
+
+#[test]
+fn imported_densefusion_weights_reproduce_the_reference_also_as_v2() {
+    let Some(py) = python() else { return };
+    let case = make_case(&py, "7");
+    let t = read_case(case.path());
+    // Estimator: a whole-model DataParallel save in the legacy layout; refiner: zip layout.
+    let est_dp = case.path().join("estimator_dp.pth");
+    resave(&py, &case.path().join("estimator.pth"), &est_dp, true, true);
+    let ref_zip = case.path().join("refiner_zip.pth");
+    resave(
+        &py,
+        &case.path().join("refiner.pth"),
+        &ref_zip,
+        false,
+        false,
+    );
+
+    let out_dir = tempfile::tempdir().unwrap();
+    let df = out_dir.path().join("df");
+    let o = cfpose(&[
+        "import-densefusion",
+        "--estimator",
+        est_dp.to_str().unwrap(),
+        "--refiner",
+        ref_zip.to_str().unwrap(),
+        "--preset",
+        "paper-lm",
+        "--out",
+        df.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("stripped the DataParallel prefix"),
+        "{stdout}"
+    );
+    // Spec §17.2: PoseNet 21,440,800 and PoseRefineNet 1,934,107 parameters on LineMOD.
+    assert!(
+        stdout.contains("(21,440,800 parameters)") && stdout.contains("(1,934,107 parameters)"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("13 objects") && !stdout.contains("kept at init"),
+        "{stdout}"
+    );
+    for f in [MODEL_CARD_FILE, ESTIMATOR_FILE, REFINER_FILE] {
+        assert!(df.join(f).is_file(), "{f}");
+    }
+
+    let bundle = Bundle::load(&df, Device::Cpu).unwrap();
+    assert_eq!(bundle.card.config, ModelConfig::paper_lm());
+    assert!(bundle.card.has_refiner);
+    assert_eq!(bundle.card.symmetric_classes(), [7, 8]);
+    assert!(bundle.card.source.contains("estimator_dp.pth"));
+    let df_out = check_bundle(&bundle, &t);
+
+    // The same checkpoints (as make_case wrote them) imported into Fuse_V2.
+    let v2 = out_dir.path().join("v2");
+    let o = cfpose(&[
+        "import-densefusion",
+        "--estimator",
+        case.path().join("estimator.pth").to_str().unwrap(),
+        "--refiner",
+        case.path().join("refiner.pth").to_str().unwrap(),
+        "--preset",
+        "paper-lm",
+        "--fusion",
+        "v2",
+        "--out",
+        v2.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("kept at init (lambda = 0)") && stdout.contains("feat.mmcl2.0."),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("stripped"), "{stdout}");
+    let bundle = Bundle::load(&v2, Device::Cpu).unwrap();
+    assert_eq!(bundle.card.config.fusion, Fusion::V2);
+    for vs in [&bundle.estimator.vs, &bundle.refiner.as_ref().unwrap().vs] {
+        let vars = vs.variables();
+        let lambdas: Vec<_> = vars.keys().filter(|k| k.contains("lambda")).collect();
+        assert!(!lambdas.is_empty(), "v2 has MMCL lambdas");
+        for k in lambdas {
+            assert_eq!(vars[k].abs().max().double_value(&[]), 0.0, "{k}");
+        }
+    }
+    let v2_out = check_bundle(&bundle, &t);
+    // λ = 0 makes each MMCL block the identity: the same numbers as the DenseFusion import.
+    for (a, b) in df_out.iter().zip(&v2_out) {
+        assert!(a.equal(b), "v2 with lambda = 0 differs from densefusion");
+    }
+}
+
+#[test]
+fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
+    let Some(py) = python() else { return };
+    let case = make_case(&py, "8");
+    let est = case.path().join("estimator.pth");
+    let est = est.to_str().unwrap();
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = out_dir.path().join("m");
+    let out_s = out.to_str().unwrap();
+
+    // LineMOD weights (13 objects) into the YCB-Video preset (21): the heads' shapes differ.
+    let o = cfpose(&[
+        "import-densefusion",
+        "--estimator",
+        est,
+        "--preset",
+        "paper-ycbv",
+        "--out",
+        out_s,
+    ]);
+    let (_, stderr) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("estimator.pth")
+            && stderr.contains("tensor conv4_c.bias")
+            && stderr.contains("[21]")
+            && stderr.contains("[13]"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "nothing written on failure");
+
+    // Without a refiner: a model with no refiner.
+    let o = cfpose(&[
+        "import-densefusion",
+        "--estimator",
+        est,
+        "--preset",
+        "paper-lm",
+        "--out",
+        out_s,
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("refiner: none given"), "{stdout}");
+    let bundle = Bundle::load(&out, Device::Cpu).unwrap();
+    assert!(bundle.refiner.is_none() && !bundle.card.has_refiner);
+    assert!(!out.join(REFINER_FILE).exists());
+
+    // An existing model is kept unless --force.
+    let card_before = std::fs::read(out.join(MODEL_CARD_FILE)).unwrap();
+    let args = [
+        "import-densefusion",
+        "--estimator",
+        est,
+        "--preset",
+        "paper-lm",
+        "--fusion",
+        "inter",
+        "--out",
+        out_s,
+    ];
+    let o = cfpose(&args);
+    let (_, stderr) = text(&o);
+    assert!(
+        !o.status.success() && stderr.contains("--force"),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read(out.join(MODEL_CARD_FILE)).unwrap(),
+        card_before
+    );
+    let o = cfpose(&[&args[..], &["--force"]].concat());
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert_eq!(
+        Bundle::load(&out, Device::Cpu).unwrap().card.config.fusion,
+        Fusion::Inter
+    );
+    let mut names: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(names, [ESTIMATOR_FILE, MODEL_CARD_FILE], "no temporaries");
+
+    // A missing checkpoint and a bad fusion name.
+    let missing = case.path().join("nope.pth");
+    let o = cfpose(&[
+        "import-densefusion",
+        "--estimator",
+        missing.to_str().unwrap(),
+        "--preset",
+        "paper-lm",
+        "--out",
+        out_dir.path().join("x").to_str().unwrap(),
+    ]);
+    let (_, stderr) = text(&o);
+    assert!(
+        !o.status.success() && stderr.contains("nope.pth"),
+        "{stderr}"
+    );
+    let o = cfpose(&[
+        "import-densefusion",
+        "--estimator",
+        est,
+        "--preset",
+        "paper-lm",
+        "--fusion",
+        "v9",
+        "--out",
+        out_dir.path().join("y").to_str().unwrap(),
+    ]);
+    let (_, stderr) = text(&o);
+    assert!(!o.status.success() && stderr.contains("v9"), "{stderr}");
+}
