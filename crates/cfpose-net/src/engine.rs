@@ -73,6 +73,50 @@ impl DeviceSpec {
     }
 }
 
+/// Arithmetic of inference: full f32, or CUDA autocast (convolutions and matrix products in
+/// f16, reductions and the pose arithmetic in f32).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    #[default]
+    F32,
+    Mixed,
+}
+
+impl FromStr for Precision {
+    type Err = NetError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "f32" | "fp32" | "float" => Ok(Self::F32),
+            "mixed" | "amp" | "f16" | "fp16" => Ok(Self::Mixed),
+            _ => Err(NetError::Config(format!(
+                "precision {s:?}: expected f32 or mixed"
+            ))),
+        }
+    }
+}
+
+impl Precision {
+    /// Checks that `device` supports this precision: mixed precision is CUDA-only (CPU
+    /// autocast would run bf16 kernels that are slower than f32 on most CPUs).
+    pub fn check(self, device: tch::Device) -> Result<()> {
+        match (self, device) {
+            (Self::Mixed, tch::Device::Cpu) => Err(NetError::Config(
+                "mixed precision needs a CUDA device (--device cuda)".into(),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Runs `f` with this precision.
+    pub fn run<T>(self, f: impl FnOnce() -> T) -> T {
+        match self {
+            Self::F32 => f(),
+            Self::Mixed => tch::autocast(true, f),
+        }
+    }
+}
+
 /// What the linked libtorch provides.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EngineInfo {
@@ -116,6 +160,16 @@ mod tests {
         assert!(e.contains("cuda:x") && e.contains("cuda:N"), "{e}");
         assert!("tpu".parse::<DeviceSpec>().is_err());
         assert_eq!(DeviceSpec::Cuda(2).to_string(), "cuda:2");
+    }
+
+    #[test]
+    fn precision_parses_and_mixed_needs_cuda() {
+        assert_eq!("f32".parse::<Precision>().unwrap(), Precision::F32);
+        assert_eq!("AMP".parse::<Precision>().unwrap(), Precision::Mixed);
+        assert!("bf17".parse::<Precision>().is_err());
+        assert!(Precision::Mixed.check(tch::Device::Cpu).is_err());
+        assert!(Precision::F32.check(tch::Device::Cpu).is_ok());
+        assert_eq!(Precision::F32.run(|| 3), 3);
     }
 
     #[test]

@@ -36,6 +36,10 @@ pub enum NetError {
         path: std::path::PathBuf,
         reason: String,
     },
+    /// A dataset, sample or output file of the data crate (the message names the file and
+    /// the field).
+    #[error(transparent)]
+    Data(#[from] cfpose_data::DataError),
     /// An error raised by libtorch.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

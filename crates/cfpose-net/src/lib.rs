@@ -6,9 +6,12 @@
 pub mod checkpoint;
 pub mod engine;
 pub mod error;
+pub mod infer;
 pub mod loss;
 pub mod model;
+pub mod optim;
 pub mod pth;
+pub mod train;
 pub mod weights;
 
 pub use engine::{DeviceSpec, EngineInfo};

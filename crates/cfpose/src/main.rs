@@ -26,10 +26,14 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Convert DenseFusion's released PyTorch checkpoints (.pth) into a cfpose weights folder.
     ImportDensefusion(cmd::import::ImportArgs),
+    /// Run trained weights over a dataset split and write BOP19 results.
+    Infer(cmd::infer::InferArgs),
     /// Show what the linked libtorch provides (threads, CUDA devices).
     Info,
     /// Render a synthetic RGB-D dataset (BOP format) from built-in objects or meshes.
     Synth(cmd::synth::SynthArgs),
+    /// Train the estimator, then the refiner, on a dataset.
+    Train(cmd::train::TrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -47,8 +51,10 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Eval(args) => cmd::eval::run(&args),
         Command::ImportDensefusion(args) => cmd::import::run(&args),
+        Command::Infer(args) => cmd::infer::run(&args),
         Command::Info => cmd::info::run(),
         Command::Synth(args) => cmd::synth::run(&args),
+        Command::Train(args) => cmd::train::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -2,5 +2,7 @@
 
 pub mod eval;
 pub mod import;
+pub mod infer;
 pub mod info;
 pub mod synth;
+pub mod train;

@@ -1,0 +1,297 @@
+//! Inference: samples → poses with the estimator and K refiner iterations, the objects of
+//! one frame in one batch.
+//!
+//! [`Estimator::load`] reads a weights folder (a run directory, its `best/`, or an imported
+//! DenseFusion model); [`Estimator::estimate_samples`] turns samples built by
+//! `cfpose_data::sample` into [`ObjectPose`]s, and [`infer_dataset`] runs a whole split and
+//! returns BOP19 result rows with the time per image.
+
+use std::path::Path;
+use std::time::Instant;
+
+use cfpose_data::sample::{
+    LostSample, Sample, SampleConfig, SampleSet, SampleSetConfig, set::MaskSource,
+};
+use cfpose_data::{Dataset, Estimate};
+use cfpose_geom::Pose;
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::checkpoint::{Bundle, MODEL_CARD_FILE};
+use crate::engine::Precision;
+use crate::model::BatchPose;
+use crate::train::{BEST_DIR, batch};
+use crate::{NetError, Result};
+
+/// Model points are not needed at inference.
+const NO_MODEL_POINTS: usize = 0;
+
+/// The pose of one object, with what produced it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectPose {
+    /// The dataset's object id.
+    pub obj_id: u32,
+    /// The final pose (refined when refinement ran), model → camera, metres.
+    pub pose: Pose,
+    /// The estimator's best hypothesis before refinement.
+    pub unrefined: Pose,
+    /// The estimator's confidence of that hypothesis, in (0, 1).
+    pub confidence: f64,
+    /// Refiner iterations applied.
+    pub refine_iterations: usize,
+    /// Seconds in the estimator and in the refiner, for the batch this object was in,
+    /// divided by the batch size.
+    pub estimator_s: f64,
+    pub refiner_s: f64,
+}
+
+/// A loaded estimator (and refiner) ready for inference.
+#[derive(Debug)]
+pub struct Estimator {
+    pub bundle: Bundle,
+    pub device: Device,
+    /// f32, or CUDA mixed precision ([`Estimator::with_precision`]).
+    pub precision: Precision,
+}
+
+impl Estimator {
+    /// Loads the weights in `dir`: its `best/` when it has one (a training run), otherwise
+    /// `dir` itself (a run's latest weights or an imported model).
+    pub fn load(dir: &Path, device: Device) -> Result<Self> {
+        let best = dir.join(BEST_DIR);
+        let from = if best.join(MODEL_CARD_FILE).is_file() {
+            best
+        } else {
+            dir.to_path_buf()
+        };
+        tracing::info!(weights = %from.display(), "loading weights");
+        Ok(Self {
+            bundle: Bundle::load(&from, device)?,
+            device,
+            precision: Precision::F32,
+        })
+    }
+
+    /// The same estimator running at `precision` (mixed precision needs CUDA).
+    pub fn with_precision(mut self, precision: Precision) -> Result<Self> {
+        precision.check(self.device)?;
+        self.precision = precision;
+        Ok(self)
+    }
+
+    /// Whether a refiner was loaded.
+    pub fn has_refiner(&self) -> bool {
+        self.bundle.refiner.is_some()
+    }
+
+    /// Object ids in network order.
+    pub fn obj_ids(&self) -> Vec<u32> {
+        self.bundle.card.objects.iter().map(|o| o.obj_id).collect()
+    }
+
+    /// The sample settings this model expects (N from its config).
+    pub fn sample_config(&self, crop: cfpose_data::sample::CropMode) -> SampleConfig {
+        SampleConfig {
+            num_points: self.bundle.card.config.num_points as usize,
+            num_model_points: NO_MODEL_POINTS,
+            crop,
+            min_valid_pixels: 1,
+        }
+    }
+
+    /// Poses of `samples` (their `class_index` in this model's object order), batched by
+    /// crop size, with `refine` refiner iterations (0 without a refiner).
+    pub fn estimate_samples(&self, samples: &[Sample], refine: usize) -> Result<Vec<ObjectPose>> {
+        let refine = if self.has_refiner() { refine } else { 0 };
+        let mut out: Vec<Option<ObjectPose>> = vec![None; samples.len()];
+        for group in batch::group_by_crop(samples) {
+            let chunk: Vec<Sample> = group.iter().map(|&i| samples[i].clone()).collect();
+            let poses = self.estimate_batch(&chunk, refine)?;
+            for (i, p) in group.into_iter().zip(poses) {
+                out[i] = Some(p);
+            }
+        }
+        Ok(out.into_iter().flatten().collect())
+    }
+
+    fn estimate_batch(&self, samples: &[Sample], refine: usize) -> Result<Vec<ObjectPose>> {
+        let t = batch::stack(samples, self.device)?;
+        let b = samples.len() as f64;
+        self.precision.run(|| {
+            tch::no_grad(|| {
+                let t0 = Instant::now();
+                let est = self
+                    .bundle
+                    .estimator
+                    .net
+                    .estimate(&t.img, &t.points, &t.choose, &t.obj)?;
+                let unrefined = to_poses(&est.pose)?;
+                let t1 = Instant::now();
+                let mut pose = est.pose.shallow_clone();
+                if let Some(r) = &self.bundle.refiner {
+                    pose = r.net.refine(pose, &t.points, &est.emb, &t.obj, refine)?;
+                }
+                let refined = to_poses(&pose)?;
+                let t2 = Instant::now();
+                let conf: Vec<f32> = Vec::try_from(
+                    est.confidence
+                        .to_device(Device::Cpu)
+                        .to_kind(tch::Kind::Float),
+                )?;
+                Ok(samples
+                    .iter()
+                    .zip(unrefined)
+                    .zip(refined)
+                    .zip(conf)
+                    .map(|(((s, u), p), c)| ObjectPose {
+                        obj_id: s.obj_id,
+                        pose: p,
+                        unrefined: u,
+                        confidence: f64::from(c),
+                        refine_iterations: refine,
+                        estimator_s: (t1 - t0).as_secs_f64() / b,
+                        refiner_s: (t2 - t1).as_secs_f64() / b,
+                    })
+                    .collect())
+            })
+        })
+    }
+}
+
+/// Poses of a batch on the host, re-orthonormalised in f64 (the network's f32 rotations
+/// deviate from orthonormal by ~1e-7).
+pub fn to_poses(p: &BatchPose) -> Result<Vec<Pose>> {
+    let host = |t: &tch::Tensor| -> Result<Vec<f32>> {
+        Ok(Vec::try_from(
+            t.to_device(Device::Cpu)
+                .to_kind(tch::Kind::Float)
+                .contiguous()
+                .view([-1]),
+        )?)
+    };
+    let (rot, trans) = (host(&p.rot)?, host(&p.trans)?);
+    let mut out = Vec::with_capacity(trans.len() / 3);
+    for (r, t) in rot.chunks_exact(9).zip(trans.chunks_exact(3)) {
+        let m = Matrix3::from_row_slice(&r.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
+        if !m.iter().all(|x| x.is_finite()) || !t.iter().all(|x| x.is_finite()) {
+            return Err(NetError::Input {
+                what: "pose".into(),
+                reason: "the network produced a non-finite pose".into(),
+            });
+        }
+        let svd = m.svd(true, true);
+        let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+            return Err(NetError::Input {
+                what: "pose".into(),
+                reason: "rotation SVD failed".into(),
+            });
+        };
+        let mut r = u * vt;
+        if r.determinant() < 0.0 {
+            let mut u = u;
+            u.column_mut(2).neg_mut();
+            r = u * vt;
+        }
+        let t = Vector3::new(f64::from(t[0]), f64::from(t[1]), f64::from(t[2]));
+        out.push(Pose::new(r, t));
+    }
+    Ok(out)
+}
+
+/// Where inference takes its object masks from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MaskInput {
+    /// The dataset's GT visible masks (or label images for YCB-Video).
+    Gt,
+    /// Label PNGs `DIR/SSSSSS/IIIIII.png` (scene, image id), pixel value = object id (what
+    /// `cfpose predict` and a segmentation network write).
+    LabelDir(std::path::PathBuf),
+}
+
+/// What [`infer_dataset`] returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InferOutput {
+    pub estimates: Vec<Estimate>,
+    /// Objects that gave no sample (no valid pixel on their mask), per frame.
+    pub lost: Vec<LostSample>,
+    pub frames: usize,
+    /// Mean seconds per image (sample building + network).
+    pub mean_image_s: f64,
+}
+
+/// Runs the estimator (+ `refine` refiner iterations) over every GT instance of the
+/// model's objects in `dataset`, the objects of a frame as one batch. Each estimate's
+/// `time_s` is its image's wall time (sample building and network), as BOP19 asks.
+pub fn infer_dataset(
+    est: &Estimator,
+    mut dataset: Dataset,
+    masks: &MaskInput,
+    crop: cfpose_data::sample::CropMode,
+    refine: usize,
+    on_frame: &mut dyn FnMut(usize, usize),
+) -> Result<InferOutput> {
+    let mut sc = SampleSetConfig::reference(dataset.format, est.sample_config(crop), false);
+    sc.classes = Some(est.obj_ids());
+    if let MaskInput::LabelDir(dir) = masks {
+        for f in &mut dataset.frames {
+            let p = dir
+                .join(format!("{:06}", f.scene_id))
+                .join(format!("{:06}.png", f.im_id));
+            if !p.is_file() {
+                return Err(NetError::Input {
+                    what: "masks".into(),
+                    reason: format!(
+                        "no label image {} for scene {} image {}",
+                        p.display(),
+                        f.scene_id,
+                        f.im_id
+                    ),
+                });
+            }
+            f.label_path = Some(p);
+        }
+        sc.mask = MaskSource::Label;
+    }
+    let set = SampleSet::new(dataset, sc)?;
+    // Items of a frame are contiguous in the set's order.
+    let mut by_frame: Vec<Vec<usize>> = Vec::new();
+    let mut last = None;
+    for (i, it) in set.items().iter().enumerate() {
+        if last != Some(it.frame) {
+            by_frame.push(Vec::new());
+            last = Some(it.frame);
+        }
+        if let Some(v) = by_frame.last_mut() {
+            v.push(i);
+        }
+    }
+    let (mut estimates, mut lost) = (Vec::new(), Vec::new());
+    let mut total_s = 0.0;
+    let frames = by_frame.len();
+    for (k, items) in by_frame.iter().enumerate() {
+        let t0 = Instant::now();
+        let batch = set.get_batch(items, 0)?;
+        let poses = est.estimate_samples(&batch.samples, refine)?;
+        let image_s = t0.elapsed().as_secs_f64();
+        total_s += image_s;
+        for (s, p) in batch.samples.iter().zip(poses) {
+            estimates.push(Estimate {
+                scene_id: s.id.scene_id,
+                im_id: s.id.im_id,
+                obj_id: s.obj_id,
+                score: p.confidence,
+                pose: p.pose,
+                time_s: image_s,
+            });
+        }
+        lost.extend(batch.lost);
+        on_frame(k + 1, frames);
+    }
+    Ok(InferOutput {
+        estimates,
+        lost,
+        frames,
+        mean_image_s: total_s / frames.max(1) as f64,
+    })
+}

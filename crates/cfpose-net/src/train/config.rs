@@ -1,0 +1,167 @@
+//! What a training run is configured with (`config.toml` of the run directory).
+
+use std::path::PathBuf;
+
+use cfpose_data::DatasetFormat;
+use cfpose_data::sample::CropMode;
+use serde::{Deserialize, Serialize};
+
+use crate::model::ModelConfig;
+use crate::{NetError, Result};
+
+/// Adam's learning rate (§11).
+pub const REFERENCE_LR: f64 = 1e-4;
+/// Factor applied to lr and w once, at the decay (§11).
+pub const REFERENCE_DECAY_RATE: f64 = 0.3;
+/// Weight of the confidence regulariser before the decay (§11).
+pub const REFERENCE_W: f64 = 0.015;
+/// Validation dis (metres) under which lr and w decay (§11).
+pub const REFERENCE_DECAY_MARGIN_M: f64 = 0.016;
+/// Validation dis (metres) under which the refiner phase starts (§11).
+pub const REFERENCE_REFINE_MARGIN_M: f64 = 0.013;
+/// Refinement iterations per training sample (§11).
+pub const REFERENCE_TRAIN_REFINE_ITERATIONS: usize = 2;
+/// Model points in the loss (§11; the reference's YCB refiner phase uses 2600).
+pub const REFERENCE_NUM_MODEL_POINTS: usize = 500;
+/// The reference checkpoints every 1000 samples.
+pub const REFERENCE_CHECKPOINT_EVERY: usize = 1000;
+
+/// The optimisation schedule (§11), with the reference's values as defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Epochs at most (one epoch = one pass over the training items).
+    pub epochs: usize,
+    /// Wall-clock budget in minutes; the run stops (validated and checkpointed) when spent.
+    pub budget_minutes: Option<f64>,
+    /// True mini-batch size. The summed loss of a batch of B equals the reference's
+    /// gradient accumulation of B single samples.
+    pub batch_size: usize,
+    pub lr: f64,
+    /// w of the confidence term `−w log c`.
+    pub w: f64,
+    /// Factor on lr and w at the decay.
+    pub decay_rate: f64,
+    pub decay_margin_m: f64,
+    pub refine_margin_m: f64,
+    /// Start the refiner phase at this fraction of the budget (or of the epochs) even when
+    /// the margin was not reached; `None` = the margin only (the reference).
+    pub refine_at_fraction: Option<f64>,
+    /// Train no refiner at all.
+    pub no_refiner: bool,
+    pub refine_iterations: usize,
+    /// M in the estimator phase.
+    pub num_model_points: usize,
+    /// M in the refiner phase.
+    pub refine_num_model_points: usize,
+    /// Validation items per epoch (evenly spaced over the validation split; 0 = all).
+    pub val_samples: usize,
+    /// Checkpoint after this many training samples (and at every epoch end).
+    pub checkpoint_every: usize,
+    /// A step record in `log.jsonl` every this many steps.
+    pub log_every: usize,
+    /// Data worker threads.
+    pub workers: usize,
+    /// libtorch intra-op threads (0 = libtorch's default).
+    pub threads: usize,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 500,
+            budget_minutes: None,
+            batch_size: 8,
+            lr: REFERENCE_LR,
+            w: REFERENCE_W,
+            decay_rate: REFERENCE_DECAY_RATE,
+            decay_margin_m: REFERENCE_DECAY_MARGIN_M,
+            refine_margin_m: REFERENCE_REFINE_MARGIN_M,
+            refine_at_fraction: None,
+            no_refiner: false,
+            refine_iterations: REFERENCE_TRAIN_REFINE_ITERATIONS,
+            num_model_points: REFERENCE_NUM_MODEL_POINTS,
+            refine_num_model_points: REFERENCE_NUM_MODEL_POINTS,
+            val_samples: 1000,
+            checkpoint_every: REFERENCE_CHECKPOINT_EVERY,
+            log_every: 20,
+            workers: 2,
+            threads: 0,
+            seed: 1,
+        }
+    }
+}
+
+/// Where the samples come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    pub dataset: PathBuf,
+    /// `None` = detected.
+    pub format: Option<DatasetFormat>,
+    pub train_split: String,
+    /// The held-out split validated after each epoch (the reference uses its test set).
+    pub val_split: String,
+    pub crop: CropMode,
+    /// Replace the background of training frames (for black-background renders).
+    pub replace_background: bool,
+}
+
+/// Everything a run was started with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The preset the model came from (for the record).
+    pub preset: String,
+    pub model: ModelConfig,
+    pub train: TrainConfig,
+    pub data: DataConfig,
+}
+
+impl RunConfig {
+    /// Checks the numbers a run cannot start with.
+    pub fn validate(&self) -> Result<()> {
+        let t = &self.train;
+        let bad =
+            |field: &str, reason: &str| Err(NetError::Config(format!("train.{field}: {reason}")));
+        if t.batch_size == 0 {
+            return bad("batch_size", "must be at least 1");
+        }
+        if !(t.lr > 0.0 && t.lr.is_finite()) {
+            return bad("lr", "must be a positive number");
+        }
+        if !(t.w >= 0.0 && t.w.is_finite()) {
+            return bad("w", "must be a non-negative number");
+        }
+        if t.num_model_points == 0 || t.refine_num_model_points == 0 {
+            return bad("num_model_points", "must be at least 1");
+        }
+        if t.epochs == 0 {
+            return bad("epochs", "must be at least 1");
+        }
+        if t.budget_minutes.is_some_and(|m| m.is_nan() || m <= 0.0) {
+            return bad("budget_minutes", "must be positive");
+        }
+        if t.refine_at_fraction
+            .is_some_and(|f| !(0.0..=1.0).contains(&f))
+        {
+            return bad("refine_at_fraction", "must lie in [0, 1]");
+        }
+        self.model.validate()
+    }
+
+    /// TOML text of the config.
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| NetError::Config(format!("config.toml: {e}")))
+    }
+
+    /// Parses `config.toml` (`path` names the file in errors).
+    pub fn from_toml(text: &str, path: &std::path::Path) -> Result<Self> {
+        let cfg: Self = toml::from_str(text).map_err(|e| {
+            NetError::Config(format!("{}: {}", path.display(), e.to_string().trim()))
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}

@@ -1,0 +1,902 @@
+//! Training: the estimator, then the refiner, on a dataset split (`reference_spec.md` §11).
+//!
+//! A run lives in one directory:
+//!
+//! ```text
+//! runs/NAME/
+//!   config.toml        RunConfig (model, schedule, data) as started
+//!   model.toml, estimator.safetensors, refiner.safetensors   latest weights (a Bundle)
+//!   best/              the Bundle with the best validation dis so far, and best.json
+//!   checkpoint/        resume state: weights, optimiser moments, state.json
+//!   log.jsonl          one record per `log_every` steps and per epoch
+//!   curves.png         training and validation dis per epoch
+//! ```
+//!
+//! The schedule is the reference's: Adam at lr 1e-4 on the summed loss of each batch (the
+//! reference's gradient accumulation of single samples); lr and w times 0.3 once, with a new
+//! optimiser, when the best validation dis falls under the decay margin; the refiner phase
+//! when it falls under the refine margin (the estimator frozen, a new Adam on the refiner,
+//! `refine_iterations` steps per sample with a backward after each). Everything random is
+//! derived from the seed, the epoch and the step, so `--resume` after a kill continues with
+//! the same weights, optimiser state, schedule phase and data order as a run that was never
+//! stopped. A non-finite loss stops the run and keeps the last good checkpoint.
+
+pub mod batch;
+pub mod config;
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use cfpose_data::Dataset;
+use cfpose_data::sample::{
+    Loader, LoaderConfig, SampleConfig, SampleSet, SampleSetConfig, augment::Background,
+    set::SyntheticFrames,
+};
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+pub use batch::{BatchTensors, stack};
+pub use config::{DataConfig, RunConfig, TrainConfig};
+
+use crate::checkpoint::{self, Bundle, ModelCard, ObjectEntry};
+use crate::loss;
+use crate::optim::Adam;
+use crate::{NetError, Result};
+
+/// The run's config file.
+pub const CONFIG_FILE: &str = "config.toml";
+/// The resume state's folder.
+pub const CHECKPOINT_DIR: &str = "checkpoint";
+/// The best-so-far bundle's folder.
+pub const BEST_DIR: &str = "best";
+/// The log file.
+pub const LOG_FILE: &str = "log.jsonl";
+/// The training curves.
+pub const CURVES_FILE: &str = "curves.png";
+const STATE_FILE: &str = "state.json";
+const OPTIMISER_FILE: &str = "optimiser.safetensors";
+
+/// Which network is being trained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    Estimator,
+    Refiner,
+}
+
+/// Where the run stands; written with every checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// The epoch being trained (0-based).
+    pub epoch: usize,
+    /// Batches of `epoch` already trained.
+    pub batch_in_epoch: usize,
+    /// Optimiser steps so far (all phases).
+    pub step: u64,
+    /// Training samples seen so far.
+    pub samples: u64,
+    pub phase: Phase,
+    pub decayed: bool,
+    pub lr: f64,
+    pub w: f64,
+    /// Best validation dis so far (metres), and its epoch.
+    pub best_dis: Option<f64>,
+    pub best_epoch: Option<usize>,
+    /// Training seconds before this session (for budgets and samples/s).
+    pub elapsed_s: f64,
+    /// The optimiser's step count.
+    pub adam_step: u64,
+    /// Per-epoch history (for the curves).
+    pub history: Vec<EpochRecord>,
+    /// Set when the run ended (epochs or budget spent, or stopped by a bad loss).
+    pub finished: bool,
+}
+
+/// The record of one finished epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    pub epoch: usize,
+    pub phase: Phase,
+    /// Mean training loss and dis over the epoch's batches.
+    pub train_loss: f64,
+    pub train_dis_m: f64,
+    /// Mean validation dis (after refinement in the refiner phase), metres.
+    pub val_dis_m: f64,
+    /// Mean validation dis of the estimator alone, metres.
+    pub val_dis_estimator_m: f64,
+    pub val_samples: usize,
+    pub lr: f64,
+    pub w: f64,
+    pub samples_per_s: f64,
+    /// Share of the epoch's wall time the trainer waited for data.
+    pub data_wait_share: f64,
+    pub elapsed_s: f64,
+}
+
+/// One step's figures, as reported to an observer and logged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    pub epoch: usize,
+    pub batch: usize,
+    pub batches: usize,
+    pub step: u64,
+    pub phase: Phase,
+    pub loss: f64,
+    pub dis_m: f64,
+    pub lr: f64,
+    pub w: f64,
+    pub samples_per_s: f64,
+    pub elapsed_s: f64,
+}
+
+/// What a trainer tells whoever watches it (the binary draws progress bars from this).
+#[derive(Debug)]
+pub enum TrainEvent<'a> {
+    EpochStart {
+        epoch: usize,
+        batches: usize,
+        phase: Phase,
+    },
+    Step(&'a StepRecord),
+    Validating {
+        samples: usize,
+    },
+    Epoch(&'a EpochRecord),
+    /// A schedule change or another fact worth a line.
+    Note(String),
+}
+
+/// Receives [`TrainEvent`]s.
+pub trait TrainObserver {
+    fn event(&mut self, event: TrainEvent<'_>);
+}
+
+/// An observer that logs through `tracing`.
+#[derive(Debug, Default)]
+pub struct LogObserver;
+
+impl TrainObserver for LogObserver {
+    fn event(&mut self, event: TrainEvent<'_>) {
+        match event {
+            TrainEvent::Epoch(r) => tracing::info!(
+                epoch = r.epoch,
+                phase = ?r.phase,
+                train_dis_m = r.train_dis_m,
+                val_dis_m = r.val_dis_m,
+                samples_per_s = r.samples_per_s,
+                "epoch"
+            ),
+            TrainEvent::Note(s) => tracing::info!("{s}"),
+            _ => {}
+        }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSummary {
+    pub epochs: usize,
+    pub steps: u64,
+    pub samples: u64,
+    pub best_dis_m: Option<f64>,
+    pub best_epoch: Option<usize>,
+    pub phase: Phase,
+    pub elapsed_s: f64,
+    /// Why it stopped: `epochs`, `budget`, `steps` (a test's limit).
+    pub stopped_by: String,
+}
+
+/// A training run bound to its directory.
+pub struct Trainer {
+    dir: PathBuf,
+    cfg: RunConfig,
+    device: Device,
+    bundle: Bundle,
+    state: TrainState,
+    opt: Adam,
+    train_set: Arc<SampleSet>,
+    val_set: SampleSet,
+    val_items: Vec<usize>,
+    /// Stop after this many optimiser steps in this session (tests simulate a kill).
+    pub max_steps: Option<u64>,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("dir", &self.dir)
+            .field("state", &self.state)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Trainer {
+    /// Starts a new run in `dir` (created; an existing run there is an error, so nothing is
+    /// overwritten). The model's object table is the training split's objects in ascending
+    /// id order, and `num_objects` is set to their count.
+    pub fn create(dir: &Path, mut cfg: RunConfig, device: Device) -> Result<Self> {
+        if dir.join(CONFIG_FILE).exists() || dir.join(CHECKPOINT_DIR).exists() {
+            return Err(NetError::Config(format!(
+                "{} already holds a run; pass --resume to continue it or choose another --out",
+                dir.display()
+            )));
+        }
+        let train_ds = open_split(&cfg.data, &cfg.data.train_split)?;
+        let objects: Vec<ObjectEntry> = train_ds
+            .objects
+            .values()
+            .map(|o| ObjectEntry {
+                obj_id: o.obj_id,
+                name: o.name.clone(),
+                symmetric: o.symmetric,
+                diameter_m: Some(o.diameter_m),
+            })
+            .collect();
+        cfg.model.num_objects = objects.len() as i64;
+        cfg.validate()?;
+        let card = ModelCard::new(
+            cfg.model.clone(),
+            objects,
+            format!("cfpose train on {}", cfg.data.dataset.display()),
+        )?;
+        crate::engine::manual_seed(cfg.train.seed);
+        let bundle = Bundle::new(card, device)?;
+        fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+        write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
+        let state = TrainState {
+            epoch: 0,
+            batch_in_epoch: 0,
+            step: 0,
+            samples: 0,
+            phase: Phase::Estimator,
+            decayed: false,
+            lr: cfg.train.lr,
+            w: cfg.train.w,
+            best_dis: None,
+            best_epoch: None,
+            elapsed_s: 0.0,
+            adam_step: 0,
+            history: Vec::new(),
+            finished: false,
+        };
+        let opt = Adam::new(&bundle.estimator.vs, state.lr);
+        Self::assemble(dir, cfg, device, bundle, state, opt, train_ds)
+    }
+
+    /// Continues the run in `dir` from its last checkpoint.
+    pub fn resume(dir: &Path, device: Device) -> Result<Self> {
+        let path = dir.join(CONFIG_FILE);
+        let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+        let cfg = RunConfig::from_toml(&text, &path)?;
+        let ck = checkpoint_dir(dir).ok_or_else(|| {
+            NetError::Config(format!(
+                "{} has no checkpoint to resume from (it is written every {} samples and at \
+                 each epoch end)",
+                dir.display(),
+                cfg.train.checkpoint_every
+            ))
+        })?;
+        let spath = ck.join(STATE_FILE);
+        let text = fs::read_to_string(&spath).map_err(|e| io_err(&spath, e))?;
+        let state: TrainState = serde_json::from_str(&text)
+            .map_err(|e| NetError::Config(format!("{}: {e}", spath.display())))?;
+        let mut bundle = Bundle::load(&ck, device)?;
+        let vs = match state.phase {
+            Phase::Estimator => &bundle.estimator.vs,
+            Phase::Refiner => &refiner_of(&bundle)?.vs,
+        };
+        let mut opt = Adam::new(vs, state.lr);
+        let opath = ck.join(OPTIMISER_FILE);
+        let moments = checkpoint::read_safetensors(&opath)?;
+        opt.load_state(&moments, state.adam_step)?;
+        if state.phase == Phase::Refiner {
+            bundle.estimator.vs.freeze();
+        }
+        let train_ds = open_split(&cfg.data, &cfg.data.train_split)?;
+        tracing::info!(
+            dir = %dir.display(),
+            epoch = state.epoch,
+            batch = state.batch_in_epoch,
+            step = state.step,
+            phase = ?state.phase,
+            "resuming"
+        );
+        Self::assemble(dir, cfg, device, bundle, state, opt, train_ds)
+    }
+
+    fn assemble(
+        dir: &Path,
+        cfg: RunConfig,
+        device: Device,
+        bundle: Bundle,
+        state: TrainState,
+        opt: Adam,
+        train_ds: Dataset,
+    ) -> Result<Self> {
+        crate::engine::set_threads(cfg.train.threads);
+        let classes: Vec<u32> = bundle.card.objects.iter().map(|o| o.obj_id).collect();
+        let m = match state.phase {
+            Phase::Estimator => cfg.train.num_model_points,
+            Phase::Refiner => cfg.train.refine_num_model_points,
+        };
+        let train_set = Arc::new(sample_set(&cfg, train_ds, &classes, m, true)?);
+        let val_ds = open_split(&cfg.data, &cfg.data.val_split)?;
+        let val_set = sample_set(&cfg, val_ds, &classes, m, false)?;
+        let val_items = spread(val_set.len(), cfg.train.val_samples);
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            cfg,
+            device,
+            bundle,
+            state,
+            opt,
+            train_set,
+            val_set,
+            val_items,
+            max_steps: None,
+        })
+    }
+
+    /// Where the run stands.
+    pub fn state(&self) -> &TrainState {
+        &self.state
+    }
+
+    /// The networks being trained.
+    pub fn bundle(&self) -> &Bundle {
+        &self.bundle
+    }
+
+    /// The run's config.
+    pub fn config(&self) -> &RunConfig {
+        &self.cfg
+    }
+
+    fn loader(&self) -> Result<Loader> {
+        Ok(Loader::new(
+            self.train_set.clone(),
+            LoaderConfig {
+                batch_size: self.cfg.train.batch_size,
+                workers: self.cfg.train.workers,
+                prefetch_batches: 2 * self.cfg.train.workers.max(1),
+                shuffle: true,
+                drop_last: false,
+                seed: self.cfg.train.seed,
+            },
+        )?)
+    }
+
+    /// Trains until the epochs or the budget are spent (or `max_steps` in this session).
+    pub fn run(&mut self, obs: &mut dyn TrainObserver) -> Result<TrainSummary> {
+        let session = Instant::now();
+        let elapsed_before = self.state.elapsed_s;
+        let budget = self.cfg.train.budget_minutes.map(|m| m * 60.0);
+        let mut steps_this_session = 0u64;
+        let mut stopped_by = "epochs".to_string();
+        let mut log = open_log(&self.dir.join(LOG_FILE))?;
+        'epochs: while self.state.epoch < self.cfg.train.epochs && !self.state.finished {
+            let loader = self.loader()?;
+            let epoch = self.state.epoch;
+            let batches = loader.num_batches();
+            obs.event(TrainEvent::EpochStart {
+                epoch,
+                batches,
+                phase: self.state.phase,
+            });
+            let epoch_start = Instant::now();
+            let (mut wait, mut loss_sum, mut dis_sum, mut count, mut epoch_samples) =
+                (Duration::ZERO, 0.0, 0.0, 0usize, 0usize);
+            let skip = self.state.batch_in_epoch;
+            let mut it = loader.epoch_from(epoch as u64, skip);
+            let mut since_ckpt = 0usize;
+            for k in skip..batches {
+                let t0 = Instant::now();
+                let Some(batch) = it.next() else { break };
+                let batch = batch?;
+                wait += t0.elapsed();
+                if batch.samples.is_empty() {
+                    self.state.batch_in_epoch = k + 1;
+                    continue;
+                }
+                crate::engine::manual_seed(step_seed(self.cfg.train.seed, self.state.step));
+                let tensors = stack(&batch.samples, self.device)?;
+                let (loss, dis) = match self.state.phase {
+                    Phase::Estimator => self.estimator_step(&tensors)?,
+                    Phase::Refiner => self.refiner_step(&tensors)?,
+                };
+                if !loss.is_finite() || !dis.is_finite() {
+                    self.state.finished = true;
+                    return Err(NetError::Config(format!(
+                        "training loss became {loss} at epoch {epoch}, step {} (batch {k}); \
+                         stopped, the last good checkpoint in {} is kept. Try a lower lr or \
+                         check the data (depth scale, GT poses)",
+                        self.state.step,
+                        self.dir.join(CHECKPOINT_DIR).display()
+                    )));
+                }
+                self.state.step += 1;
+                self.state.adam_step = self.opt.step;
+                self.state.samples += batch.samples.len() as u64;
+                self.state.batch_in_epoch = k + 1;
+                steps_this_session += 1;
+                let b = batch.samples.len();
+                epoch_samples += b;
+                since_ckpt += b;
+                loss_sum += loss;
+                dis_sum += dis;
+                count += 1;
+                let elapsed = elapsed_before + session.elapsed().as_secs_f64();
+                let rec = StepRecord {
+                    epoch,
+                    batch: k + 1,
+                    batches,
+                    step: self.state.step,
+                    phase: self.state.phase,
+                    loss: loss / b as f64,
+                    dis_m: dis / b as f64,
+                    lr: self.state.lr,
+                    w: self.state.w,
+                    samples_per_s: epoch_samples as f64 / epoch_start.elapsed().as_secs_f64(),
+                    elapsed_s: elapsed,
+                };
+                obs.event(TrainEvent::Step(&rec));
+                if self.cfg.train.log_every > 0
+                    && self
+                        .state
+                        .step
+                        .is_multiple_of(self.cfg.train.log_every as u64)
+                {
+                    log_record(&mut log, "step", &rec)?;
+                }
+                self.state.elapsed_s = elapsed;
+                if since_ckpt >= self.cfg.train.checkpoint_every {
+                    self.write_checkpoint()?;
+                    since_ckpt = 0;
+                }
+                if self.max_steps.is_some_and(|m| steps_this_session >= m) {
+                    self.write_checkpoint()?;
+                    stopped_by = "steps".into();
+                    break 'epochs;
+                }
+                if budget.is_some_and(|b| elapsed >= b) {
+                    stopped_by = "budget".into();
+                    break;
+                }
+            }
+            drop(it);
+            // Epoch end (or budget end): validate, schedule, checkpoint.
+            let wall = epoch_start.elapsed().as_secs_f64();
+            obs.event(TrainEvent::Validating {
+                samples: self.val_items.len(),
+            });
+            let (val_est, val_ref) = self.validate()?;
+            let val = val_ref.unwrap_or(val_est);
+            let record = EpochRecord {
+                epoch,
+                phase: self.state.phase,
+                train_loss: loss_sum / count.max(1) as f64 / self.cfg.train.batch_size as f64,
+                train_dis_m: dis_sum / epoch_samples.max(1) as f64,
+                val_dis_m: val,
+                val_dis_estimator_m: val_est,
+                val_samples: self.val_items.len(),
+                lr: self.state.lr,
+                w: self.state.w,
+                samples_per_s: epoch_samples as f64 / wall.max(1e-9),
+                data_wait_share: wait.as_secs_f64() / wall.max(1e-9),
+                elapsed_s: elapsed_before + session.elapsed().as_secs_f64(),
+            };
+            log_record(&mut log, "epoch", &record)?;
+            obs.event(TrainEvent::Epoch(&record));
+            self.state.history.push(record);
+            if self.state.best_dis.is_none_or(|b| val < b) {
+                self.state.best_dis = Some(val);
+                self.state.best_epoch = Some(epoch);
+                self.write_best(val)?;
+            }
+            self.state.epoch += 1;
+            self.state.batch_in_epoch = 0;
+            self.state.elapsed_s = elapsed_before + session.elapsed().as_secs_f64();
+            self.schedule(obs, budget)?;
+            let out_of_time = budget.is_some_and(|b| self.state.elapsed_s >= b);
+            if out_of_time || self.state.epoch >= self.cfg.train.epochs {
+                self.state.finished = true;
+                if out_of_time {
+                    stopped_by = "budget".into();
+                }
+            }
+            self.write_checkpoint()?;
+            self.write_curves()?;
+        }
+        Ok(TrainSummary {
+            epochs: self.state.epoch,
+            steps: self.state.step,
+            samples: self.state.samples,
+            best_dis_m: self.state.best_dis,
+            best_epoch: self.state.best_epoch,
+            phase: self.state.phase,
+            elapsed_s: self.state.elapsed_s,
+            stopped_by,
+        })
+    }
+
+    /// One estimator update; returns the batch's summed loss and summed dis.
+    fn estimator_step(&mut self, t: &BatchTensors) -> Result<(f64, f64)> {
+        let est = &self.bundle.estimator.net;
+        let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, true)?;
+        let l = loss::estimator_loss(
+            &out,
+            &t.points,
+            &t.model_points,
+            &t.target,
+            &t.symmetric,
+            self.state.w,
+            false,
+        )?;
+        let total = l.loss.sum(Kind::Float);
+        let value = total.double_value(&[]);
+        if !value.is_finite() {
+            return Ok((value, f64::NAN));
+        }
+        self.opt.zero_grad();
+        total.backward();
+        self.opt.step();
+        Ok((value, l.dis.sum(Kind::Float).double_value(&[])))
+    }
+
+    /// One refiner update (estimator frozen); returns the summed loss of the last iteration
+    /// and its summed dis.
+    fn refiner_step(&mut self, t: &BatchTensors) -> Result<(f64, f64)> {
+        let est = &self.bundle.estimator.net;
+        let (mut points, mut target, emb) = tch::no_grad(|| -> Result<_> {
+            let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, false)?;
+            let l = loss::estimator_loss(
+                &out,
+                &t.points,
+                &t.model_points,
+                &t.target,
+                &t.symmetric,
+                self.state.w,
+                true,
+            )?;
+            Ok((l.new_points, l.new_target, out.emb))
+        })?;
+        let refiner = &refiner_of(&self.bundle)?.net;
+        self.opt.zero_grad();
+        let mut last = 0.0;
+        for _ in 0..self.cfg.train.refine_iterations {
+            let delta = refiner.forward(&points, &emb, &t.obj)?;
+            let l = loss::refiner_loss(&delta, &points, &t.model_points, &target, &t.symmetric)?;
+            let total = l.dis.sum(Kind::Float);
+            last = total.double_value(&[]);
+            if !last.is_finite() {
+                return Ok((last, f64::NAN));
+            }
+            total.backward();
+            points = l.new_points;
+            target = l.new_target;
+        }
+        self.opt.step();
+        Ok((last, last))
+    }
+
+    /// Mean validation dis of the estimator and, in the refiner phase, after refinement.
+    fn validate(&self) -> Result<(f64, Option<f64>)> {
+        let est = &self.bundle.estimator.net;
+        let refiner = match self.state.phase {
+            Phase::Refiner => Some(&refiner_of(&self.bundle)?.net),
+            Phase::Estimator => None,
+        };
+        let (mut sum_est, mut sum_ref, mut n) = (0.0, 0.0, 0usize);
+        for chunk in self.val_items.chunks(self.cfg.train.batch_size) {
+            let batch = self.val_set.get_batch(chunk, 0)?;
+            for group in batch::group_by_crop(&batch.samples) {
+                let samples: Vec<_> = group.iter().map(|&i| batch.samples[i].clone()).collect();
+                let t = stack(&samples, self.device)?;
+                tch::no_grad(|| -> Result<()> {
+                    let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, false)?;
+                    let l = loss::estimator_loss(
+                        &out,
+                        &t.points,
+                        &t.model_points,
+                        &t.target,
+                        &t.symmetric,
+                        self.state.w,
+                        false,
+                    )?;
+                    sum_est += l.dis.sum(Kind::Float).double_value(&[]);
+                    if let Some(r) = refiner {
+                        let (mut points, mut target) = (l.new_points, l.new_target);
+                        let mut dis = l.dis;
+                        for _ in 0..self.cfg.train.refine_iterations {
+                            let delta = r.forward(&points, &out.emb, &t.obj)?;
+                            let rl = loss::refiner_loss(
+                                &delta,
+                                &points,
+                                &t.model_points,
+                                &target,
+                                &t.symmetric,
+                            )?;
+                            dis = rl.dis;
+                            points = rl.new_points;
+                            target = rl.new_target;
+                        }
+                        sum_ref += dis.sum(Kind::Float).double_value(&[]);
+                    }
+                    Ok(())
+                })?;
+                n += samples.len();
+            }
+        }
+        if n == 0 {
+            return Err(NetError::Config(format!(
+                "validation split {:?} gave no sample (every object lost)",
+                self.cfg.data.val_split
+            )));
+        }
+        let n = n as f64;
+        Ok((sum_est / n, refiner.map(|_| sum_ref / n)))
+    }
+
+    /// The decay and the refiner phase (§11), after an epoch's validation.
+    fn schedule(&mut self, obs: &mut dyn TrainObserver, budget_s: Option<f64>) -> Result<()> {
+        let t = &self.cfg.train;
+        let Some(best) = self.state.best_dis else {
+            return Ok(());
+        };
+        if !self.state.decayed && best < t.decay_margin_m {
+            self.state.decayed = true;
+            self.state.lr *= t.decay_rate;
+            self.state.w *= t.decay_rate;
+            let vs = match self.state.phase {
+                Phase::Estimator => &self.bundle.estimator.vs,
+                Phase::Refiner => &refiner_of(&self.bundle)?.vs,
+            };
+            self.opt = Adam::new(vs, self.state.lr);
+            obs.event(TrainEvent::Note(format!(
+                "best validation dis {:.4} m < decay margin {:.4} m: lr {:.2e}, w {:.2e}, new \
+                 optimiser",
+                best, t.decay_margin_m, self.state.lr, self.state.w
+            )));
+        }
+        let fraction_reached = t.refine_at_fraction.is_some_and(|f| match budget_s {
+            Some(b) => self.state.elapsed_s >= f * b,
+            None => self.state.epoch as f64 >= f * t.epochs as f64,
+        });
+        if self.state.phase == Phase::Estimator
+            && !t.no_refiner
+            && (best < t.refine_margin_m || fraction_reached)
+        {
+            self.state.phase = Phase::Refiner;
+            self.bundle.estimator.vs.freeze();
+            self.opt = Adam::new(&refiner_of(&self.bundle)?.vs, self.state.lr);
+            // New model points count for the refiner phase.
+            let classes: Vec<u32> = self.bundle.card.objects.iter().map(|o| o.obj_id).collect();
+            let m = t.refine_num_model_points;
+            let cfg = self.cfg.clone();
+            self.train_set = Arc::new(sample_set(
+                &cfg,
+                self.train_set.dataset().clone(),
+                &classes,
+                m,
+                true,
+            )?);
+            self.val_set = sample_set(&cfg, self.val_set.dataset().clone(), &classes, m, false)?;
+            // The estimator's best is the estimator's; the refined dis starts a new race.
+            self.state.best_dis = None;
+            obs.event(TrainEvent::Note(format!(
+                "refiner phase from epoch {}: {} (estimator frozen, new optimiser)",
+                self.state.epoch,
+                if best < t.refine_margin_m {
+                    format!(
+                        "best dis {best:.4} m < refine margin {:.4} m",
+                        t.refine_margin_m
+                    )
+                } else {
+                    "the configured fraction of the run is spent".to_string()
+                }
+            )));
+        }
+        Ok(())
+    }
+
+    /// Writes the resume state (weights, optimiser, state.json) as one folder swapped in
+    /// atomically, and the latest weights at the run's top level.
+    fn write_checkpoint(&self) -> Result<()> {
+        let tmp = self.dir.join(format!("{CHECKPOINT_DIR}.tmp"));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
+        }
+        self.bundle.save(&tmp)?;
+        let moments: Vec<(String, Tensor)> = self.opt.state_tensors();
+        let named: Vec<(&str, &Tensor)> = moments.iter().map(|(k, t)| (k.as_str(), t)).collect();
+        let opath = tmp.join(OPTIMISER_FILE);
+        Tensor::write_safetensors(&named, &opath).map_err(NetError::Torch)?;
+        let state = serde_json::to_string_pretty(&self.state)
+            .map_err(|e| NetError::Config(format!("state: {e}")))?;
+        write_atomic(&tmp.join(STATE_FILE), state.as_bytes())?;
+        let ck = self.dir.join(CHECKPOINT_DIR);
+        let old = self.dir.join(format!("{CHECKPOINT_DIR}.old"));
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(|e| io_err(&old, e))?;
+        }
+        if ck.exists() {
+            fs::rename(&ck, &old).map_err(|e| io_err(&ck, e))?;
+        }
+        fs::rename(&tmp, &ck).map_err(|e| io_err(&tmp, e))?;
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(|e| io_err(&old, e))?;
+        }
+        // The latest weights where users (and Bundle::load(run_dir)) look for them.
+        self.bundle.save(&self.dir)
+    }
+
+    fn write_best(&self, dis: f64) -> Result<()> {
+        let best = self.dir.join(BEST_DIR);
+        self.bundle.save(&best)?;
+        let info = serde_json::json!({
+            "epoch": self.state.epoch,
+            "phase": self.state.phase,
+            "val_dis_m": dis,
+            "step": self.state.step,
+        });
+        write_atomic(
+            &best.join("best.json"),
+            serde_json::to_string_pretty(&info)
+                .map_err(|e| NetError::Config(format!("best.json: {e}")))?
+                .as_bytes(),
+        )
+    }
+
+    fn write_curves(&self) -> Result<()> {
+        let h = &self.state.history;
+        if h.is_empty() {
+            return Ok(());
+        }
+        let pts = |f: &dyn Fn(&EpochRecord) -> f64| -> Vec<(f64, f64)> {
+            h.iter()
+                .map(|r| ((r.epoch + 1) as f64, f(r) * 100.0))
+                .collect()
+        };
+        let series = vec![
+            cfpose_data::plot::Series {
+                name: "train dis (cm)".into(),
+                points: pts(&|r| r.train_dis_m),
+            },
+            cfpose_data::plot::Series {
+                name: "validation dis, estimator (cm)".into(),
+                points: pts(&|r| r.val_dis_estimator_m),
+            },
+            cfpose_data::plot::Series {
+                name: "validation dis, refined (cm)".into(),
+                points: h
+                    .iter()
+                    .filter(|r| r.phase == Phase::Refiner)
+                    .map(|r| ((r.epoch + 1) as f64, r.val_dis_m * 100.0))
+                    .collect(),
+            },
+        ];
+        let y_max = series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.1))
+            .fold(0.0f64, f64::max)
+            .max(1e-3);
+        let spec = cfpose_data::plot::ChartSpec {
+            title: "cfpose training".into(),
+            x_label: "epoch".into(),
+            y_label: "mean distance (cm)".into(),
+            x_range: (0.0, (h.len() as f64 + 1.0).max(2.0)),
+            y_range: (0.0, y_max * 1.05),
+        };
+        let series: Vec<_> = series
+            .into_iter()
+            .filter(|s| !s.points.is_empty())
+            .collect();
+        cfpose_data::plot::write_line_chart(&self.dir.join(CURVES_FILE), &spec, &series)
+            .map_err(NetError::from)
+    }
+}
+
+fn refiner_of(bundle: &Bundle) -> Result<&checkpoint::Network<crate::model::PoseRefineNet>> {
+    bundle
+        .refiner
+        .as_ref()
+        .ok_or_else(|| NetError::Config("the run has no refiner".into()))
+}
+
+/// The checkpoint folder to resume from: `checkpoint/`, or `checkpoint.old/` when a kill fell
+/// between the two renames of a swap.
+fn checkpoint_dir(dir: &Path) -> Option<PathBuf> {
+    [CHECKPOINT_DIR.to_string(), format!("{CHECKPOINT_DIR}.old")]
+        .into_iter()
+        .map(|d| dir.join(d))
+        .find(|d| d.join(STATE_FILE).is_file())
+}
+
+fn open_split(data: &DataConfig, split: &str) -> Result<Dataset> {
+    Ok(Dataset::open(&data.dataset, data.format, split, None)?)
+}
+
+fn sample_set(
+    cfg: &RunConfig,
+    dataset: Dataset,
+    classes: &[u32],
+    num_model_points: usize,
+    train: bool,
+) -> Result<SampleSet> {
+    let sample = SampleConfig {
+        num_points: cfg.model.num_points as usize,
+        num_model_points,
+        crop: cfg.data.crop,
+        min_valid_pixels: 1,
+    };
+    let mut sc = SampleSetConfig::reference(dataset.format, sample, train);
+    sc.classes = Some(classes.to_vec());
+    sc.seed = cfg.train.seed ^ if train { 0 } else { 0x005E_ED0F_7E57 };
+    if let (true, Some(aug)) = (cfg.data.replace_background, sc.augment.as_mut()) {
+        aug.background = Background::Procedural;
+        sc.synthetic = SyntheticFrames::All;
+    }
+    Ok(SampleSet::new(dataset, sc)?)
+}
+
+/// `want` indices spread evenly over `0..len` (all of them when `want` is 0 or ≥ len).
+fn spread(len: usize, want: usize) -> Vec<usize> {
+    if want == 0 || want >= len {
+        return (0..len).collect();
+    }
+    (0..want).map(|i| i * len / want).collect()
+}
+
+/// The libtorch seed of optimiser step `step` (dropout masks), so a resumed run draws the
+/// same masks as an uninterrupted one.
+fn step_seed(seed: u64, step: u64) -> u64 {
+    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn io_err(path: &Path, source: std::io::Error) -> NetError {
+    NetError::CheckpointIo {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    cfpose_data::io::write_atomic(path, bytes).map_err(NetError::from)
+}
+
+fn open_log(path: &Path) -> Result<fs::File> {
+    fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| io_err(path, e))
+}
+
+fn log_record<T: Serialize>(log: &mut fs::File, kind: &str, rec: &T) -> Result<()> {
+    let mut v = serde_json::to_value(rec).map_err(|e| NetError::Config(format!("log: {e}")))?;
+    if let serde_json::Value::Object(m) = &mut v {
+        m.insert("kind".into(), kind.into());
+    }
+    writeln!(log, "{v}").map_err(|e| io_err(Path::new(LOG_FILE), e))
+}
+
+/// Reads `log.jsonl` records of one kind (tests and tools).
+pub fn read_log(dir: &Path, kind: &str) -> Result<Vec<serde_json::Value>> {
+    let path = dir.join(LOG_FILE);
+    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line)
+            .map_err(|e| NetError::Config(format!("{} line {}: {e}", path.display(), i + 1)))?;
+        if v.get("kind").and_then(|k| k.as_str()) == Some(kind) {
+            out.push(v);
+        }
+    }
+    Ok(out)
+}

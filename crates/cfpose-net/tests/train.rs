@@ -1,0 +1,157 @@
+//! End-to-end training on a tiny synthetic dataset: the loss goes down, and a run stopped
+//! part-way and resumed ends bit for bit where an uninterrupted run ends.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use cfpose_data::sample::CropMode;
+use cfpose_data::synth::{self, OutputMode, SynthConfig, builtin_synth_objects};
+use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::train::{self, DataConfig, LogObserver, Phase, RunConfig, TrainConfig, Trainer};
+use tch::Device;
+
+/// libtorch's generator is global: tests that seed it must not interleave.
+static TORCH_RNG: Mutex<()> = Mutex::new(());
+
+fn make_dataset(dir: &Path) {
+    let objects: Vec<_> = builtin_synth_objects().into_iter().take(3).collect();
+    for (split, frames, seed) in [("train", 4, 1), ("test", 2, 2)] {
+        let cfg = SynthConfig {
+            width: 320,
+            height: 240,
+            intrinsics: synth::default_intrinsics(320, 240),
+            frames_per_scene: frames,
+            split: split.into(),
+            seed,
+            objects_per_frame: (3, 3),
+            distractors: (0, 0),
+            distance_m: (0.4, 0.5),
+            ..SynthConfig::default()
+        };
+        let mode = if split == "train" {
+            OutputMode::Create
+        } else {
+            OutputMode::Append
+        };
+        synth::generate(dir, &objects, &cfg, mode, &|| {}).unwrap();
+    }
+}
+
+fn run_config(dataset: &Path, epochs: usize) -> RunConfig {
+    let mut model = ModelConfig::small().with_fusion(Fusion::V2);
+    model.num_points = 64;
+    RunConfig {
+        preset: "small".into(),
+        model,
+        train: TrainConfig {
+            epochs,
+            batch_size: 4,
+            val_samples: 6,
+            checkpoint_every: 1_000_000,
+            log_every: 1,
+            workers: 1,
+            threads: 1,
+            num_model_points: 100,
+            refine_num_model_points: 100,
+            // The refiner phase from the second epoch on, so both phases run.
+            refine_at_fraction: Some(0.5),
+            seed: 7,
+            ..TrainConfig::default()
+        },
+        data: DataConfig {
+            dataset: dataset.to_path_buf(),
+            format: None,
+            train_split: "train".into(),
+            val_split: "test".into(),
+            crop: CropMode::Resize { size: 48 },
+            replace_background: false,
+        },
+    }
+}
+
+fn weights(dir: &Path) -> Vec<(String, tch::Tensor)> {
+    let b = cfpose_net::checkpoint::Bundle::load(dir, Device::Cpu).unwrap();
+    let mut v: Vec<_> = b.estimator.vs.variables().into_iter().collect();
+    v.extend(
+        b.refiner
+            .unwrap()
+            .vs
+            .variables()
+            .into_iter()
+            .map(|(k, t)| (format!("refiner.{k}"), t)),
+    );
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
+    let _rng = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let cfg = run_config(&data, 2);
+
+    let a = tmp.path().join("a");
+    let mut t = Trainer::create(&a, cfg.clone(), Device::Cpu).unwrap();
+    let sa = t.run(&mut LogObserver).unwrap();
+    assert_eq!(sa.epochs, 2);
+    assert_eq!(sa.phase, Phase::Refiner);
+    drop(t);
+
+    let b = tmp.path().join("b");
+    let mut t = Trainer::create(&b, cfg.clone(), Device::Cpu).unwrap();
+    t.max_steps = Some(2);
+    let partial = t.run(&mut LogObserver).unwrap();
+    assert_eq!(partial.stopped_by, "steps");
+    assert!(partial.steps < sa.steps);
+    drop(t);
+    // A new run in the same folder is refused; resume continues it.
+    assert!(Trainer::create(&b, cfg, Device::Cpu).is_err());
+    let mut t = Trainer::resume(&b, Device::Cpu).unwrap();
+    let sb = t.run(&mut LogObserver).unwrap();
+    drop(t);
+    assert_eq!(
+        (sb.epochs, sb.steps, sb.samples),
+        (sa.epochs, sa.steps, sa.samples)
+    );
+
+    let (wa, wb) = (weights(&a), weights(&b));
+    assert_eq!(wa.len(), wb.len());
+    for ((ka, ta), (kb, tb)) in wa.iter().zip(&wb) {
+        assert_eq!(ka, kb);
+        assert!(ta.equal(tb), "{ka} differs after resume");
+    }
+    // The log has step and epoch records, and the curves were drawn.
+    let epochs = train::read_log(&a, "epoch").unwrap();
+    assert_eq!(epochs.len(), 2);
+    assert!(epochs[1]["val_dis_m"].as_f64().unwrap().is_finite());
+    assert!(a.join(train::CURVES_FILE).is_file());
+    assert!(a.join(train::BEST_DIR).join("model.toml").is_file());
+}
+
+#[test]
+fn the_estimator_learns_on_a_small_set() {
+    let _rng = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let mut cfg = run_config(&data, 6);
+    cfg.train.refine_at_fraction = None;
+    cfg.train.no_refiner = true;
+    // Validate on the training split: a tiny net must at least fit what it sees.
+    cfg.data.val_split = "train".into();
+    cfg.train.lr = 1e-3;
+    let dir = tmp.path().join("run");
+    let mut t = Trainer::create(&dir, cfg, Device::Cpu).unwrap();
+    t.run(&mut LogObserver).unwrap();
+    let h = &t.state().history;
+    let (first, last) = (h[0].train_dis_m, h[h.len() - 1].train_dis_m);
+    assert!(last < 0.8 * first, "train dis {first} -> {last}");
+}

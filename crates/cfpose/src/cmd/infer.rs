@@ -1,0 +1,112 @@
+//! `cfpose infer`: runs trained weights over a dataset split and writes BOP19 results
+//! (issue 5); `cfpose eval` scores them.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use cfpose_data::DatasetFormat;
+use cfpose_data::sample::CropMode;
+use cfpose_net::DeviceSpec;
+use cfpose_net::engine::Precision;
+use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
+use cfpose_net::train::{CONFIG_FILE, RunConfig};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Refiner iterations at evaluation (the reference's YCB-Video setting).
+pub const DEFAULT_REFINE_ITERATIONS: usize = 2;
+
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// Dataset root.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
+    #[arg(long)]
+    pub format: Option<DatasetFormat>,
+    /// Split to run on.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// A run directory (its `best/` is used when present) or a weights folder.
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// `gt` (the dataset's masks) or a folder of label PNGs `SSSSSS/IIIIII.png` whose pixel
+    /// values are object ids.
+    #[arg(long, default_value = "gt")]
+    pub masks: String,
+    /// Refiner iterations (0 = estimator only).
+    #[arg(long, default_value_t = DEFAULT_REFINE_ITERATIONS)]
+    pub refine: usize,
+    /// Crop mode (`reference` or `resize:S`); default: the run's training crop, or
+    /// `reference` for imported weights.
+    #[arg(long, value_parser = super::train::parse_crop)]
+    pub crop: Option<CropMode>,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long, default_value = "cpu")]
+    pub device: DeviceSpec,
+    /// `f32`, or `mixed` (CUDA autocast, f16 convolutions and products).
+    #[arg(long, default_value = "f32")]
+    pub precision: Precision,
+    /// libtorch threads (0 = its default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Output BOP19 CSV.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The crop a weights folder was trained with: its run's `config.toml` (the folder itself or
+/// the parent of `best/`), else the reference crop.
+pub fn trained_crop(weights: &Path) -> anyhow::Result<CropMode> {
+    for dir in [Some(weights), weights.parent()].into_iter().flatten() {
+        let p = dir.join(CONFIG_FILE);
+        if p.is_file() {
+            let text =
+                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            return Ok(RunConfig::from_toml(&text, &p)?.data.crop);
+        }
+    }
+    Ok(CropMode::Reference)
+}
+
+pub fn run(args: &InferArgs) -> anyhow::Result<()> {
+    cfpose_net::engine::set_threads(args.threads);
+    let device = args.device.to_device()?;
+    let est = Estimator::load(&args.weights, device)
+        .with_context(|| format!("loading weights from {}", args.weights.display()))?
+        .with_precision(args.precision)?;
+    let crop = match args.crop {
+        Some(c) => c,
+        None => trained_crop(&args.weights)?,
+    };
+    let masks = if args.masks == "gt" {
+        MaskInput::Gt
+    } else {
+        MaskInput::LabelDir(PathBuf::from(&args.masks))
+    };
+    let dataset = cfpose_data::Dataset::open(&args.dataset, args.format, &args.split, None)
+        .with_context(|| format!("opening {} split {}", args.dataset.display(), args.split))?;
+    let bar = ProgressBar::new(dataset.frames.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("infer [{bar:30}] {pos}/{len} frames ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let out = infer_dataset(&est, dataset, &masks, crop, args.refine, &mut |k, _| {
+        bar.set_position(k as u64);
+    })?;
+    bar.finish_and_clear();
+    cfpose_data::results::write_bop19_csv(&args.out, &out.estimates)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "{} estimates over {} frames ({} objects lost: no valid pixel on their mask), {:.1} ms \
+         per image, refine {} -> {}",
+        out.estimates.len(),
+        out.frames,
+        out.lost.len(),
+        out.mean_image_s * 1e3,
+        if est.has_refiner() { args.refine } else { 0 },
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,291 @@
+//! `cfpose train`: trains the estimator, then the refiner, on a dataset (issue 5).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use cfpose_data::DatasetFormat;
+use cfpose_data::sample::CropMode;
+use cfpose_net::DeviceSpec;
+use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::train::{
+    DataConfig, EpochRecord, Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer,
+};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Crop side of the `small` preset (resized square crops, so every batch stacks).
+pub const SMALL_CROP_PX: u32 = 80;
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Dataset root (BOP, YCB-Video or LineMOD layout).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
+    #[arg(long)]
+    pub format: Option<DatasetFormat>,
+    /// Model preset: `small`, `paper-ycbv` or `paper-lm`.
+    #[arg(long, default_value = "small")]
+    pub preset: String,
+    /// Fusion variant: densefusion, intra, inter, v1, v2, v3.
+    #[arg(long, default_value = "v2")]
+    pub fusion: Fusion,
+    /// Run directory (created; holds config, weights, checkpoints, log and curves).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in `--out` from its last checkpoint (other flags are ignored: the
+    /// run's config.toml holds them).
+    #[arg(long)]
+    pub resume: bool,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long, default_value = "cpu")]
+    pub device: DeviceSpec,
+    /// Most epochs (one epoch = one pass over the training items).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Wall-clock budget in minutes.
+    #[arg(long)]
+    pub budget_minutes: Option<f64>,
+    /// Mini-batch size.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Adam learning rate (reference 1e-4).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Validation dis (m) under which lr and w decay (reference 0.016).
+    #[arg(long)]
+    pub decay_margin: Option<f64>,
+    /// Validation dis (m) under which the refiner phase starts (reference 0.013).
+    #[arg(long)]
+    pub refine_margin: Option<f64>,
+    /// Start the refiner phase at this fraction of the budget/epochs at the latest.
+    #[arg(long)]
+    pub refine_at_fraction: Option<f64>,
+    /// Train the estimator only.
+    #[arg(long)]
+    pub no_refiner: bool,
+    /// Training split.
+    #[arg(long, default_value = "train")]
+    pub train_split: String,
+    /// Held-out split validated after each epoch.
+    #[arg(long, default_value = "test")]
+    pub val_split: String,
+    /// Validation items per epoch (0 = all).
+    #[arg(long)]
+    pub val_samples: Option<usize>,
+    /// Crop: `reference` (border-list snapping, §12.2) or `resize:S` (S×S); default
+    /// `resize:80` for `small`, `reference` otherwise.
+    #[arg(long, value_parser = parse_crop)]
+    pub crop: Option<CropMode>,
+    /// Replace the background of training frames with procedural textures.
+    #[arg(long)]
+    pub replace_background: bool,
+    /// Data worker threads.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// libtorch threads (0 = its default).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A TOML file with `[train]`-table fields (TrainConfig) applied before the flags.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Parses `reference` or `resize:S`.
+pub fn parse_crop(s: &str) -> Result<CropMode, String> {
+    if s.eq_ignore_ascii_case("reference") {
+        return Ok(CropMode::Reference);
+    }
+    match s.strip_prefix("resize:").map(str::parse::<u32>) {
+        Some(Ok(size)) if size >= 8 && size % 8 == 0 => Ok(CropMode::Resize { size }),
+        _ => Err(format!(
+            "crop {s:?}: expected `reference` or `resize:S` with S a multiple of 8"
+        )),
+    }
+}
+
+/// The run config the flags describe.
+pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
+    let Some(dataset) = args.dataset.clone() else {
+        bail!("--dataset is required for a new run (or pass --resume)");
+    };
+    let model = ModelConfig::preset(&args.preset)?.with_fusion(args.fusion);
+    let mut train = match &args.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str::<TrainConfig>(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
+        }
+        None => TrainConfig::default(),
+    };
+    let set = |dst: &mut f64, v: Option<f64>| {
+        if let Some(v) = v {
+            *dst = v;
+        }
+    };
+    if let Some(e) = args.epochs {
+        train.epochs = e;
+    }
+    if args.budget_minutes.is_some() {
+        train.budget_minutes = args.budget_minutes;
+    }
+    if let Some(b) = args.batch_size {
+        train.batch_size = b;
+    }
+    set(&mut train.lr, args.lr);
+    set(&mut train.decay_margin_m, args.decay_margin);
+    set(&mut train.refine_margin_m, args.refine_margin);
+    if args.refine_at_fraction.is_some() {
+        train.refine_at_fraction = args.refine_at_fraction;
+    }
+    train.no_refiner |= args.no_refiner;
+    if let Some(v) = args.val_samples {
+        train.val_samples = v;
+    }
+    if let Some(w) = args.workers {
+        train.workers = w;
+    }
+    if let Some(t) = args.threads {
+        train.threads = t;
+    }
+    if let Some(s) = args.seed {
+        train.seed = s;
+    }
+    let crop = args.crop.unwrap_or(if args.preset == "small" {
+        CropMode::Resize {
+            size: SMALL_CROP_PX,
+        }
+    } else {
+        CropMode::Reference
+    });
+    Ok(RunConfig {
+        preset: args.preset.clone(),
+        model,
+        train,
+        data: DataConfig {
+            dataset,
+            format: args.format,
+            train_split: args.train_split.clone(),
+            val_split: args.val_split.clone(),
+            crop,
+            replace_background: args.replace_background,
+        },
+    })
+}
+
+pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let device = args.device.to_device()?;
+    let mut trainer = if args.resume {
+        Trainer::resume(&args.out, device)
+            .with_context(|| format!("resuming {}", args.out.display()))?
+    } else {
+        let cfg = run_config(args)?;
+        Trainer::create(&args.out, cfg, device)
+            .with_context(|| format!("starting a run in {}", args.out.display()))?
+    };
+    let summary = trainer.run(&mut Bars::default())?;
+    println!(
+        "trained {} epochs, {} samples in {:.0} s (stopped by {}); best validation dis {} \
+         (epoch {}), phase {:?}",
+        summary.epochs,
+        summary.samples,
+        summary.elapsed_s,
+        summary.stopped_by,
+        summary
+            .best_dis_m
+            .map_or("-".into(), |d| format!("{:.2} cm", d * 100.0)),
+        summary
+            .best_epoch
+            .map_or("-".into(), |e| (e + 1).to_string()),
+        summary.phase
+    );
+    println!(
+        "run: {} (weights, log.jsonl, curves.png; best/ holds the best weights)",
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Progress bars: one per epoch, with loss, dis, samples/s and ETA.
+#[derive(Default)]
+pub struct Bars {
+    bar: Option<ProgressBar>,
+}
+
+impl Bars {
+    fn finish(&mut self) {
+        if let Some(b) = self.bar.take() {
+            b.finish_and_clear();
+        }
+    }
+}
+
+impl TrainObserver for Bars {
+    fn event(&mut self, event: TrainEvent<'_>) {
+        match event {
+            TrainEvent::EpochStart {
+                epoch,
+                batches,
+                phase,
+            } => {
+                self.finish();
+                let bar = ProgressBar::new(batches as u64);
+                bar.set_style(
+                    ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
+                        .unwrap_or_else(|_| ProgressStyle::default_bar())
+                        .progress_chars("=> "),
+                );
+                let p = match phase {
+                    Phase::Estimator => "estimator",
+                    Phase::Refiner => "refiner",
+                };
+                bar.set_prefix(format!("epoch {} {p}", epoch + 1));
+                self.bar = Some(bar);
+            }
+            TrainEvent::Step(r) => {
+                if let Some(b) = &self.bar {
+                    b.set_position(r.batch as u64);
+                    b.set_message(format!(
+                        "loss {:.4} dis {:.2} cm {:.1} samples/s",
+                        r.loss,
+                        r.dis_m * 100.0,
+                        r.samples_per_s
+                    ));
+                }
+            }
+            TrainEvent::Validating { samples } => {
+                if let Some(b) = &self.bar {
+                    b.set_message(format!("validating on {samples} samples"));
+                }
+            }
+            TrainEvent::Epoch(r) => {
+                self.finish();
+                eprintln!("{}", epoch_line(r));
+            }
+            TrainEvent::Note(s) => {
+                if let Some(b) = &self.bar {
+                    b.println(&s);
+                } else {
+                    eprintln!("{s}");
+                }
+            }
+        }
+    }
+}
+
+fn epoch_line(r: &EpochRecord) -> String {
+    format!(
+        "epoch {:>3} {:<9} train dis {:6.2} cm | val dis {:6.2} cm (estimator {:6.2}) | {:5.1} \
+         samples/s, {:>4.1}% waiting for data",
+        r.epoch + 1,
+        format!("{:?}", r.phase).to_lowercase(),
+        r.train_dis_m * 100.0,
+        r.val_dis_m * 100.0,
+        r.val_dis_estimator_m * 100.0,
+        r.samples_per_s,
+        r.data_wait_share * 100.0
+    )
+}
