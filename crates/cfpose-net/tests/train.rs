@@ -6,38 +6,16 @@
 use std::path::Path;
 use std::sync::Mutex;
 
+mod common;
+use common::make_dataset;
+
 use cfpose_data::sample::CropMode;
-use cfpose_data::synth::{self, OutputMode, SynthConfig, builtin_synth_objects};
 use cfpose_net::model::{Fusion, ModelConfig};
 use cfpose_net::train::{self, DataConfig, LogObserver, Phase, RunConfig, TrainConfig, Trainer};
 use tch::Device;
 
 /// libtorch's generator is global: tests that seed it must not interleave.
 static TORCH_RNG: Mutex<()> = Mutex::new(());
-
-fn make_dataset(dir: &Path) {
-    let objects: Vec<_> = builtin_synth_objects().into_iter().take(3).collect();
-    for (split, frames, seed) in [("train", 4, 1), ("test", 2, 2)] {
-        let cfg = SynthConfig {
-            width: 320,
-            height: 240,
-            intrinsics: synth::default_intrinsics(320, 240),
-            frames_per_scene: frames,
-            split: split.into(),
-            seed,
-            objects_per_frame: (3, 3),
-            distractors: (0, 0),
-            distance_m: (0.4, 0.5),
-            ..SynthConfig::default()
-        };
-        let mode = if split == "train" {
-            OutputMode::Create
-        } else {
-            OutputMode::Append
-        };
-        synth::generate(dir, &objects, &cfg, mode, &|| {}).unwrap();
-    }
-}
 
 fn run_config(dataset: &Path, epochs: usize) -> RunConfig {
     let mut model = ModelConfig::small().with_fusion(Fusion::V2);
@@ -47,7 +25,7 @@ fn run_config(dataset: &Path, epochs: usize) -> RunConfig {
         model,
         train: TrainConfig {
             epochs,
-            batch_size: 4,
+            batch_size: 2,
             val_samples: 6,
             checkpoint_every: 1_000_000,
             log_every: 1,
@@ -105,7 +83,8 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
 
     let b = tmp.path().join("b");
     let mut t = Trainer::create(&b, cfg.clone(), Device::Cpu).unwrap();
-    t.max_steps = Some(2);
+    // Stops in the middle of the first epoch (2 batches of 2 frames per epoch).
+    t.max_steps = Some(1);
     let partial = t.run(&mut LogObserver).unwrap();
     assert_eq!(partial.stopped_by, "steps");
     assert!(partial.steps < sa.steps);
@@ -154,4 +133,37 @@ fn the_estimator_learns_on_a_small_set() {
     let h = &t.state().history;
     let (first, last) = (h[0].train_dis_m, h[h.len() - 1].train_dis_m);
     assert!(last < 0.8 * first, "train dis {first} -> {last}");
+}
+
+#[test]
+fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
+    let _rng = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let mut cfg = run_config(&data, 20);
+    // An absurd learning rate blows the weights up within a few steps.
+    cfg.train.lr = 1e30;
+    cfg.train.checkpoint_every = 1;
+    cfg.train.refine_at_fraction = None;
+    let dir = tmp.path().join("run");
+    let mut t = Trainer::create(&dir, cfg, Device::Cpu).unwrap();
+    let e = t.run(&mut LogObserver).unwrap_err().to_string();
+    assert!(
+        e.contains("training loss became") && e.contains("checkpoint"),
+        "{e}"
+    );
+    let step = t.state().step;
+    drop(t);
+    // The checkpoint on disk is from before the bad step and still loads.
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(train::CHECKPOINT_DIR).join("state.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(state["step"].as_u64().unwrap() <= step);
+    assert!(
+        cfpose_net::checkpoint::Bundle::load(&dir.join(train::CHECKPOINT_DIR), Device::Cpu).is_ok()
+    );
 }

@@ -1,0 +1,103 @@
+//! Inference over a dataset split: an object with no valid pixel is reported lost while the
+//! others of its frame still get poses, and a frame's objects in one batch give what each
+//! gives alone.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use cfpose_data::Dataset;
+use cfpose_data::sample::{CropMode, LostReason, SampleSet, SampleSetConfig};
+use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry};
+use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
+use cfpose_net::model::{Fusion, ModelConfig};
+use tch::Device;
+
+fn random_weights(dir: &std::path::Path, ds: &Dataset) {
+    let objects: Vec<ObjectEntry> = ds
+        .objects
+        .values()
+        .map(|o| ObjectEntry {
+            obj_id: o.obj_id,
+            name: o.name.clone(),
+            symmetric: o.symmetric,
+            diameter_m: Some(o.diameter_m),
+        })
+        .collect();
+    let mut cfg = ModelConfig::small().with_fusion(Fusion::V2);
+    cfg.num_objects = objects.len() as i64;
+    cfg.num_points = 64;
+    tch::manual_seed(5);
+    let card = ModelCard::new(cfg, objects, "test".into()).unwrap();
+    Bundle::new(card, Device::Cpu).unwrap().save(dir).unwrap();
+}
+
+#[test]
+fn a_lost_object_is_reported_and_the_others_still_get_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    common::make_dataset(&data);
+    let ds = Dataset::open(&data, None, "test", None).unwrap();
+    let weights = tmp.path().join("w");
+    random_weights(&weights, &ds);
+    // Blank one instance's visible mask: that object has no pixel left.
+    let frame = &ds.frames[0];
+    let victim = &frame.instances[1];
+    let mask = victim.mask_visib_path.clone().unwrap();
+    let (w, h) = (frame.width, frame.height);
+    image::GrayImage::new(w, h).save(&mask).unwrap();
+    let est = Estimator::load(&weights, Device::Cpu).unwrap();
+    let crop = CropMode::Resize { size: 48 };
+    let ds = Dataset::open(&data, None, "test", None).unwrap();
+    let total: usize = ds.frames.iter().map(|f| f.instances.len()).sum();
+    let out = infer_dataset(&est, ds, &MaskInput::Gt, crop, 2, &mut |_, _| {}).unwrap();
+    assert_eq!(out.lost.len(), 1, "{:?}", out.lost);
+    assert_eq!(out.lost[0].obj_id, victim.obj_id);
+    assert!(matches!(
+        out.lost[0].reason,
+        LostReason::EmptyMask | LostReason::NoValidPixels
+    ));
+    assert_eq!(out.estimates.len(), total - 1);
+    // The lost object's frame-mates are there, with finite orthonormal poses and times.
+    let mates = out
+        .estimates
+        .iter()
+        .filter(|e| e.scene_id == frame.scene_id && e.im_id == frame.im_id)
+        .count();
+    assert_eq!(mates, frame.instances.len() - 1);
+    for e in &out.estimates {
+        assert!(e.pose.orthonormality_error() < 1e-9);
+        assert!(e.pose.t.iter().all(|x| x.is_finite()));
+        assert!(e.time_s > 0.0 && (0.0..1.0).contains(&e.score));
+    }
+}
+
+#[test]
+fn a_frame_batch_equals_its_objects_one_by_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    common::make_dataset(&data);
+    let ds = Dataset::open(&data, None, "test", None).unwrap();
+    let weights = tmp.path().join("w");
+    random_weights(&weights, &ds);
+    let est = Estimator::load(&weights, Device::Cpu).unwrap();
+    // Resized crops have one size, so batching changes nothing. (Reference crops in a batch
+    // share the frame's largest crop, which changes the crop of the smaller objects.)
+    for crop in [CropMode::Resize { size: 48 }, CropMode::Resize { size: 64 }] {
+        let mut sc = SampleSetConfig::reference(ds.format, est.sample_config(crop), false);
+        sc.classes = Some(est.obj_ids());
+        let set = SampleSet::new(ds.clone(), sc).unwrap();
+        let items: Vec<usize> = (0..set.len())
+            .filter(|&i| set.items()[i].frame == 0)
+            .collect();
+        assert!(items.len() >= 2);
+        let batch = set.get_batch(&items, 0).unwrap();
+        let together = est.estimate_samples(&batch.samples, 2).unwrap();
+        for (s, p) in batch.samples.iter().zip(&together) {
+            let alone = est.estimate_samples(std::slice::from_ref(s), 2).unwrap();
+            let d = (alone[0].pose.t - p.pose.t).norm();
+            assert!(d < 1e-5, "{crop:?}: batched and single differ by {d} m");
+            assert!((alone[0].confidence - p.confidence).abs() < 1e-5);
+        }
+    }
+}
