@@ -12,6 +12,7 @@ pub mod imageio;
 pub mod io;
 pub mod mesh;
 pub mod objects;
+pub mod overlay;
 pub mod plot;
 pub mod render;
 pub mod results;
