@@ -16,16 +16,16 @@
 //! the projection on the real YCB-Video sample when `shared/data` is present).
 
 use std::path::Path;
-use std::sync::Once;
 
 use cfpose_geom::{Intrinsics, Pose, Vec3};
 use image::RgbImage;
 use image::imageops::{self, FilterType};
 use plotters::backend::RGBPixel;
 use plotters::prelude::*;
-use plotters::style::FontStyle;
 
+// Labels use `crate::plot`'s embedded font, so they render the same on a headless machine.
 use crate::plot::write_png_rgb8;
+use crate::plot::{FONT_FAMILY, register_font};
 use crate::{DataError, Result};
 
 /// Camera-frame depth (metres) below which a point is not projected and a segment is cut.
@@ -89,13 +89,6 @@ const LABEL_PADDING_PX: i32 = 2;
 /// Opacity of the dark box behind a label.
 const LABEL_BACKGROUND_ALPHA: f64 = 0.6;
 const LABEL_TEXT_COLOUR: RGBColor = WHITE;
-
-/// The embedded font (`assets/fonts/DejaVuSans.ttf`), the one `crate::plot` uses: labels
-/// render the same on a headless machine.
-static DEJAVU_SANS: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
-/// The family `crate::plot` registers; registering it again with the same bytes is harmless.
-const FONT_FAMILY: &str = "sans-serif";
-static REGISTER_FONT: Once = Once::new();
 
 /// One object to draw.
 #[derive(Debug, Clone)]
@@ -719,14 +712,6 @@ impl Label {
             anchor: [min(0), min(1)],
         })
     }
-}
-
-fn register_font() {
-    REGISTER_FONT.call_once(|| {
-        if plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, DEJAVU_SANS).is_err() {
-            tracing::warn!("embedded overlay font failed to load; labels will have no text");
-        }
-    });
 }
 
 /// Draws each label above its anchor (inside the image), white on a dark box with a swatch

@@ -14,16 +14,17 @@ use crate::{DataError, Result};
 /// The embedded font (`assets/fonts/DejaVuSans.ttf`, licence beside it).
 static DEJAVU_SANS: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 /// The family name charts ask for.
-const FONT_FAMILY: &str = "sans-serif";
+pub(crate) const FONT_FAMILY: &str = "sans-serif";
 /// Chart size in pixels.
 pub const CHART_SIZE_PX: (u32, u32) = (900, 600);
 
 static REGISTER: Once = Once::new();
 
-fn register_font() {
+/// Registers the embedded font with plotters once (charts and overlay labels).
+pub(crate) fn register_font() {
     REGISTER.call_once(|| {
         if plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, DEJAVU_SANS).is_err() {
-            tracing::warn!("embedded chart font failed to load; charts will have no text");
+            tracing::warn!("embedded font failed to load; charts and labels will have no text");
         }
     });
 }

@@ -21,6 +21,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole method in minutes: synthesise the built-in objects, train small/v2 on the
+    /// CPU, evaluate with and without refinement, draw overlays.
+    Demo(cmd::demo::DemoArgs),
     /// Score pose results against a dataset's ground truth (ADD, ADD-S, AUC, <2 cm,
     /// ADD(-S)<0.1d, BOP MSSD/MSPD).
     Eval(cmd::eval::EvalArgs),
@@ -49,6 +52,7 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let result = match cli.command {
+        Command::Demo(args) => cmd::demo::run(&args),
         Command::Eval(args) => cmd::eval::run(&args),
         Command::ImportDensefusion(args) => cmd::import::run(&args),
         Command::Infer(args) => cmd::infer::run(&args),

@@ -1,8 +1,10 @@
 //! One module per subcommand.
 
+pub mod demo;
 pub mod eval;
 pub mod import;
 pub mod infer;
 pub mod info;
+pub mod overlays;
 pub mod synth;
 pub mod train;
