@@ -61,6 +61,98 @@ fn draw_err(path: &Path, e: impl std::fmt::Display) -> DataError {
     DataError::invalid(path, "chart", format!("drawing failed: {e}"))
 }
 
+/// One group of bars (e.g. a fusion variant) with one value per category.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BarGroup {
+    pub name: String,
+    pub values: Vec<f64>,
+}
+
+/// Draws grouped bars: one cluster per `categories` entry, one bar per group in it (coloured
+/// by group, with a legend), values on the y axis from 0 to `y_max`; writes the PNG to `path`.
+/// Non-finite values draw no bar.
+pub fn write_bar_chart(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    categories: &[String],
+    groups: &[BarGroup],
+    y_max: f64,
+) -> Result<()> {
+    if groups.iter().any(|g| g.values.len() != categories.len()) {
+        return Err(DataError::invalid(
+            path,
+            "chart",
+            "every bar group needs one value per category",
+        ));
+    }
+    register_font();
+    let (w, h) = CHART_SIZE_PX;
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        let n = categories.len().max(1) as f64;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, (FONT_FAMILY, 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..n, 0.0..y_max.max(1e-9))
+            .map_err(|e| draw_err(path, e))?;
+        let cats = categories.to_vec();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(categories.len().max(1))
+            .x_label_formatter(&|x| {
+                let i = x.floor() as usize;
+                cats.get(i).cloned().unwrap_or_default()
+            })
+            .y_desc(y_label)
+            .label_style((FONT_FAMILY, 15))
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        let k = groups.len().max(1) as f64;
+        let width = 0.8 / k;
+        for (gi, g) in groups.iter().enumerate() {
+            let color = PALETTE[gi % PALETTE.len()];
+            let bars: Vec<_> = g
+                .values
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| v.is_finite())
+                .map(|(ci, &v)| {
+                    let x0 = ci as f64 + 0.1 + gi as f64 * width;
+                    Rectangle::new(
+                        [(x0, 0.0), (x0 + width * 0.9, v.min(y_max))],
+                        color.filled(),
+                    )
+                })
+                .collect();
+            chart
+                .draw_series(bars)
+                .map_err(|e| draw_err(path, e))?
+                .label(&g.name)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.filled())
+                });
+        }
+        if !groups.is_empty() {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font((FONT_FAMILY, 15))
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()
+                .map_err(|e| draw_err(path, e))?;
+        }
+        root.present().map_err(|e| draw_err(path, e))?;
+    }
+    write_png_rgb8(path, w, h, &buf)
+}
+
 /// Draws `series` as lines with a legend and writes the PNG to `path`.
 pub fn write_line_chart(path: &Path, spec: &ChartSpec, series: &[Series]) -> Result<()> {
     register_font();
@@ -162,5 +254,37 @@ mod tests {
             .flat_map(|x| (0..30).map(move |y| (x, y)))
             .any(|(x, y)| img.get_pixel(x, y).0[0] < 100);
         assert!(dark_in_title);
+    }
+
+    #[test]
+    fn bar_heights_follow_the_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("b.png");
+        let cats = vec!["a".to_string(), "b".to_string()];
+        let groups = vec![
+            BarGroup {
+                name: "low".into(),
+                values: vec![10.0, f64::NAN],
+            },
+            BarGroup {
+                name: "high".into(),
+                values: vec![90.0, 50.0],
+            },
+        ];
+        write_bar_chart(&path, "t", "y", &cats, &groups, 100.0).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        // Top rows of each group's colour in the first cluster (the left half, away from the
+        // legend at the upper right): the 90 bar reaches far higher than the 10 bar.
+        let top = |c: [u8; 3]| {
+            (0..CHART_SIZE_PX.1)
+                .find(|&y| (0..CHART_SIZE_PX.0 / 2).any(|x| img.get_pixel(x, y).0 == c))
+        };
+        let (low, high) = (top([31, 119, 180]).unwrap(), top([255, 127, 14]).unwrap());
+        assert!(high + 200 < low, "top rows: high {high}, low {low}");
+        let bad = vec![BarGroup {
+            name: "x".into(),
+            values: vec![1.0],
+        }];
+        assert!(write_bar_chart(&path, "t", "y", &cats, &bad, 1.0).is_err());
     }
 }

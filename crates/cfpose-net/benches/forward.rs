@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet};
+use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet, StageTimes};
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
 const CROP: i64 = 160;
@@ -22,6 +22,14 @@ const CROP: i64 = 160;
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
+}
+
+/// The process's peak resident memory so far (`VmHWM`), MiB.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 fn arg(name: &str, default: usize) -> usize {
@@ -58,14 +66,22 @@ fn main() {
             .view([1, 1, n])
             .repeat([b, 1, 1]);
         let obj = Tensor::zeros([b], (Kind::Int64, Device::Cpu));
-        let (mut colour, mut estimator, mut r1, mut r2, mut total) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut colour, mut geometry, mut heads, mut estimator, mut r1, mut r2, mut total) = (
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+        );
         tch::no_grad(|| {
             for rep in 0..reps + 2 {
-                let t0 = Instant::now();
-                let _ = est.colour_at(&img, &choose, false);
+                let mut st = StageTimes::default();
                 let t1 = Instant::now();
-                let out = est.estimate(&img, &pts, &choose, &obj).unwrap();
+                let out = est
+                    .estimate_timed(&img, &pts, &choose, &obj, &mut st)
+                    .unwrap();
                 let pose = out.pose;
                 let t2 = Instant::now();
                 let p1 = refiner.step(&pose, &pts, &out.emb, &obj).unwrap();
@@ -73,8 +89,11 @@ fn main() {
                 let _p2 = refiner.step(&p1, &pts, &out.emb, &obj).unwrap();
                 let t4 = Instant::now();
                 if rep >= 2 {
-                    let ms = |a: Instant, z: Instant| (z - a).as_secs_f64() * 1e3 / b as f64;
-                    colour.push(ms(t0, t1));
+                    let per = |d: std::time::Duration| d.as_secs_f64() * 1e3 / b as f64;
+                    let ms = |a: Instant, z: Instant| per(z - a);
+                    colour.push(per(st.colour));
+                    geometry.push(per(st.geometry));
+                    heads.push(per(st.heads));
                     estimator.push(ms(t1, t2));
                     r1.push(ms(t2, t3));
                     r2.push(ms(t3, t4));
@@ -83,12 +102,15 @@ fn main() {
             }
         });
         println!(
-            "B = {b}: ms per sample: colour {:.1} | estimator (colour+geometry+heads) {:.1} | refine 1 {:.1} | refine 2 {:.1} | total {:.1}",
+            "B = {b}: ms per sample: colour {:.1} | geometry+mmcl {:.1} | heads {:.1} | estimator {:.1} | refine 1 {:.1} | refine 2 {:.1} | total {:.1} | peak RSS {} MiB",
             median(colour),
+            median(geometry),
+            median(heads),
             median(estimator),
             median(r1),
             median(r2),
-            median(total)
+            median(total),
+            peak_rss_mib().map_or("?".into(), |m| format!("{m:.0}"))
         );
     }
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");

@@ -21,6 +21,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train every fusion variant with the same budget and compare them (the paper's
+    /// Tables I–II on your data).
+    Ablate(cmd::ablate::AblateArgs),
     /// The whole method in minutes: synthesise the built-in objects, train small/v2 on the
     /// CPU, evaluate with and without refinement, draw overlays.
     Demo(cmd::demo::DemoArgs),
@@ -52,6 +55,7 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let result = match cli.command {
+        Command::Ablate(args) => cmd::ablate::run(&args),
         Command::Demo(args) => cmd::demo::run(&args),
         Command::Eval(args) => cmd::eval::run(&args),
         Command::ImportDensefusion(args) => cmd::import::run(&args),

@@ -29,7 +29,7 @@ pub mod refiner;
 
 pub use config::{Fusion, MmclLevel, ModelConfig, Widths};
 pub use mmcl::Mmcl;
-pub use posenet::{Estimation, PoseNet, PoseNetFeat, PoseNetOutput};
+pub use posenet::{Estimation, PoseNet, PoseNetFeat, PoseNetOutput, StageTimes};
 pub use pspnet::PspNet;
 pub use refiner::{BatchPose, PoseRefineNet, PoseRefineNetFeat, RefineDelta};
 

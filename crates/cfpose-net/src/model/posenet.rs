@@ -217,6 +217,15 @@ impl PoseNetOutput {
     }
 }
 
+/// Wall time per stage of [`PoseNet::estimate_timed`]: colour branch with the gather,
+/// geometry + fusion + MMCL, heads with the best hypothesis.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    pub colour: std::time::Duration,
+    pub geometry: std::time::Duration,
+    pub heads: std::time::Duration,
+}
+
 /// What [`PoseNet::estimate`] returns: the best hypothesis of each batch element.
 #[derive(Debug)]
 pub struct Estimation {
@@ -307,10 +316,28 @@ impl PoseNet {
         choose: &Tensor,
         obj: &Tensor,
     ) -> Result<Estimation> {
+        self.estimate_timed(img, points_cam, choose, obj, &mut StageTimes::default())
+    }
+
+    /// [`Self::estimate`], adding the wall time of each stage to `times` (host clock: on a
+    /// CUDA device the stages run asynchronously, so only the total is meaningful there).
+    pub fn estimate_timed(
+        &self,
+        img: &Tensor,
+        points_cam: &Tensor,
+        choose: &Tensor,
+        obj: &Tensor,
+        times: &mut StageTimes,
+    ) -> Result<Estimation> {
         let (b, _, _) = self.check_inputs(img, points_cam, choose, obj)?;
+        let t0 = std::time::Instant::now();
         let emb = self.cnn.forward_chosen(img, choose, false); // [B, 32, N]
+        let t1 = std::time::Instant::now();
         let x = points_cam.transpose(1, 2); // [B, 3, N]
         let (local, global) = self.feat.forward_parts(&x, &emb);
+        let t2 = std::time::Instant::now();
+        times.colour += t1 - t0;
+        times.geometry += t2 - t1;
         let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
         let conf = select_object(&cx, obj, self.num_obj, 1).squeeze_dim(2); // [B, N]
         let best = conf.argmax(1, false); // [B]
@@ -338,11 +365,13 @@ impl PoseNet {
                 false,
             )
             .squeeze_dim(1); // [B, 3]
+        let pose = BatchPose {
+            rot: quaternion_to_matrix(&r),
+            trans: p + t,
+        };
+        times.heads += t2.elapsed();
         Ok(Estimation {
-            pose: BatchPose {
-                rot: quaternion_to_matrix(&r),
-                trans: p + t,
-            },
+            pose,
             confidence,
             best,
             emb: emb.detach(),

@@ -1,0 +1,230 @@
+//! `cfpose ablate`: the paper's Tables I–II on our data. Trains every fusion variant with
+//! the same budget, seed and data, evaluates each with and without refinement, and writes
+//! one Markdown table and a bar chart (issue 5).
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use cfpose_data::eval::{self, EvalConfig, Report};
+use cfpose_data::plot::{BarGroup, write_bar_chart};
+use cfpose_data::sample::CropMode;
+use cfpose_data::{Dataset, DatasetFormat};
+use cfpose_net::DeviceSpec;
+use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
+use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
+use clap::Args;
+
+/// Refiner iterations of the "refined" columns.
+pub const ABLATE_REFINE_ITERATIONS: usize = 2;
+
+#[derive(Debug, Args)]
+pub struct AblateArgs {
+    /// Dataset root with a training split and a test split.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long)]
+    pub format: Option<DatasetFormat>,
+    /// Model preset.
+    #[arg(long, default_value = "small")]
+    pub preset: String,
+    /// Training minutes per variant.
+    #[arg(long)]
+    pub budget: f64,
+    /// Variants to compare (default: all six).
+    #[arg(long, value_delimiter = ',')]
+    pub fusions: Vec<Fusion>,
+    /// Output folder: one run per variant, results, `ablation.md`, `ablation.png`.
+    #[arg(long, default_value = "runs/ablation")]
+    pub out: PathBuf,
+    #[arg(long, default_value = "train")]
+    pub train_split: String,
+    #[arg(long, default_value = "test")]
+    pub test_split: String,
+    #[arg(long, default_value = "cpu")]
+    pub device: DeviceSpec,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// A TOML file of TrainConfig fields shared by every variant.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// The scores of one (variant, refinement) cell.
+struct Cell {
+    fusion: Fusion,
+    refined: bool,
+    report: Report,
+}
+
+pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
+    let device = args.device.to_device()?;
+    let fusions = if args.fusions.is_empty() {
+        Fusion::ALL.to_vec()
+    } else {
+        args.fusions.clone()
+    };
+    let mut train = match &args.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str::<TrainConfig>(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
+        }
+        None => TrainConfig {
+            lr: 1e-3,
+            refine_at_fraction: Some(0.6),
+            num_model_points: 200,
+            refine_num_model_points: 200,
+            val_samples: 200,
+            ..TrainConfig::default()
+        },
+    };
+    train.budget_minutes = Some(args.budget);
+    train.seed = args.seed;
+    let crop = if args.preset == "small" {
+        CropMode::Resize {
+            size: super::train::SMALL_CROP_PX,
+        }
+    } else {
+        CropMode::Reference
+    };
+    let test = Dataset::open(&args.dataset, args.format, &args.test_split, None)
+        .with_context(|| format!("opening the {} split", args.test_split))?;
+    let mut cells = Vec::new();
+    for &fusion in &fusions {
+        let run_dir = args.out.join(fusion.name());
+        println!(
+            "{fusion}: training {:.1} min -> {}",
+            args.budget,
+            run_dir.display()
+        );
+        let cfg = RunConfig {
+            preset: args.preset.clone(),
+            model: ModelConfig::preset(&args.preset)?.with_fusion(fusion),
+            train: train.clone(),
+            data: DataConfig {
+                dataset: args.dataset.clone(),
+                format: args.format,
+                train_split: args.train_split.clone(),
+                val_split: args.test_split.clone(),
+                crop,
+                replace_background: false,
+            },
+        };
+        let mut t = Trainer::create(&run_dir, cfg, device)?;
+        t.run(&mut super::train::Bars::default())?;
+        drop(t);
+        let est = Estimator::load(&run_dir, device)?;
+        for refine in [0, ABLATE_REFINE_ITERATIONS] {
+            let out = infer_dataset(
+                &est,
+                test.clone(),
+                &MaskInput::Gt,
+                crop,
+                refine,
+                &mut |_, _| {},
+            )?;
+            let csv = run_dir.join(if refine > 0 {
+                "results_refined.csv"
+            } else {
+                "results.csv"
+            });
+            cfpose_data::results::write_bop19_csv(&csv, &out.estimates)?;
+            let ev = eval::evaluate(&test, &out.estimates, &csv, &EvalConfig::default())?;
+            let (report, _) = eval::write_report(
+                &ev,
+                &run_dir.join(if refine > 0 { "eval_refined" } else { "eval" }),
+            )?;
+            cells.push(Cell {
+                fusion,
+                refined: refine > 0,
+                report,
+            });
+        }
+    }
+    let md = table(&cells, &test);
+    let md_path = args.out.join("ablation.md");
+    cfpose_data::io::write_atomic(&md_path, md.as_bytes())?;
+    let chart = args.out.join("ablation.png");
+    let categories: Vec<String> = ["ADD-S AUC", "ADD-S<2cm", "ADD(-S)<0.1d"]
+        .iter()
+        .map(|s| (*s).to_string())
+        .collect();
+    let groups: Vec<BarGroup> = cells
+        .iter()
+        .filter(|c| c.refined)
+        .map(|c| {
+            let s = &c.report.overall;
+            BarGroup {
+                name: format!("{} +ref", c.fusion),
+                values: [s.adi_auc, s.adi_lt_2cm, s.ad_lt_01d]
+                    .iter()
+                    .map(|v| v.unwrap_or(f64::NAN))
+                    .collect(),
+            }
+        })
+        .collect();
+    write_bar_chart(
+        &chart,
+        &format!("fusion variants, {} min each, refined", args.budget),
+        "percent",
+        &categories,
+        &groups,
+        100.0,
+    )?;
+    println!("{md}");
+    println!("table: {}\nchart: {}", md_path.display(), chart.display());
+    Ok(())
+}
+
+/// Rows = objects + ALL; columns = variant × (estimator, refined) × metric.
+fn table(cells: &[Cell], test: &Dataset) -> String {
+    let f = |v: Option<f64>| v.map_or("–".into(), |x| format!("{x:.1}"));
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "Each cell: ADD-S AUC / ADD-S<2cm / ADD(-S)<0.1d (percent), estimator only and with {ABLATE_REFINE_ITERATIONS} refiner iterations.\n"
+    );
+    let mut head = "| object |".to_string();
+    let mut rule = "| --- |".to_string();
+    for c in cells {
+        let _ = write!(
+            head,
+            " {}{} |",
+            c.fusion,
+            if c.refined { " +ref" } else { "" }
+        );
+        rule.push_str(" ---: |");
+    }
+    let _ = writeln!(md, "{head}\n{rule}");
+    for (id, info) in &test.objects {
+        let mut row = format!("| {} ({id}) |", info.name);
+        for c in cells {
+            let cell = c.report.objects.get(id).map_or("–".into(), |s| {
+                format!(
+                    "{} / {} / {}",
+                    f(s.adi_auc),
+                    f(s.adi_lt_2cm),
+                    f(s.ad_lt_01d)
+                )
+            });
+            let _ = write!(row, " {cell} |");
+        }
+        let _ = writeln!(md, "{row}");
+    }
+    let mut row = "| **ALL** |".to_string();
+    for c in cells {
+        let s = &c.report.overall;
+        let _ = write!(
+            row,
+            " **{} / {} / {}** |",
+            f(s.adi_auc),
+            f(s.adi_lt_2cm),
+            f(s.ad_lt_01d)
+        );
+    }
+    let _ = writeln!(md, "{row}");
+    md
+}
