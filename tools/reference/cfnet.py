@@ -68,6 +68,14 @@ Presets (``PRESETS``)
                head output widths num_obj*k and the pooling length N change); it just makes cases
                small and fast.  40 x 40 is the smallest legal crop (multiple of 40, spec 12.2); its
                5 x 5 PSP input exercises the overlapping adaptive-pool bins of the 6 x 6 stage.
+  small-rs   : the Rust ``ModelConfig::small()`` exactly (crates/cfpose-net/src/model/config.rs):
+               N = 200, 21 objects, ``SMALL_RS_WIDTHS`` (= Rust ``Widths::small()``), MMCL
+               attn_dim 8, no auxiliary classifier; crop 80 x 80 (the small data config's).  Only
+               tools/reference/bench_train.py uses it; the Rust parameter count is its check.
+
+Widths (``Widths``): every layer width is a field; ``PAPER_WIDTHS`` (the default everywhere) builds
+exactly the modules above, in the same order, so seeded weights of the paper/small presets are
+unchanged.
 """
 
 from __future__ import annotations
@@ -91,6 +99,26 @@ _FUSION_BLOCKS = {
 
 
 @dataclass(frozen=True)
+class Widths:
+    """Layer widths, the fields of the Rust ``Widths`` (``global_`` is Rust ``global``)."""
+    backbone: tuple = (64, 128, 256, 512)   # conv1/layer1, layer2, layer3, layer4
+    psp_bottleneck: int = 1024
+    decoder: tuple = (256, 64, 64)          # up_1, up_2, up_3
+    emb: int = 32                           # colour embedding (final conv)
+    point: tuple = (64, 128)                # conv1/e_conv1, conv2/e_conv2
+    global_: tuple = (512, 1024)            # conv5, conv6
+    head: tuple = (640, 256, 128)           # estimator conv1-3_{r,t,c}
+    refine_head: tuple = (512, 128)         # refiner conv1-2_{r,t}
+
+
+PAPER_WIDTHS = Widths()
+# Rust ``Widths::small()``.
+SMALL_RS_WIDTHS = Widths(backbone=(16, 32, 64, 128), psp_bottleneck=256, decoder=(64, 32, 32),
+                         emb=32, point=(32, 64), global_=(256, 512), head=(320, 128, 64),
+                         refine_head=(256, 64))
+
+
+@dataclass(frozen=True)
 class Preset:
     name: str
     num_points: int
@@ -98,12 +126,16 @@ class Preset:
     refine_iters: int
     crop_h: int
     crop_w: int
+    widths: Widths = PAPER_WIDTHS
+    attn_dim: int | None = None  # None: PAPER_ATTN_DIM (or build()'s argument)
+    aux_classifier: bool = True
 
 
 PRESETS = {
     "paper-ycbv": Preset("paper-ycbv", 1000, 21, 2, 160, 160),
     "paper-lm": Preset("paper-lm", 500, 13, 4, 120, 120),
     "small": Preset("small", 100, 5, 2, 40, 40),
+    "small-rs": Preset("small-rs", 200, 21, 2, 80, 80, SMALL_RS_WIDTHS, 8, False),
 }
 
 
@@ -132,15 +164,16 @@ class BasicBlock(nn.Module):
 class ResNet18Mod(nn.Module):
     """Modified ResNet-18 of spec 2.1 (returns layer4 and layer3 outputs)."""
 
-    def __init__(self):
+    def __init__(self, widths=(64, 128, 256, 512)):
         super().__init__()
-        self.inplanes = 64
-        self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
+        w1, w2, w3, w4 = widths
+        self.inplanes = w1
+        self.conv1 = nn.Conv2d(3, w1, 7, stride=2, padding=3, bias=False)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
-        self.layer1 = self._make_layer(64, 2)
-        self.layer2 = self._make_layer(128, 2, stride=2)
-        self.layer3 = self._make_layer(256, 2, stride=1, dilation=2)
-        self.layer4 = self._make_layer(512, 2, stride=1, dilation=4)
+        self.layer1 = self._make_layer(w1, 2)
+        self.layer2 = self._make_layer(w2, 2, stride=2)
+        self.layer3 = self._make_layer(w3, 2, stride=1, dilation=2)
+        self.layer4 = self._make_layer(w4, 2, stride=1, dilation=4)
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 n = m.kernel_size[0] * m.kernel_size[1] * m.out_channels
@@ -195,18 +228,23 @@ class PSPUpsample(nn.Module):
 
 
 class PSPNet(nn.Module):
-    def __init__(self, n_classes=21, sizes=(1, 2, 3, 6), psp_size=512, deep_features_size=256):
+    def __init__(self, n_classes=21, sizes=(1, 2, 3, 6), deep_features_size=256,
+                 widths=PAPER_WIDTHS, aux_classifier=True):
+        # psp_size (512) is widths.backbone[3]
         super().__init__()
-        self.feats = ResNet18Mod()
-        self.psp = PSPModule(psp_size, 1024, sizes)
+        w = widths
+        d1, d2, d3 = w.decoder
+        self.feats = ResNet18Mod(w.backbone)
+        self.psp = PSPModule(w.backbone[3], w.psp_bottleneck, sizes)
         self.drop_1 = nn.Dropout2d(p=0.3)
-        self.up_1 = PSPUpsample(1024, 256)
-        self.up_2 = PSPUpsample(256, 64)
-        self.up_3 = PSPUpsample(64, 64)
+        self.up_1 = PSPUpsample(w.psp_bottleneck, d1)
+        self.up_2 = PSPUpsample(d1, d2)
+        self.up_3 = PSPUpsample(d2, d3)
         self.drop_2 = nn.Dropout2d(p=0.15)
-        self.final = nn.Sequential(nn.Conv2d(64, 32, 1), nn.LogSoftmax(dim=1))
-        self.classifier = nn.Sequential(nn.Linear(deep_features_size, 256), nn.ReLU(),
-                                        nn.Linear(256, n_classes))  # unused, keys only
+        self.final = nn.Sequential(nn.Conv2d(d3, w.emb, 1), nn.LogSoftmax(dim=1))
+        if aux_classifier:
+            self.classifier = nn.Sequential(nn.Linear(deep_features_size, 256), nn.ReLU(),
+                                            nn.Linear(256, n_classes))  # unused, keys only
 
     def forward(self, x):
         f, _ = self.feats(x)
@@ -229,9 +267,9 @@ class DataParallelKeys(nn.Module):
 
 
 class ModifiedResnet(nn.Module):
-    def __init__(self):
+    def __init__(self, widths=PAPER_WIDTHS, aux_classifier=True):
         super().__init__()
-        self.model = DataParallelKeys(PSPNet())
+        self.model = DataParallelKeys(PSPNet(widths=widths, aux_classifier=aux_classifier))
 
     def forward(self, x):
         return self.model(x)
@@ -328,21 +366,23 @@ def is_mmcl_key(name):
 # --------------------------------------------------------------------------------------------
 
 class _FeatBase(nn.Module):
-    def __init__(self, num_points, conv5_in, fusion, level, attn_dim):
+    def __init__(self, num_points, conv5_in, fusion, level, attn_dim, widths=PAPER_WIDTHS):
         super().__init__()
         _check_level(level)
-        self.conv1 = nn.Conv1d(3, 64, 1)
-        self.conv2 = nn.Conv1d(64, 128, 1)
-        self.e_conv1 = nn.Conv1d(32, 64, 1)
-        self.e_conv2 = nn.Conv1d(64, 128, 1)
-        self.conv5 = nn.Conv1d(conv5_in, 512, 1)
-        self.conv6 = nn.Conv1d(512, 1024, 1)
+        (p1, p2), (g1, g2) = widths.point, widths.global_
+        self.conv1 = nn.Conv1d(3, p1, 1)
+        self.conv2 = nn.Conv1d(p1, p2, 1)
+        self.e_conv1 = nn.Conv1d(widths.emb, p1, 1)
+        self.e_conv2 = nn.Conv1d(p1, p2, 1)
+        self.conv5 = nn.Conv1d(conv5_in, g1, 1)
+        self.conv6 = nn.Conv1d(g1, g2, 1)
         self.ap1 = nn.AvgPool1d(num_points)
         self.num_points = num_points
+        self.global_dim = g2
         self.level = level
         here = _LEVELS[level]
-        self.mmcl1 = _make_mmcl(fusion, 64, attn_dim) if "mmcl1" in here else None
-        self.mmcl2 = _make_mmcl(fusion, 128, attn_dim) if "mmcl2" in here else None
+        self.mmcl1 = _make_mmcl(fusion, p1, attn_dim) if "mmcl1" in here else None
+        self.mmcl2 = _make_mmcl(fusion, p2, attn_dim) if "mmcl2" in here else None
 
     @staticmethod
     def _mmcl(stages, emb, x):
@@ -363,27 +403,29 @@ class _FeatBase(nn.Module):
 
 
 class PoseNetFeat(_FeatBase):
-    def __init__(self, num_points, fusion="densefusion", level="c", attn_dim=None):
-        super().__init__(num_points, 256, fusion, level, attn_dim)
+    def __init__(self, num_points, fusion="densefusion", level="c", attn_dim=None,
+                 widths=PAPER_WIDTHS):
+        super().__init__(num_points, 2 * widths.point[1], fusion, level, attn_dim, widths)
 
     def forward(self, x, emb):
         pointfeat_1, pointfeat_2 = self._trunk(x, emb)
         h = F.relu(self.conv5(pointfeat_2))
         h = F.relu(self.conv6(h))
-        ap_x = self.ap1(h).view(-1, 1024, 1).repeat(1, 1, self.num_points)
+        ap_x = self.ap1(h).view(-1, self.global_dim, 1).repeat(1, 1, self.num_points)
         return torch.cat([pointfeat_1, pointfeat_2, ap_x], 1)
 
 
 class PoseRefineNetFeat(_FeatBase):
-    def __init__(self, num_points, fusion="densefusion", level="c", attn_dim=None):
-        super().__init__(num_points, 384, fusion, level, attn_dim)
+    def __init__(self, num_points, fusion="densefusion", level="c", attn_dim=None,
+                 widths=PAPER_WIDTHS):
+        super().__init__(num_points, 2 * sum(widths.point), fusion, level, attn_dim, widths)
 
     def forward(self, x, emb):
         pointfeat_1, pointfeat_2 = self._trunk(x, emb)
         pointfeat_3 = torch.cat([pointfeat_1, pointfeat_2], 1)
         h = F.relu(self.conv5(pointfeat_3))
         h = F.relu(self.conv6(h))
-        return self.ap1(h).view(-1, 1024)
+        return self.ap1(h).view(-1, self.global_dim)
 
 
 def _select(t, obj):
@@ -396,24 +438,27 @@ class PoseNet(nn.Module):
     """Estimator. forward(img (B,3,H,W), x (B,N,3), choose (B,1,N) int64, obj (B,1) int64) ->
     pred_r (B,N,4), pred_t (B,N,3), pred_c (B,N,1), emb (B,32,N)."""
 
-    def __init__(self, num_points, num_obj, fusion="densefusion", level="c", attn_dim=None):
+    def __init__(self, num_points, num_obj, fusion="densefusion", level="c", attn_dim=None,
+                 widths=PAPER_WIDTHS, aux_classifier=True):
         super().__init__()
         self.num_points = num_points
         self.num_obj = num_obj
-        self.cnn = ModifiedResnet()
-        self.feat = PoseNetFeat(num_points, fusion, level, attn_dim)
-        self.conv1_r = nn.Conv1d(1408, 640, 1)
-        self.conv1_t = nn.Conv1d(1408, 640, 1)
-        self.conv1_c = nn.Conv1d(1408, 640, 1)
-        self.conv2_r = nn.Conv1d(640, 256, 1)
-        self.conv2_t = nn.Conv1d(640, 256, 1)
-        self.conv2_c = nn.Conv1d(640, 256, 1)
-        self.conv3_r = nn.Conv1d(256, 128, 1)
-        self.conv3_t = nn.Conv1d(256, 128, 1)
-        self.conv3_c = nn.Conv1d(256, 128, 1)
-        self.conv4_r = nn.Conv1d(128, num_obj * 4, 1)
-        self.conv4_t = nn.Conv1d(128, num_obj * 3, 1)
-        self.conv4_c = nn.Conv1d(128, num_obj * 1, 1)
+        self.cnn = ModifiedResnet(widths, aux_classifier)
+        self.feat = PoseNetFeat(num_points, fusion, level, attn_dim, widths)
+        d = 2 * sum(widths.point) + widths.global_[1]  # 1408 at paper widths
+        h1, h2, h3 = widths.head
+        self.conv1_r = nn.Conv1d(d, h1, 1)
+        self.conv1_t = nn.Conv1d(d, h1, 1)
+        self.conv1_c = nn.Conv1d(d, h1, 1)
+        self.conv2_r = nn.Conv1d(h1, h2, 1)
+        self.conv2_t = nn.Conv1d(h1, h2, 1)
+        self.conv2_c = nn.Conv1d(h1, h2, 1)
+        self.conv3_r = nn.Conv1d(h2, h3, 1)
+        self.conv3_t = nn.Conv1d(h2, h3, 1)
+        self.conv3_c = nn.Conv1d(h2, h3, 1)
+        self.conv4_r = nn.Conv1d(h3, num_obj * 4, 1)
+        self.conv4_t = nn.Conv1d(h3, num_obj * 3, 1)
+        self.conv4_c = nn.Conv1d(h3, num_obj * 1, 1)
 
     # stages are separate methods so bench.py can time them
     def colour(self, img, choose):
@@ -455,17 +500,19 @@ class PoseNet(nn.Module):
 class PoseRefineNet(nn.Module):
     """Refiner. forward(x (B,N,3), emb (B,32,N), obj (B,1)) -> delta_q (B,4), delta_t (B,3)."""
 
-    def __init__(self, num_points, num_obj, fusion="densefusion", level="c", attn_dim=None):
+    def __init__(self, num_points, num_obj, fusion="densefusion", level="c", attn_dim=None,
+                 widths=PAPER_WIDTHS):
         super().__init__()
         self.num_points = num_points
         self.num_obj = num_obj
-        self.feat = PoseRefineNetFeat(num_points, fusion, level, attn_dim)
-        self.conv1_r = nn.Linear(1024, 512)
-        self.conv1_t = nn.Linear(1024, 512)
-        self.conv2_r = nn.Linear(512, 128)
-        self.conv2_t = nn.Linear(512, 128)
-        self.conv3_r = nn.Linear(128, num_obj * 4)
-        self.conv3_t = nn.Linear(128, num_obj * 3)
+        self.feat = PoseRefineNetFeat(num_points, fusion, level, attn_dim, widths)
+        g, (h1, h2) = widths.global_[1], widths.refine_head
+        self.conv1_r = nn.Linear(g, h1)
+        self.conv1_t = nn.Linear(g, h1)
+        self.conv2_r = nn.Linear(h1, h2)
+        self.conv2_t = nn.Linear(h1, h2)
+        self.conv3_r = nn.Linear(h2, num_obj * 4)
+        self.conv3_t = nn.Linear(h2, num_obj * 3)
 
     def forward(self, x, emb, obj):
         bs = x.shape[0]
@@ -517,9 +564,12 @@ def refine_step(refiner, points, emb, obj, R, t):
 
 
 def build(preset, fusion="densefusion", level="c", attn_dim=None):
+    """Estimator and refiner of ``preset`` (a name or a ``Preset``); ``attn_dim`` None takes the
+    preset's (itself None = PAPER_ATTN_DIM)."""
     p = PRESETS[preset] if isinstance(preset, str) else preset
-    est = PoseNet(p.num_points, p.num_obj, fusion, level, attn_dim)
-    ref = PoseRefineNet(p.num_points, p.num_obj, fusion, level, attn_dim)
+    attn_dim = attn_dim if attn_dim is not None else p.attn_dim
+    est = PoseNet(p.num_points, p.num_obj, fusion, level, attn_dim, p.widths, p.aux_classifier)
+    ref = PoseRefineNet(p.num_points, p.num_obj, fusion, level, attn_dim, p.widths)
     return est, ref
 
 
