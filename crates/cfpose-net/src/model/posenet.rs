@@ -217,6 +217,19 @@ impl PoseNetOutput {
     }
 }
 
+/// Inference runs batches in slices of at most this many samples. Measured on a 2-core
+/// machine at paper widths (160×160 crops, N = 1000): per-sample time falls from B = 1 to
+/// B = 4 and rises again at B = 8, where the activations no longer fit the caches
+/// (BENCHMARKS.md), so a batch of 8 runs as two of 4. Results are the same either way.
+pub const INFERENCE_MICRO_BATCH: i64 = 4;
+
+/// (start, length) of the slices a batch of `b` runs in.
+pub fn micro_batches(b: i64) -> impl Iterator<Item = (i64, i64)> {
+    (0..b)
+        .step_by(INFERENCE_MICRO_BATCH as usize)
+        .map(move |s| (s, INFERENCE_MICRO_BATCH.min(b - s)))
+}
+
 /// Wall time per stage of [`PoseNet::estimate_timed`]: colour branch with the gather,
 /// geometry + fusion + MMCL, heads with the best hypothesis.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -237,6 +250,24 @@ pub struct Estimation {
     pub best: Tensor,
     /// The gathered colour embedding, detached, [B, 32, N] (the refiner's input).
     pub emb: Tensor,
+}
+
+impl Estimation {
+    /// Concatenates the estimations of consecutive slices of one batch.
+    fn cat(parts: &[Estimation]) -> Self {
+        let all = |f: &dyn Fn(&Estimation) -> &Tensor| {
+            Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0)
+        };
+        Self {
+            pose: BatchPose {
+                rot: all(&|e| &e.pose.rot),
+                trans: all(&|e| &e.pose.trans),
+            },
+            confidence: all(&|e| &e.confidence),
+            best: all(&|e| &e.best),
+            emb: all(&|e| &e.emb),
+        }
+    }
 }
 
 /// The estimator network (`PoseNet(num_points, num_obj)` of the reference, plus MMCL).
@@ -330,6 +361,15 @@ impl PoseNet {
         times: &mut StageTimes,
     ) -> Result<Estimation> {
         let (b, _, _) = self.check_inputs(img, points_cam, choose, obj)?;
+        if b > INFERENCE_MICRO_BATCH {
+            let parts = micro_batches(b)
+                .map(|(start, len)| {
+                    let cut = |t: &Tensor| t.narrow(0, start, len);
+                    self.estimate_timed(&cut(img), &cut(points_cam), &cut(choose), &cut(obj), times)
+                })
+                .collect::<Result<Vec<_>>>()?;
+            return Ok(Estimation::cat(&parts));
+        }
         let t0 = std::time::Instant::now();
         let emb = self.cnn.forward_chosen(img, choose, false); // [B, 32, N]
         let t1 = std::time::Instant::now();
@@ -541,7 +581,9 @@ mod tests {
                 }
             }
         });
-        let (img, points, choose, obj) = inputs(3, 50);
+        // B = 6 > INFERENCE_MICRO_BATCH: the sliced path is the one checked.
+        let (img, points, choose, obj) = inputs(6, 50);
+        let obj = obj.remainder(cfg.num_objects);
         let (full, fast) = tch::no_grad(|| {
             let full = net.forward(&img, &points, &choose, &obj, false).unwrap();
             (full, net.estimate(&img, &points, &choose, &obj).unwrap())
@@ -556,6 +598,18 @@ mod tests {
                 .equal(&full.pred_c.squeeze_dim(2).argmax(1, false))
         );
         assert!(fast.emb.allclose(&full.emb, 1e-6, 1e-7, false));
+        // The refiner's sliced step equals its unsliced formula.
+        let rvs = nn::VarStore::new(Device::Cpu);
+        let refiner = crate::model::PoseRefineNet::new(&rvs.root(), &cfg).unwrap();
+        tch::no_grad(|| {
+            let stepped = refiner.step(&fast.pose, &points, &fast.emb, &obj).unwrap();
+            let delta = refiner
+                .forward(&fast.pose.to_local(&points), &fast.emb, &obj)
+                .unwrap();
+            let direct = fast.pose.compose(&delta);
+            assert!(stepped.rot.allclose(&direct.rot, 1e-5, 1e-6, false));
+            assert!(stepped.trans.allclose(&direct.trans, 1e-5, 1e-6, false));
+        });
     }
 
     #[test]

@@ -221,6 +221,27 @@ impl PoseRefineNet {
         emb: &Tensor,
         obj: &Tensor,
     ) -> Result<BatchPose> {
+        let b = points_cam.size()[0];
+        if b > super::posenet::INFERENCE_MICRO_BATCH {
+            // Slices of a cache-friendly size (see `INFERENCE_MICRO_BATCH`); exact either way.
+            let parts = super::posenet::micro_batches(b)
+                .map(|(start, len)| {
+                    let cut = |t: &Tensor| t.narrow(0, start, len);
+                    let p = BatchPose {
+                        rot: cut(&pose.rot),
+                        trans: cut(&pose.trans),
+                    };
+                    self.step(&p, &cut(points_cam), &cut(emb), &cut(obj))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let cat = |f: &dyn Fn(&BatchPose) -> &Tensor| {
+                Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0)
+            };
+            return Ok(BatchPose {
+                rot: cat(&|p| &p.rot),
+                trans: cat(&|p| &p.trans),
+            });
+        }
         let delta = self.forward(&pose.to_local(points_cam), emb, obj)?;
         Ok(pose.compose(&delta))
     }
