@@ -60,49 +60,13 @@ pub const DATA_PARALLEL_PREFIX: &str = "module.";
 const MAX_LISTED_NAMES: usize = 8;
 
 /// YCB-Video classes, 1-based id = position + 1 (`reference_spec.md` §12.1, classes.txt).
-pub const YCBV_CLASS_NAMES: [&str; 21] = [
-    "002_master_chef_can",
-    "003_cracker_box",
-    "004_sugar_box",
-    "005_tomato_soup_can",
-    "006_mustard_bottle",
-    "007_tuna_fish_can",
-    "008_pudding_box",
-    "009_gelatin_box",
-    "010_potted_meat_can",
-    "011_banana",
-    "019_pitcher_base",
-    "021_bleach_cleanser",
-    "024_bowl",
-    "025_mug",
-    "035_power_drill",
-    "036_wood_block",
-    "037_scissors",
-    "040_large_marker",
-    "051_large_clamp",
-    "052_extra_large_clamp",
-    "061_foam_brick",
-];
+pub use cfpose_data::dataset::ycbv::YCBV_CLASSES as YCBV_CLASS_NAMES;
 /// Symmetric YCB-Video classes, 0-based class indices (§12.1).
 pub const YCBV_SYMMETRIC: [usize; 5] = [12, 15, 18, 19, 20];
+/// Names of LineMOD objects 1..=15 (index = id − 1; standard LineMOD numbering, §12.1).
+pub use cfpose_data::dataset::linemod::LINEMOD_NAMES;
 /// LineMOD object ids in network order (DenseFusion's `objlist`, §12.1).
-pub const LM_OBJ_IDS: [u32; 13] = [1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15];
-/// LineMOD object names in network order (standard LineMOD numbering, §12.1).
-pub const LM_NAMES: [&str; 13] = [
-    "ape",
-    "benchvise",
-    "camera",
-    "can",
-    "cat",
-    "driller",
-    "duck",
-    "eggbox",
-    "glue",
-    "holepuncher",
-    "iron",
-    "lamp",
-    "phone",
-];
+pub use cfpose_data::dataset::linemod::LINEMOD_OBJ_IDS as LM_OBJ_IDS;
 /// Symmetric LineMOD objects, 0-based network indices: eggbox (10) and glue (11) (§12.1).
 pub const LM_SYMMETRIC: [usize; 2] = [7, 8];
 /// LineMOD model diameters in millimetres, network order (models_info.yml, §13.3).
@@ -138,6 +102,18 @@ pub struct ObjectEntry {
     /// Model diameter in metres, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub diameter_m: Option<f64>,
+}
+
+impl ObjectEntry {
+    /// The entry of a dataset's object (its id, name, ADD-S flag and diameter).
+    pub fn from_info(info: &cfpose_data::ObjectInfo) -> Self {
+        Self {
+            obj_id: info.obj_id,
+            name: info.name.clone(),
+            symmetric: info.symmetric,
+            diameter_m: Some(info.diameter_m),
+        }
+    }
 }
 
 /// What `model.toml` holds: everything needed to rebuild the networks of a bundle and to map
@@ -633,11 +609,11 @@ pub fn paper_objects(preset: &str) -> Result<Vec<ObjectEntry>> {
     } else if cfg == ModelConfig::paper_lm() {
         Ok(LM_OBJ_IDS
             .iter()
-            .zip(LM_NAMES.iter().zip(LM_DIAMETERS_MM))
+            .zip(LM_DIAMETERS_MM)
             .enumerate()
-            .map(|(i, (&obj_id, (name, d_mm)))| ObjectEntry {
+            .map(|(i, (&obj_id, d_mm))| ObjectEntry {
                 obj_id,
-                name: (*name).to_string(),
+                name: LINEMOD_NAMES[obj_id as usize - 1].to_string(),
                 symmetric: LM_SYMMETRIC.contains(&i),
                 diameter_m: Some(spec_mm_to_m(d_mm)),
             })

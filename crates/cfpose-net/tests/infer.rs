@@ -14,16 +14,7 @@ use cfpose_net::model::{Fusion, ModelConfig};
 use tch::Device;
 
 fn random_weights(dir: &std::path::Path, ds: &Dataset) {
-    let objects: Vec<ObjectEntry> = ds
-        .objects
-        .values()
-        .map(|o| ObjectEntry {
-            obj_id: o.obj_id,
-            name: o.name.clone(),
-            symmetric: o.symmetric,
-            diameter_m: Some(o.diameter_m),
-        })
-        .collect();
+    let objects: Vec<ObjectEntry> = ds.objects.values().map(ObjectEntry::from_info).collect();
     let mut cfg = ModelConfig::small().with_fusion(Fusion::V2);
     cfg.num_objects = objects.len() as i64;
     cfg.num_points = 64;

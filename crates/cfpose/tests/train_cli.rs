@@ -150,8 +150,7 @@ fn train_then_infer_then_eval_agree_with_the_logged_validation() {
     let last = log
         .lines()
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["kind"] == "epoch")
-        .last()
+        .rfind(|v| v["kind"] == "epoch")
         .unwrap();
     let val = last["val_dis_estimator_m"].as_f64().unwrap();
     let ratio = eval_mean / val;

@@ -228,12 +228,7 @@ impl Trainer {
         let objects: Vec<ObjectEntry> = train_ds
             .objects
             .values()
-            .map(|o| ObjectEntry {
-                obj_id: o.obj_id,
-                name: o.name.clone(),
-                symmetric: o.symmetric,
-                diameter_m: Some(o.diameter_m),
-            })
+            .map(ObjectEntry::from_info)
             .collect();
         cfg.model.num_objects = objects.len() as i64;
         cfg.validate()?;

@@ -26,7 +26,7 @@ pub const DEMO_SIZE: (u32, u32) = (320, 240);
 pub const DEMO_TRAIN: (u32, u32) = (60, 10);
 pub const DEMO_TEST: (u32, u32) = (8, 5);
 /// Minutes kept back from the budget for synthesis, inference, evaluation and overlays.
-pub const DEMO_RESERVE_MINUTES: f64 = 1.5;
+pub const DEMO_RESERVE_MINUTES: f64 = 1.0;
 /// The refiner phase starts at this fraction of the training budget at the latest.
 pub const DEMO_REFINE_AT_FRACTION: f64 = 0.6;
 /// Model points in the losses (the reference's 500 make the symmetric objects' nearest-
