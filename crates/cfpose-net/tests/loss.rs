@@ -6,9 +6,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::collections::BTreeMap;
+mod common;
+use common::{python, read_case};
+
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use cfpose_net::loss::{
@@ -633,60 +635,6 @@ fn float32_inputs_work_and_bad_inputs_are_errors() {
 }
 
 // ---- The PyTorch reference (tools/reference/loss_ref.py) ----
-
-fn python() -> Option<PathBuf> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let candidates = [
-        std::env::var_os("VIRTUAL_ENV").map(|v| PathBuf::from(v).join("bin/python")),
-        Some(root.join(".venv/bin/python")),
-    ];
-    for c in candidates.into_iter().flatten() {
-        let ok = Command::new(&c)
-            .args(["-c", "import torch"])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if ok {
-            return Some(c);
-        }
-    }
-    println!("skipping: no python with torch (run scripts/setup.sh)");
-    None
-}
-
-/// The tensors of a loss case (`case.json` + raw little-endian `.bin` files).
-fn read_case(dir: &Path) -> BTreeMap<String, Tensor> {
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("case.json")).unwrap()).unwrap();
-    let mut out = BTreeMap::new();
-    for (name, t) in json["tensors"].as_object().unwrap() {
-        let bytes = std::fs::read(dir.join(t["file"].as_str().unwrap())).unwrap();
-        let shape: Vec<i64> = t["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_i64().unwrap())
-            .collect();
-        let tensor = match t["dtype"].as_str().unwrap() {
-            "float64" => {
-                let v: Vec<f64> = bytes
-                    .chunks_exact(8)
-                    .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-                    .collect();
-                Tensor::from_slice(&v)
-            }
-            "int64" => {
-                let v: Vec<i64> = bytes
-                    .chunks_exact(8)
-                    .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
-                    .collect();
-                Tensor::from_slice(&v)
-            }
-            other => panic!("dtype {other}"),
-        };
-        out.insert(name.clone(), tensor.reshape(shape.as_slice()));
-    }
-    out
-}
 
 #[test]
 fn losses_match_the_pytorch_port_of_densefusion() {

@@ -9,13 +9,17 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+#[path = "../../cfpose-net/tests/common/mod.rs"]
+mod common;
+use common::{assert_close, python, read_case};
+
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use cfpose_net::checkpoint::{Bundle, ESTIMATOR_FILE, MODEL_CARD_FILE, REFINER_FILE};
 use cfpose_net::model::{Fusion, ModelConfig};
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 /// Refiner iterations `make_case.py` runs by default.
 const REFINE_ITERS: usize = 2;
@@ -32,26 +36,6 @@ fn text(o: &Output) -> (String, String) {
         String::from_utf8_lossy(&o.stdout).into_owned(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
-}
-
-fn python() -> Option<PathBuf> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let candidates = [
-        std::env::var_os("VIRTUAL_ENV").map(|v| PathBuf::from(v).join("bin/python")),
-        Some(root.join(".venv/bin/python")),
-        Some(PathBuf::from("/work/main/.venv/bin/python")),
-    ];
-    for c in candidates.into_iter().flatten() {
-        let ok = Command::new(&c)
-            .args(["-c", "import torch"])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if ok {
-            return Some(c);
-        }
-    }
-    println!("skipping: no python with torch (run scripts/setup.sh)");
-    None
 }
 
 fn run_python(py: &Path, args: &[&std::ffi::OsStr]) {
@@ -110,54 +94,6 @@ fn resave(py: &Path, src: &Path, dst: &Path, prefix: bool, legacy: bool) {
             flag(prefix),
             flag(legacy),
         ],
-    );
-}
-
-/// The tensors of a case (`case.json` + raw little-endian `.bin` files).
-fn read_case(dir: &Path) -> BTreeMap<String, Tensor> {
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("case.json")).unwrap()).unwrap();
-    let mut out = BTreeMap::new();
-    for (name, t) in json["tensors"].as_object().unwrap() {
-        let bytes = std::fs::read(dir.join(t["file"].as_str().unwrap())).unwrap();
-        let shape: Vec<i64> = t["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_i64().unwrap())
-            .collect();
-        let tensor = match t["dtype"].as_str().unwrap() {
-            "float32" => {
-                let v: Vec<f32> = bytes
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-                    .collect();
-                Tensor::from_slice(&v)
-            }
-            "int64" => {
-                let v: Vec<i64> = bytes
-                    .chunks_exact(8)
-                    .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
-                    .collect();
-                Tensor::from_slice(&v)
-            }
-            other => panic!("dtype {other}"),
-        };
-        out.insert(name.clone(), tensor.reshape(shape.as_slice()));
-    }
-    out
-}
-
-/// max |a - b| <= 1e-4 * max(1e-3, max |b|): 1e-4 relative to the tensor's scale.
-fn assert_close(name: &str, a: &Tensor, b: &Tensor) {
-    assert_eq!(a.size(), b.size(), "{name}: shapes");
-    let a = a.to_kind(Kind::Double);
-    let b = b.to_kind(Kind::Double);
-    let diff = (&a - &b).abs().max().double_value(&[]);
-    let scale = b.abs().max().double_value(&[]).max(1e-3);
-    assert!(
-        diff <= 1e-4 * scale,
-        "{name}: max |diff| {diff:e} vs scale {scale:e}"
     );
 }
 
