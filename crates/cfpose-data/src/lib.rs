@@ -10,6 +10,7 @@ pub mod error;
 pub mod eval;
 pub mod imageio;
 pub mod io;
+pub mod masks;
 pub mod mesh;
 pub mod objects;
 pub mod overlay;

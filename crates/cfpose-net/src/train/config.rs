@@ -47,6 +47,11 @@ pub struct TrainConfig {
     /// Start the refiner phase at this fraction of the budget (or of the epochs) even when
     /// the margin was not reached; `None` = the margin only (the reference).
     pub refine_at_fraction: Option<f64>,
+    /// Cosine-anneal lr within each phase, from the phase's lr down to this fraction of it
+    /// at the phase's planned end (the refiner start, then the end of the run; measured in
+    /// budget seconds when a budget is set, otherwise in epochs). `None` = constant lr
+    /// between the reference's decays (the reference).
+    pub anneal_lr_to: Option<f64>,
     /// Train no refiner at all.
     pub no_refiner: bool,
     pub refine_iterations: usize,
@@ -79,6 +84,7 @@ impl Default for TrainConfig {
             decay_margin_m: REFERENCE_DECAY_MARGIN_M,
             refine_margin_m: REFERENCE_REFINE_MARGIN_M,
             refine_at_fraction: None,
+            anneal_lr_to: None,
             no_refiner: false,
             refine_iterations: REFERENCE_TRAIN_REFINE_ITERATIONS,
             num_model_points: REFERENCE_NUM_MODEL_POINTS,
@@ -147,6 +153,9 @@ impl RunConfig {
             .is_some_and(|f| !(0.0..=1.0).contains(&f))
         {
             return bad("refine_at_fraction", "must lie in [0, 1]");
+        }
+        if t.anneal_lr_to.is_some_and(|f| !(0.0..=1.0).contains(&f)) {
+            return bad("anneal_lr_to", "must lie in [0, 1]");
         }
         self.model.validate()
     }

@@ -93,6 +93,10 @@ pub struct TrainState {
     pub history: Vec<EpochRecord>,
     /// Set when the run ended (epochs or budget spent, or stopped by a bad loss).
     pub finished: bool,
+    /// Where the current phase began on the annealing clock (seconds with a budget,
+    /// epochs without one).
+    #[serde(default)]
+    pub phase_start: f64,
 }
 
 /// The record of one finished epoch.
@@ -256,6 +260,7 @@ impl Trainer {
             adam_step: 0,
             history: Vec::new(),
             finished: false,
+            phase_start: 0.0,
         };
         let opt = Adam::new(&bundle.estimator.vs, state.lr);
         Self::assemble(dir, cfg, device, bundle, state, opt, train_ds)
@@ -397,6 +402,10 @@ impl Trainer {
                     continue;
                 }
                 crate::engine::manual_seed(step_seed(self.cfg.train.seed, self.state.step));
+                self.opt.lr = self.annealed_lr(
+                    elapsed_before + session.elapsed().as_secs_f64(),
+                    k as f64 / batches.max(1) as f64,
+                );
                 let tensors = stack(&batch.samples, self.device)?;
                 let (loss, dis) = match self.state.phase {
                     Phase::Estimator => self.estimator_step(&tensors)?,
@@ -432,7 +441,7 @@ impl Trainer {
                     phase: self.state.phase,
                     loss: loss / b as f64,
                     dis_m: dis / b as f64,
-                    lr: self.state.lr,
+                    lr: self.opt.lr,
                     w: self.state.w,
                     samples_per_s: epoch_samples as f64 / epoch_start.elapsed().as_secs_f64(),
                     elapsed_s: elapsed,
@@ -477,7 +486,7 @@ impl Trainer {
                 val_dis_m: val,
                 val_dis_estimator_m: val_est,
                 val_samples: self.val_items.len(),
-                lr: self.state.lr,
+                lr: self.opt.lr,
                 w: self.state.w,
                 samples_per_s: epoch_samples as f64 / wall.max(1e-9),
                 data_wait_share: wait.as_secs_f64() / wall.max(1e-9),
@@ -515,6 +524,31 @@ impl Trainer {
             elapsed_s: self.state.elapsed_s,
             stopped_by,
         })
+    }
+
+    /// The lr of the next step: the phase's lr, cosine-annealed over the phase's planned
+    /// span when `anneal_lr_to` is set. `elapsed_s` is the run's training time so far and
+    /// `epoch_fraction` the share of the current epoch already trained.
+    fn annealed_lr(&self, elapsed_s: f64, epoch_fraction: f64) -> f64 {
+        let t = &self.cfg.train;
+        let Some(floor) = t.anneal_lr_to else {
+            return self.state.lr;
+        };
+        let (now, total) = match t.budget_minutes {
+            Some(m) => (elapsed_s, m * 60.0),
+            None => (self.state.epoch as f64 + epoch_fraction, t.epochs as f64),
+        };
+        let end = match self.state.phase {
+            Phase::Estimator if !t.no_refiner => t.refine_at_fraction.unwrap_or(1.0) * total,
+            _ => total,
+        };
+        let span = end - self.state.phase_start;
+        let p = if span > 0.0 {
+            ((now - self.state.phase_start) / span).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        self.state.lr * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
     }
 
     /// One estimator update; returns the batch's summed loss and summed dis.
@@ -665,6 +699,10 @@ impl Trainer {
             && (best < t.refine_margin_m || fraction_reached)
         {
             self.state.phase = Phase::Refiner;
+            self.state.phase_start = match t.budget_minutes {
+                Some(_) => self.state.elapsed_s,
+                None => self.state.epoch as f64,
+            };
             self.bundle.estimator.vs.freeze();
             self.opt = Adam::new(&refiner_of(&self.bundle)?.vs, self.state.lr);
             // New model points count for the refiner phase.

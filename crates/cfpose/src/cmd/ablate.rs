@@ -42,6 +42,10 @@ pub struct AblateArgs {
     pub train_split: String,
     #[arg(long, default_value = "test")]
     pub test_split: String,
+    /// Split validated after each epoch (model selection, schedule); the test split when
+    /// omitted (then the scores of the test split are not held out from model selection).
+    #[arg(long)]
+    pub val_split: Option<String>,
     #[arg(long, default_value = "cpu")]
     pub device: DeviceSpec,
     #[arg(long, default_value_t = 1)]
@@ -72,14 +76,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             toml::from_str::<TrainConfig>(&text)
                 .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
         }
-        None => TrainConfig {
-            lr: 1e-3,
-            refine_at_fraction: Some(0.6),
-            num_model_points: 200,
-            refine_num_model_points: 200,
-            val_samples: 200,
-            ..TrainConfig::default()
-        },
+        None => super::train::budget_train_config(args.budget, args.seed),
     };
     train.budget_minutes = Some(args.budget);
     train.seed = args.seed;
@@ -108,7 +105,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
                 dataset: args.dataset.clone(),
                 format: args.format,
                 train_split: args.train_split.clone(),
-                val_split: args.test_split.clone(),
+                val_split: args.val_split.clone().unwrap_or(args.test_split.clone()),
                 crop,
                 replace_background: false,
             },

@@ -16,7 +16,7 @@ use cfpose_data::synth::{self, OutputMode, SynthConfig, builtin_synth_objects};
 use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::{Fusion, ModelConfig};
-use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
+use cfpose_net::train::{DataConfig, RunConfig, Trainer};
 use clap::Args;
 
 /// Image size of the demo's frames (small images render and load fast; the crops are
@@ -25,13 +25,11 @@ pub const DEMO_SIZE: (u32, u32) = (320, 240);
 /// Training scenes × frames, test scenes × frames.
 pub const DEMO_TRAIN: (u32, u32) = (60, 10);
 pub const DEMO_TEST: (u32, u32) = (8, 5);
+/// Validation scenes × frames (model selection and the schedule look at these, never at
+/// the test split).
+pub const DEMO_VAL: (u32, u32) = (4, 5);
 /// Minutes kept back from the budget for synthesis, inference, evaluation and overlays.
 pub const DEMO_RESERVE_MINUTES: f64 = 1.0;
-/// The refiner phase starts at this fraction of the training budget at the latest.
-pub const DEMO_REFINE_AT_FRACTION: f64 = 0.6;
-/// Model points in the losses (the reference's 500 make the symmetric objects' nearest-
-/// neighbour matching the largest cost of a CPU step).
-pub const DEMO_NUM_MODEL_POINTS: usize = 200;
 /// Test frames drawn as overlays.
 pub const DEMO_OVERLAYS: usize = 4;
 
@@ -116,6 +114,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         data.display()
     );
     synth_split(&data, "train", DEMO_TRAIN, args.seed, false)?;
+    synth_split(&data, "val", DEMO_VAL, args.seed + 2_000, true)?;
     synth_split(&data, "test", DEMO_TEST, args.seed + 1_000, true)?;
 
     let spent = started.elapsed().as_secs_f64() / 60.0;
@@ -131,22 +130,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let cfg = RunConfig {
         preset: "small".into(),
         model: ModelConfig::small().with_fusion(args.fusion),
-        train: TrainConfig {
-            budget_minutes: Some(budget),
-            batch_size: 8,
-            lr: 1e-3,
-            refine_at_fraction: Some(DEMO_REFINE_AT_FRACTION),
-            val_samples: 200,
-            num_model_points: DEMO_NUM_MODEL_POINTS,
-            refine_num_model_points: DEMO_NUM_MODEL_POINTS,
-            seed: args.seed,
-            ..TrainConfig::default()
-        },
+        train: super::train::budget_train_config(budget, args.seed),
         data: DataConfig {
             dataset: data.clone(),
             format: None,
             train_split: "train".into(),
-            val_split: "test".into(),
+            val_split: "val".into(),
             crop: CropMode::Resize {
                 size: super::train::SMALL_CROP_PX,
             },

@@ -14,6 +14,25 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Crop side of the `small` preset (resized square crops, so every batch stacks).
+/// The schedule of the short CPU runs (`demo`, `ablate`): the reference's margins, but
+/// lr 1e-3 annealed to 5 % within each phase, the refiner from 60 % of the budget at the
+/// latest, M = 200 (the nearest-neighbour matching of symmetric objects dominates a CPU step
+/// at M = 500) and 200 validation items.
+pub fn budget_train_config(budget_minutes: f64, seed: u64) -> TrainConfig {
+    TrainConfig {
+        budget_minutes: Some(budget_minutes),
+        batch_size: 8,
+        lr: 1e-3,
+        anneal_lr_to: Some(0.05),
+        refine_at_fraction: Some(0.6),
+        val_samples: 200,
+        num_model_points: 200,
+        refine_num_model_points: 200,
+        seed,
+        ..TrainConfig::default()
+    }
+}
+
 pub const SMALL_CROP_PX: u32 = 80;
 
 #[derive(Debug, Args)]
@@ -61,6 +80,9 @@ pub struct TrainArgs {
     /// Start the refiner phase at this fraction of the budget/epochs at the latest.
     #[arg(long)]
     pub refine_at_fraction: Option<f64>,
+    /// Cosine-anneal lr within each phase down to this fraction of it (e.g. 0.05).
+    #[arg(long)]
+    pub anneal_lr_to: Option<f64>,
     /// Train the estimator only.
     #[arg(long)]
     pub no_refiner: bool,
@@ -140,6 +162,9 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     set(&mut train.refine_margin_m, args.refine_margin);
     if args.refine_at_fraction.is_some() {
         train.refine_at_fraction = args.refine_at_fraction;
+    }
+    if args.anneal_lr_to.is_some() {
+        train.anneal_lr_to = args.anneal_lr_to;
     }
     train.no_refiner |= args.no_refiner;
     if let Some(v) = args.val_samples {

@@ -1,0 +1,286 @@
+//! Object masks of one frame: per-pixel label maps (a segmentation network's output, a label
+//! PNG), per-instance masks (connected components of a label map, BOP `mask_visib` files) and
+//! boxes, which is what `cfpose predict` and `cfpose_net::Estimator::estimate` take.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{DataError, Result, imageio};
+
+/// Label 0 is background in every label map.
+pub const BACKGROUND: u32 = 0;
+
+/// Per-pixel object ids of a frame (row-major; [`BACKGROUND`] = no object).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LabelMap {
+    pub width: u32,
+    pub height: u32,
+    pub labels: Vec<u32>,
+}
+
+impl LabelMap {
+    /// Checks that there is one label per pixel.
+    pub fn new(width: u32, height: u32, labels: Vec<u32>) -> Result<Self> {
+        if labels.len() != width as usize * height as usize {
+            return Err(DataError::Config {
+                field: "labels".into(),
+                reason: format!("{} labels for a {width}x{height} frame", labels.len()),
+            });
+        }
+        Ok(Self {
+            width,
+            height,
+            labels,
+        })
+    }
+
+    /// Reads an 8-bit label PNG whose pixel values are object ids (YCB-Video `-label.png`,
+    /// what `cfpose predict --save-labels` writes).
+    pub fn read_png(path: &Path, expected: Option<(u32, u32)>) -> Result<Self> {
+        let img = imageio::read_label(path, expected)?;
+        let (w, h) = (img.width(), img.height());
+        Self::new(w, h, img.into_raw().into_iter().map(u32::from).collect())
+    }
+
+    /// Writes the map as an 8-bit label PNG (atomically). Ids above 255 are an error.
+    pub fn write_png(&self, path: &Path) -> Result<()> {
+        let mut raw = Vec::with_capacity(self.labels.len());
+        for &l in &self.labels {
+            raw.push(u8::try_from(l).map_err(|_| {
+                DataError::invalid(path, "labels", format!("object id {l} does not fit 8 bits"))
+            })?);
+        }
+        let img = image::GrayImage::from_raw(self.width, self.height, raw).ok_or_else(|| {
+            DataError::invalid(path, "labels", "label count does not match the size")
+        })?;
+        imageio::write_mask(path, &img)
+    }
+
+    /// Splits the map into one instance per 4-connected component of each object id, keeping
+    /// components of at least `min_pixels` pixels, largest first.
+    pub fn instances(&self, min_pixels: usize) -> Vec<InstanceMask> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let mut seen = vec![false; w * h];
+        let mut out = Vec::new();
+        let mut stack = Vec::new();
+        for start in 0..w * h {
+            let id = self.labels[start];
+            if id == BACKGROUND || seen[start] {
+                continue;
+            }
+            let mut pixels = Vec::new();
+            seen[start] = true;
+            stack.push(start);
+            while let Some(p) = stack.pop() {
+                pixels.push(p);
+                let (x, y) = (p % w, p / w);
+                let mut visit = |q: usize| {
+                    if !seen[q] && self.labels[q] == id {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                };
+                if x > 0 {
+                    visit(p - 1);
+                }
+                if x + 1 < w {
+                    visit(p + 1);
+                }
+                if y > 0 {
+                    visit(p - w);
+                }
+                if y + 1 < h {
+                    visit(p + w);
+                }
+            }
+            if pixels.len() >= min_pixels.max(1) {
+                let mut mask = vec![false; w * h];
+                for &p in &pixels {
+                    mask[p] = true;
+                }
+                out.push(InstanceMask {
+                    obj_id: id,
+                    width: self.width,
+                    height: self.height,
+                    mask,
+                });
+            }
+        }
+        out.sort_by_key(|m| std::cmp::Reverse(m.pixel_count()));
+        out
+    }
+}
+
+/// One object instance's pixels in a frame.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InstanceMask {
+    pub obj_id: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Row-major, `true` = the object.
+    pub mask: Vec<bool>,
+}
+
+impl InstanceMask {
+    /// Checks that there is one value per pixel.
+    pub fn new(obj_id: u32, width: u32, height: u32, mask: Vec<bool>) -> Result<Self> {
+        if mask.len() != width as usize * height as usize {
+            return Err(DataError::Config {
+                field: "mask".into(),
+                reason: format!("{} mask values for a {width}x{height} frame", mask.len()),
+            });
+        }
+        Ok(Self {
+            obj_id,
+            width,
+            height,
+            mask,
+        })
+    }
+
+    /// Reads a binary mask PNG (BOP `mask_visib`: 255 = object) for `obj_id`.
+    pub fn read_png(path: &Path, obj_id: u32, expected: Option<(u32, u32)>) -> Result<Self> {
+        let img = imageio::read_mask(path, expected)?;
+        let (w, h) = (img.width(), img.height());
+        Self::new(
+            obj_id,
+            w,
+            h,
+            img.into_raw().into_iter().map(|v| v != 0).collect(),
+        )
+    }
+
+    pub fn pixel_count(&self) -> usize {
+        self.mask.iter().filter(|&&m| m).count()
+    }
+}
+
+/// A detection box `[x, y, w, h]` (pixels, BOP convention) of an object.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ObjectBox {
+    pub obj_id: u32,
+    pub bbox: [i32; 4],
+}
+
+impl ObjectBox {
+    /// Whether pixel (x, y) lies inside the box.
+    pub fn contains(&self, x: u32, y: u32) -> bool {
+        let [bx, by, bw, bh] = self.bbox;
+        let (x, y) = (i64::from(x), i64::from(y));
+        x >= i64::from(bx)
+            && y >= i64::from(by)
+            && x < i64::from(bx) + i64::from(bw)
+            && y < i64::from(by) + i64::from(bh)
+    }
+}
+
+/// Reads a boxes file: a JSON list of `{"obj_id": N, "bbox": [x, y, w, h]}`. Boxes with a
+/// non-positive width or height are errors naming the entry.
+pub fn read_boxes(path: &Path) -> Result<Vec<ObjectBox>> {
+    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    let boxes: Vec<ObjectBox> = serde_json::from_str(&text).map_err(|e| {
+        DataError::invalid(
+            path,
+            "boxes",
+            format!("not a list of {{obj_id, bbox}}: {e}"),
+        )
+    })?;
+    for (i, b) in boxes.iter().enumerate() {
+        if b.bbox[2] <= 0 || b.bbox[3] <= 0 {
+            return Err(DataError::invalid(
+                path,
+                format!("[{i}].bbox"),
+                format!("{:?} has a non-positive width or height", b.bbox),
+            ));
+        }
+    }
+    Ok(boxes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map(rows: &[&str]) -> LabelMap {
+        let h = rows.len() as u32;
+        let w = rows[0].len() as u32;
+        let labels = rows
+            .iter()
+            .flat_map(|r| {
+                r.bytes()
+                    .map(|b| if b == b'.' { 0 } else { u32::from(b - b'0') })
+            })
+            .collect();
+        LabelMap::new(w, h, labels).unwrap()
+    }
+
+    #[test]
+    fn components_split_by_id_and_connectivity_and_drop_small_ones() {
+        let m = map(&[
+            "11..22", //
+            "11..22", //
+            "....2.", //
+            "3....1", //
+        ]);
+        let inst = m.instances(1);
+        // Two separate 1-blobs, one 2-blob (5 px), one 3 pixel.
+        let mut summary: Vec<(u32, usize)> =
+            inst.iter().map(|i| (i.obj_id, i.pixel_count())).collect();
+        assert_eq!(summary[0], (2, 5), "largest first");
+        summary.sort();
+        assert_eq!(summary, vec![(1, 1), (1, 4), (2, 5), (3, 1)]);
+        // Diagonal neighbours are not connected (4-connectivity).
+        let d = map(&["1.", ".1"]);
+        assert_eq!(d.instances(1).len(), 2);
+        // The minimum size drops the single pixels.
+        let big: Vec<(u32, usize)> = m
+            .instances(2)
+            .iter()
+            .map(|i| (i.obj_id, i.pixel_count()))
+            .collect();
+        assert_eq!(big, vec![(2, 5), (1, 4)]);
+        // The pixels are the component's.
+        let two = &inst[0];
+        assert!(two.mask[4] && two.mask[5] && two.mask[10] && !two.mask[0]);
+    }
+
+    #[test]
+    fn sizes_are_checked_and_labels_round_trip_through_png() {
+        assert!(LabelMap::new(2, 2, vec![0; 3]).is_err());
+        assert!(InstanceMask::new(1, 2, 2, vec![true; 5]).is_err());
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("l.png");
+        let m = map(&["12", "0."]);
+        m.write_png(&p).unwrap();
+        assert_eq!(LabelMap::read_png(&p, Some((2, 2))).unwrap(), m);
+        let wide = LabelMap::new(1, 1, vec![300]).unwrap();
+        let e = wide.write_png(&dir.path().join("w.png")).unwrap_err();
+        assert!(e.to_string().contains("300"), "{e}");
+    }
+
+    #[test]
+    fn boxes_parse_and_bad_ones_name_the_entry() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("b.json");
+        std::fs::write(&p, r#"[{"obj_id": 3, "bbox": [10, 20, 5, 6]}]"#).unwrap();
+        let b = read_boxes(&p).unwrap();
+        assert_eq!(
+            b,
+            vec![ObjectBox {
+                obj_id: 3,
+                bbox: [10, 20, 5, 6]
+            }]
+        );
+        assert!(b[0].contains(10, 20) && b[0].contains(14, 25) && !b[0].contains(15, 20));
+        std::fs::write(
+            &p,
+            r#"[{"obj_id": 3, "bbox": [1, 2, 3, 4]}, {"obj_id": 1, "bbox": [0, 0, 0, 4]}]"#,
+        )
+        .unwrap();
+        let e = read_boxes(&p).unwrap_err().to_string();
+        assert!(e.contains("[1].bbox") && e.contains("b.json"), "{e}");
+        std::fs::write(&p, "{").unwrap();
+        assert!(read_boxes(&p).unwrap_err().to_string().contains("b.json"));
+    }
+}
