@@ -8,6 +8,7 @@
 pub mod dataset;
 pub mod error;
 pub mod eval;
+pub mod frame_io;
 pub mod imageio;
 pub mod io;
 pub mod masks;
@@ -22,6 +23,9 @@ pub mod synth;
 pub mod types;
 
 pub use error::{DataError, Result};
+/// One RGB-D frame in memory: 8-bit RGB and depth in metres (what `cfpose_net::Estimator::estimate`
+/// takes).
+pub type RgbdFrame = sample::FrameImages;
 pub use types::{Dataset, DatasetFormat, Estimate, FrameInfo, GtInstance, ObjectInfo, Roi, Target};
 
 /// Millimetres per metre, for the format boundaries.

@@ -51,6 +51,11 @@ pub const ESTIMATOR_FILE: &str = "estimator.safetensors";
 pub const REFINER_FILE: &str = "refiner.safetensors";
 /// The model card format this build writes and reads.
 pub const MODEL_CARD_FORMAT: u32 = 1;
+/// Optional: the objects' model points (one `[P, 3]` f32 tensor in metres per object, named
+/// `obj_NNNNNN`), for overlays and 3D boxes at prediction time.
+pub const POINTS_FILE: &str = "points.safetensors";
+/// Model points kept per object in [`POINTS_FILE`].
+pub const POINTS_PER_OBJECT: usize = 2000;
 
 /// The name fragment of the correlation (MMCL) variables, which DenseFusion's checkpoints lack.
 pub const MMCL_NAME_FRAGMENT: &str = "mmcl";
@@ -573,6 +578,71 @@ impl Bundle {
         }
         card.write(dir)
     }
+}
+
+/// Writes the objects' model points to `dir/`[`POINTS_FILE`] (atomically), at most
+/// [`POINTS_PER_OBJECT`] per object, evenly spread over each list.
+pub fn save_object_points(dir: &Path, points: &BTreeMap<u32, Vec<[f64; 3]>>) -> Result<()> {
+    let tensors: Vec<(String, Tensor)> = points
+        .iter()
+        .filter(|(_, p)| !p.is_empty())
+        .map(|(id, p)| {
+            let step = p.len().div_ceil(POINTS_PER_OBJECT).max(1);
+            let flat: Vec<f32> = p
+                .iter()
+                .step_by(step)
+                .flatten()
+                .map(|&c| c as f32)
+                .collect();
+            let n = (flat.len() / 3) as i64;
+            (
+                format!("obj_{id:06}"),
+                Tensor::from_slice(&flat).view([n, 3]),
+            )
+        })
+        .collect();
+    let named: Vec<(&str, &Tensor)> = tensors.iter().map(|(k, t)| (k.as_str(), t)).collect();
+    fs::create_dir_all(dir).map_err(|source| NetError::CheckpointIo {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let path = dir.join(POINTS_FILE);
+    let tmp = dir.join(format!("{POINTS_FILE}.tmp"));
+    Tensor::write_safetensors(&named, &tmp).map_err(NetError::Torch)?;
+    fs::rename(&tmp, &path).map_err(|source| NetError::CheckpointIo { path, source })
+}
+
+/// Reads `dir/`[`POINTS_FILE`]: `None` when the folder has none (imported weights).
+pub fn load_object_points(dir: &Path) -> Result<Option<BTreeMap<u32, Vec<[f64; 3]>>>> {
+    let path = dir.join(POINTS_FILE);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let mut out = BTreeMap::new();
+    for (name, t) in read_safetensors(&path)? {
+        let bad = |reason: String| NetError::Checkpoint {
+            path: path.clone(),
+            reason: format!("{name}: {reason}"),
+        };
+        let id: u32 = name
+            .strip_prefix("obj_")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| bad("expected a tensor named obj_NNNNNN".into()))?;
+        if t.dim() != 2 || t.size()[1] != 3 {
+            return Err(bad(format!("shape {:?}, expected [P, 3]", t.size())));
+        }
+        let flat: Vec<f32> = Vec::try_from(t.to_kind(Kind::Float).contiguous().view([-1]))?;
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(bad("holds non-finite coordinates".into()));
+        }
+        out.insert(
+            id,
+            flat.chunks_exact(3)
+                .map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])])
+                .collect(),
+        );
+    }
+    Ok(Some(out))
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -2,26 +2,35 @@
 //! one frame in one batch.
 //!
 //! [`Estimator::load`] reads a weights folder (a run directory, its `best/`, or an imported
-//! DenseFusion model); [`Estimator::estimate_samples`] turns samples built by
-//! `cfpose_data::sample` into [`ObjectPose`]s, and [`infer_dataset`] runs a whole split and
-//! returns BOP19 result rows with the time per image.
+//! DenseFusion model). [`Estimator::estimate`] takes one RGB-D frame, its intrinsics and the
+//! objects' masks (or none: then the segmentation network loaded with
+//! [`Estimator::with_segmenter`] finds them) and returns one [`ObjectPose`] per object;
+//! [`Estimator::estimate_samples`] does the same for samples built by `cfpose_data::sample`,
+//! and [`infer_dataset`] runs a whole split and returns BOP19 result rows with the time per
+//! image.
+//!
+//! The crate docs hold a runnable example of [`Estimator::estimate`].
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
+use cfpose_data::masks::InstanceMask;
 use cfpose_data::sample::{
-    LostSample, Sample, SampleConfig, SampleSet, SampleSetConfig, set::MaskSource,
+    CropMode, LostSample, ObjectInput, Sample, SampleConfig, SampleId, SampleOutcome, SampleSet,
+    SampleSetConfig, build_frame_samples, set::MaskSource,
 };
-use cfpose_data::{Dataset, Estimate};
-use cfpose_geom::Pose;
+use cfpose_data::{Dataset, Estimate, RgbdFrame};
+use cfpose_geom::{Intrinsics, Pose};
 use nalgebra::{Matrix3, Vector3};
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
-use crate::checkpoint::{Bundle, MODEL_CARD_FILE};
+use crate::checkpoint::{self, Bundle, MODEL_CARD_FILE};
 use crate::engine::Precision;
 use crate::model::BatchPose;
-use crate::train::{BEST_DIR, batch};
+use crate::train::{BEST_DIR, CONFIG_FILE, RunConfig, batch};
 use crate::{NetError, Result};
 
 /// Model points are not needed at inference.
@@ -32,6 +41,8 @@ const NO_MODEL_POINTS: usize = 0;
 pub struct ObjectPose {
     /// The dataset's object id.
     pub obj_id: u32,
+    /// The object's name in the weights' object table.
+    pub name: String,
     /// The final pose (refined when refinement ran), model → camera, metres.
     pub pose: Pose,
     /// The estimator's best hypothesis before refinement.
@@ -44,7 +55,69 @@ pub struct ObjectPose {
     /// divided by the batch size.
     pub estimator_s: f64,
     pub refiner_s: f64,
+    /// Seconds of segmentation and sample building for the frame, divided by its objects
+    /// (0 where the caller built the samples).
+    pub segmentation_s: f64,
+    pub sampling_s: f64,
 }
+
+/// An object of a frame that got no pose, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LostObject {
+    pub obj_id: u32,
+    pub reason: String,
+}
+
+/// Wall time of one frame's stages, seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct FrameTimings {
+    /// The segmentation network (0 when masks were given).
+    pub segmentation_s: f64,
+    /// Crops, pixel choice and back-projection.
+    pub sampling_s: f64,
+    pub estimator_s: f64,
+    pub refiner_s: f64,
+    pub total_s: f64,
+}
+
+/// What [`Estimator::estimate_frame`] returns.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FramePoses {
+    pub poses: Vec<ObjectPose>,
+    /// Objects whose mask gave no usable sample (the others still get their poses).
+    pub lost: Vec<LostObject>,
+    pub timings: FrameTimings,
+}
+
+/// How [`Estimator::estimate`] runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateOptions {
+    /// Refiner iterations (0 = the estimator only; ignored without a refiner).
+    pub refine: usize,
+    /// The crop mode; `None` = the one the weights were trained with.
+    pub crop: Option<CropMode>,
+    /// Only these object ids (`None` = every object the masks hold).
+    pub objects: Option<Vec<u32>>,
+    /// Masks (given or segmented) with fewer pixels are dropped as noise.
+    pub min_mask_pixels: usize,
+    /// Seed of the pixel choice (the same frame gives the same poses).
+    pub seed: u64,
+}
+
+impl Default for EstimateOptions {
+    fn default() -> Self {
+        Self {
+            refine: crate::train::config::REFERENCE_TRAIN_REFINE_ITERATIONS,
+            crop: None,
+            objects: None,
+            min_mask_pixels: DEFAULT_MIN_MASK_PIXELS,
+            seed: 0,
+        }
+    }
+}
+
+/// Default of [`EstimateOptions::min_mask_pixels`].
+pub const DEFAULT_MIN_MASK_PIXELS: usize = 30;
 
 /// A loaded estimator (and refiner) ready for inference.
 #[derive(Debug)]
@@ -53,6 +126,12 @@ pub struct Estimator {
     pub device: Device,
     /// f32, or CUDA mixed precision ([`Estimator::with_precision`]).
     pub precision: Precision,
+    /// The crop the weights were trained with (their run's `config.toml`; the reference
+    /// crop for imported weights).
+    pub trained_crop: CropMode,
+    /// The objects' model points (metres), when the weights folder carries them.
+    pub object_points: Option<BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
+    pub options: EstimateOptions,
 }
 
 impl Estimator {
@@ -66,11 +145,200 @@ impl Estimator {
             dir.to_path_buf()
         };
         tracing::info!(weights = %from.display(), "loading weights");
+        let bundle = Bundle::load(&from, device)?;
+        let mut object_points = None;
+        let mut trained_crop = CropMode::Reference;
+        for d in [from.as_path(), dir].into_iter().chain(from.parent()) {
+            if object_points.is_none() {
+                object_points = checkpoint::load_object_points(d)?;
+            }
+            let p = d.join(CONFIG_FILE);
+            if p.is_file() {
+                let text =
+                    std::fs::read_to_string(&p).map_err(|source| NetError::CheckpointIo {
+                        path: p.clone(),
+                        source,
+                    })?;
+                trained_crop = RunConfig::from_toml(&text, &p)?.data.crop;
+            }
+        }
         Ok(Self {
-            bundle: Bundle::load(&from, device)?,
+            bundle,
             device,
             precision: Precision::F32,
+            trained_crop,
+            object_points,
+            options: EstimateOptions::default(),
         })
+    }
+
+    /// The same estimator with `options`.
+    pub fn with_options(mut self, options: EstimateOptions) -> Self {
+        self.options = options;
+        self
+    }
+
+    /// The name of object `obj_id` in the weights' table.
+    pub fn object_name(&self, obj_id: u32) -> Option<&str> {
+        self.bundle
+            .card
+            .objects
+            .iter()
+            .find(|o| o.obj_id == obj_id)
+            .map(|o| o.name.as_str())
+    }
+
+    /// Poses of the objects in `frame` (camera `k`): one per mask in `masks`, or, with `None`,
+    /// per instance the segmentation network finds. Objects that give no usable sample are
+    /// left out (logged); [`Self::estimate_frame`] reports them and the stage times.
+    ///
+    /// Errors: a mask of another size than the frame, an object id the weights do not know,
+    /// no masks and no segmentation network.
+    pub fn estimate(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+        masks: Option<&[InstanceMask]>,
+    ) -> Result<Vec<ObjectPose>> {
+        let out = self.estimate_frame(frame, k, masks)?;
+        for l in &out.lost {
+            tracing::warn!(obj_id = l.obj_id, reason = %l.reason, "object lost");
+        }
+        Ok(out.poses)
+    }
+
+    /// [`Self::estimate`] with the lost objects and the per-stage times of the frame.
+    pub fn estimate_frame(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+        masks: Option<&[InstanceMask]>,
+    ) -> Result<FramePoses> {
+        let t0 = Instant::now();
+        let (w, h) = (frame.width(), frame.height());
+        let segmented;
+        let masks = match masks {
+            Some(m) => m,
+            None => {
+                segmented = self.segment(frame)?;
+                &segmented[..]
+            }
+        };
+        let t_seg = t0.elapsed().as_secs_f64();
+        let opts = &self.options;
+        let mut lost = Vec::new();
+        let mut inputs = Vec::new();
+        for (i, m) in masks.iter().enumerate() {
+            if (m.width, m.height) != (w, h) {
+                return Err(NetError::Input {
+                    what: format!("mask {i} (object {})", m.obj_id),
+                    reason: format!("{}x{} for a {w}x{h} frame", m.width, m.height),
+                });
+            }
+            let Some(class_index) = self
+                .bundle
+                .card
+                .objects
+                .iter()
+                .position(|o| o.obj_id == m.obj_id)
+            else {
+                return Err(NetError::Input {
+                    what: format!("mask {i}"),
+                    reason: format!(
+                        "object id {} is not one these weights know (they know {:?})",
+                        m.obj_id,
+                        self.obj_ids()
+                    ),
+                });
+            };
+            if opts
+                .objects
+                .as_ref()
+                .is_some_and(|o| !o.contains(&m.obj_id))
+            {
+                continue;
+            }
+            let px = m.pixel_count();
+            if px < opts.min_mask_pixels.max(1) {
+                lost.push(LostObject {
+                    obj_id: m.obj_id,
+                    reason: format!(
+                        "mask has {px} pixels (fewer than {})",
+                        opts.min_mask_pixels.max(1)
+                    ),
+                });
+                continue;
+            }
+            inputs.push(ObjectInput {
+                id: SampleId {
+                    scene_id: 0,
+                    im_id: 0,
+                    gt_index: Some(i),
+                },
+                obj_id: m.obj_id,
+                class_index,
+                symmetric: self.bundle.card.objects[class_index].symmetric,
+                mask: &m.mask,
+                tight_box: None,
+                gt: None,
+            });
+        }
+        let cfg = self.sample_config(opts.crop.unwrap_or(self.trained_crop));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
+        let mut samples = Vec::new();
+        for out in build_frame_samples(frame, k, &inputs, &cfg, &mut rng)? {
+            match out {
+                SampleOutcome::Sample(s) => samples.push(*s),
+                SampleOutcome::Lost(l) => lost.push(LostObject {
+                    obj_id: l.obj_id,
+                    reason: l.reason.to_string(),
+                }),
+            }
+        }
+        let t_sample = t0.elapsed().as_secs_f64() - t_seg;
+        let mut poses = self.estimate_samples(&samples, opts.refine)?;
+        let n = poses.len().max(1) as f64;
+        for p in &mut poses {
+            p.segmentation_s = t_seg / n;
+            p.sampling_s = t_sample / n;
+        }
+        let timings = FrameTimings {
+            segmentation_s: t_seg,
+            sampling_s: t_sample,
+            estimator_s: poses.iter().map(|p| p.estimator_s).sum(),
+            refiner_s: poses.iter().map(|p| p.refiner_s).sum(),
+            total_s: t0.elapsed().as_secs_f64(),
+        };
+        Ok(FramePoses {
+            poses,
+            lost,
+            timings,
+        })
+    }
+
+    /// Instance masks of `frame` from the segmentation network.
+    fn segment(&self, _frame: &RgbdFrame) -> Result<Vec<InstanceMask>> {
+        Err(NetError::Input {
+            what: "masks".into(),
+            reason: "no masks were given and no segmentation weights are loaded".into(),
+        })
+    }
+
+    /// TEMPORARY until the segmentation module lands.
+    pub fn with_segmenter_from(self, dir: &Path) -> Result<Self> {
+        Err(NetError::Input {
+            what: "segmentation".into(),
+            reason: format!("{}: not loaded", dir.display()),
+        })
+    }
+
+    /// TEMPORARY until the segmentation module lands.
+    pub fn segment_boxes(
+        &self,
+        frame: &RgbdFrame,
+        _boxes: &[cfpose_data::masks::ObjectBox],
+    ) -> Result<Vec<InstanceMask>> {
+        self.segment(frame)
     }
 
     /// The same estimator running at `precision` (mixed precision needs CUDA).
@@ -91,7 +359,7 @@ impl Estimator {
     }
 
     /// The sample settings this model expects (N from its config).
-    pub fn sample_config(&self, crop: cfpose_data::sample::CropMode) -> SampleConfig {
+    pub fn sample_config(&self, crop: CropMode) -> SampleConfig {
         SampleConfig {
             num_points: self.bundle.card.config.num_points as usize,
             num_model_points: NO_MODEL_POINTS,
@@ -146,12 +414,15 @@ impl Estimator {
                     .zip(conf)
                     .map(|(((s, u), p), c)| ObjectPose {
                         obj_id: s.obj_id,
+                        name: self.object_name(s.obj_id).unwrap_or_default().to_string(),
                         pose: p,
                         unrefined: u,
                         confidence: f64::from(c),
                         refine_iterations: refine,
                         estimator_s: (t1 - t0).as_secs_f64() / b,
                         refiner_s: (t2 - t1).as_secs_f64() / b,
+                        segmentation_s: 0.0,
+                        sampling_s: 0.0,
                     })
                     .collect())
             })
@@ -227,7 +498,7 @@ pub fn infer_dataset(
     est: &Estimator,
     mut dataset: Dataset,
     masks: &MaskInput,
-    crop: cfpose_data::sample::CropMode,
+    crop: CropMode,
     refine: usize,
     on_frame: &mut dyn FnMut(usize, usize),
 ) -> Result<InferOutput> {

@@ -92,3 +92,100 @@ fn a_frame_batch_equals_its_objects_one_by_one() {
         }
     }
 }
+
+/// Fresh small weights for the nine built-in objects, loaded.
+fn builtin_estimator(dir: &std::path::Path) -> Estimator {
+    let objects: Vec<ObjectEntry> = cfpose_data::objects::builtin_objects()
+        .into_iter()
+        .map(|o| ObjectEntry {
+            obj_id: o.obj_id,
+            name: o.name.to_string(),
+            symmetric: false,
+            diameter_m: None,
+        })
+        .collect();
+    let cfg = ModelConfig::small().with_objects(objects.len());
+    tch::manual_seed(3);
+    let card = ModelCard::new(cfg, objects, "test".into()).unwrap();
+    Bundle::new(card, Device::Cpu).unwrap().save(dir).unwrap();
+    Estimator::load(dir, Device::Cpu).unwrap()
+}
+
+#[test]
+fn estimate_on_a_frame_reports_lost_masks_and_rejects_bad_ones() {
+    use cfpose_data::masks::InstanceMask;
+    let tmp = tempfile::tempdir().unwrap();
+    let est = builtin_estimator(tmp.path());
+    let ex = cfpose_data::synth::example_frame(320, 240, 3, 21).unwrap();
+    let (w, h) = (ex.frame.width(), ex.frame.height());
+    let mut masks: Vec<InstanceMask> = ex
+        .instances
+        .iter()
+        .map(|i| InstanceMask::new(i.obj_id, w, h, i.mask.clone()).unwrap())
+        .collect();
+    let all = est
+        .estimate_frame(&ex.frame, &ex.intrinsics, Some(&masks))
+        .unwrap();
+    assert_eq!(all.poses.len(), masks.len());
+    assert!(all.lost.is_empty());
+    let t = all.timings;
+    assert!(t.estimator_s > 0.0 && t.refiner_s > 0.0 && t.sampling_s > 0.0);
+    assert!(t.total_s >= t.estimator_s + t.refiner_s + t.sampling_s);
+    // The same frame gives the same poses (the pixel choice is seeded).
+    let again = est
+        .estimate(&ex.frame, &ex.intrinsics, Some(&masks))
+        .unwrap();
+    assert_eq!(
+        again.iter().map(|p| p.pose).collect::<Vec<_>>(),
+        all.poses.iter().map(|p| p.pose).collect::<Vec<_>>()
+    );
+
+    // A mask that covers nothing: that object is lost, the others keep their poses.
+    let blank_id = masks[1].obj_id;
+    masks[1].mask.iter_mut().for_each(|m| *m = false);
+    let some = est
+        .estimate_frame(&ex.frame, &ex.intrinsics, Some(&masks))
+        .unwrap();
+    assert_eq!(some.poses.len(), masks.len() - 1);
+    assert_eq!(some.lost.len(), 1);
+    assert_eq!(some.lost[0].obj_id, blank_id);
+    assert!(
+        some.lost[0].reason.contains("0 pixels"),
+        "{}",
+        some.lost[0].reason
+    );
+    // A mask with pixels but no depth under them is lost too.
+    let mut no_depth = ex.frame.clone();
+    for (d, &m) in no_depth.depth_m.iter_mut().zip(&masks[0].mask) {
+        if m {
+            *d = 0.0;
+        }
+    }
+    let nd = est
+        .estimate_frame(&no_depth, &ex.intrinsics, Some(&masks))
+        .unwrap();
+    assert!(
+        nd.lost.iter().any(|l| l.obj_id == masks[0].obj_id),
+        "{:?}",
+        nd.lost
+    );
+
+    // Errors: another size, an unknown object, no masks without a segmentation network.
+    let wrong = [InstanceMask::new(1, 10, 10, vec![true; 100]).unwrap()];
+    let e = est
+        .estimate(&ex.frame, &ex.intrinsics, Some(&wrong))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("10x10") && e.contains("320x240"), "{e}");
+    let unknown = [InstanceMask::new(42, w, h, ex.instances[0].mask.clone()).unwrap()];
+    let e = est
+        .estimate(&ex.frame, &ex.intrinsics, Some(&unknown))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("object id 42"), "{e}");
+    let e = est
+        .estimate(&ex.frame, &ex.intrinsics, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("segmentation"), "{e}");
+}

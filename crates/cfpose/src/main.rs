@@ -24,6 +24,9 @@ enum Command {
     /// Train every fusion variant with the same budget and compare them (the paper's
     /// Tables I–II on your data).
     Ablate(cmd::ablate::AblateArgs),
+    /// Per-stage time per image (segmentation, estimator, refiner; mean and p95) and the
+    /// gain of batching a frame's objects.
+    Bench(cmd::bench::BenchArgs),
     /// The whole method in minutes: synthesise the built-in objects, train small/v2 on the
     /// CPU, evaluate with and without refinement, draw overlays.
     Demo(cmd::demo::DemoArgs),
@@ -36,6 +39,9 @@ enum Command {
     Infer(cmd::infer::InferArgs),
     /// Show what the linked libtorch provides (threads, CUDA devices).
     Info,
+    /// Poses from camera frames: one RGB-D pair or a folder; writes poses.json, a BOP19 CSV
+    /// and overlays.
+    Predict(cmd::predict::PredictArgs),
     /// Render a synthetic RGB-D dataset (BOP format) from built-in objects or meshes.
     Synth(cmd::synth::SynthArgs),
     /// Train the estimator, then the refiner, on a dataset.
@@ -56,11 +62,13 @@ fn main() -> std::process::ExitCode {
         .init();
     let result = match cli.command {
         Command::Ablate(args) => cmd::ablate::run(&args),
+        Command::Bench(args) => cmd::bench::run(&args),
         Command::Demo(args) => cmd::demo::run(&args),
         Command::Eval(args) => cmd::eval::run(&args),
         Command::ImportDensefusion(args) => cmd::import::run(&args),
         Command::Infer(args) => cmd::infer::run(&args),
         Command::Info => cmd::info::run(),
+        Command::Predict(args) => cmd::predict::run(&args),
         Command::Synth(args) => cmd::synth::run(&args),
         Command::Train(args) => cmd::train::run(&args),
     };

@@ -422,6 +422,65 @@ fn mix(mut z: u64) -> u64 {
 }
 
 /// The generator of a scene (`frame = None`) or of one frame.
+/// One annotated object of an [`ExampleFrame`].
+#[derive(Debug, Clone)]
+pub struct ExampleInstance {
+    pub obj_id: u32,
+    /// Model -> camera, metres.
+    pub pose: cfpose_geom::Pose,
+    /// Visible pixels (row-major).
+    pub mask: Vec<bool>,
+}
+
+/// A frame of the built-in objects rendered in memory, with its annotations.
+#[derive(Debug, Clone)]
+pub struct ExampleFrame {
+    pub frame: crate::sample::FrameImages,
+    pub intrinsics: Intrinsics,
+    pub instances: Vec<ExampleInstance>,
+}
+
+/// Renders one `width`×`height` frame of the built-in objects (ids 1..=9) with the default
+/// scene settings and `objects` annotated objects, without writing files: the frame the API
+/// examples, tests and benchmarks run on.
+pub fn example_frame(width: u32, height: u32, objects: usize, seed: u64) -> Result<ExampleFrame> {
+    let synth_objects = builtin_synth_objects();
+    let cfg = SynthConfig {
+        width,
+        height,
+        intrinsics: default_intrinsics(width, height),
+        objects_per_frame: (objects, objects),
+        seed,
+        ..SynthConfig::default()
+    };
+    let mut rng = rng_for(seed, 0, None);
+    let scene = scene::sample_scene(&mut rng, &synth_objects, &cfg);
+    let mut rng = rng_for(seed, 0, Some(0));
+    let view = scene::sample_view(&mut rng, &scene, &cfg);
+    let fr = frame::render_frame(
+        &synth_objects,
+        &scene,
+        &view,
+        &cfg,
+        &sensor::GaussTable::new(),
+        &mut rng,
+    );
+    let depth_m = imageio::depth_to_metres(&fr.depth, cfg.depth_scale_mm);
+    Ok(ExampleFrame {
+        frame: crate::sample::FrameImages::new(fr.rgb, depth_m)?,
+        intrinsics: cfg.intrinsics,
+        instances: fr
+            .instances
+            .into_iter()
+            .map(|i| ExampleInstance {
+                obj_id: i.obj_id,
+                pose: i.pose,
+                mask: i.mask_visib.pixels().map(|p| p[0] != 0).collect(),
+            })
+            .collect(),
+    })
+}
+
 pub fn rng_for(seed: u64, scene_id: u32, frame: Option<u32>) -> ChaCha8Rng {
     let f = frame.map_or(u64::MAX, u64::from);
     ChaCha8Rng::seed_from_u64(mix(mix(mix(seed) ^ u64::from(scene_id)) ^ f))

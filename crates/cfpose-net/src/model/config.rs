@@ -269,6 +269,12 @@ impl ModelConfig {
         }
     }
 
+    /// The same config for `n` object classes.
+    pub fn with_objects(mut self, n: usize) -> Self {
+        self.num_objects = n as i64;
+        self
+    }
+
     /// The same config with another fusion variant.
     pub fn with_fusion(mut self, fusion: Fusion) -> Self {
         self.fusion = fusion;

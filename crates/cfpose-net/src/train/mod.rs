@@ -245,6 +245,12 @@ impl Trainer {
         let bundle = Bundle::new(card, device)?;
         fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
+        let mut points = std::collections::BTreeMap::new();
+        for (id, info) in &train_ds.objects {
+            let mesh = cfpose_data::mesh::load_mesh(&info.eval_model_path, info.eval_model_unit)?;
+            points.insert(*id, mesh.vertices_m);
+        }
+        checkpoint::save_object_points(dir, &points)?;
         let state = TrainState {
             epoch: 0,
             batch_in_epoch: 0,

@@ -1,7 +1,7 @@
 //! `cfpose infer`: runs trained weights over a dataset split and writes BOP19 results
 //! (issue 5); `cfpose eval` scores them.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
 use cfpose_data::DatasetFormat;
@@ -9,7 +9,6 @@ use cfpose_data::sample::CropMode;
 use cfpose_net::DeviceSpec;
 use cfpose_net::engine::Precision;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
-use cfpose_net::train::{CONFIG_FILE, RunConfig};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -55,20 +54,6 @@ pub struct InferArgs {
     pub out: PathBuf,
 }
 
-/// The crop a weights folder was trained with: its run's `config.toml` (the folder itself or
-/// the parent of `best/`), else the reference crop.
-pub fn trained_crop(weights: &Path) -> anyhow::Result<CropMode> {
-    for dir in [Some(weights), weights.parent()].into_iter().flatten() {
-        let p = dir.join(CONFIG_FILE);
-        if p.is_file() {
-            let text =
-                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-            return Ok(RunConfig::from_toml(&text, &p)?.data.crop);
-        }
-    }
-    Ok(CropMode::Reference)
-}
-
 pub fn run(args: &InferArgs) -> anyhow::Result<()> {
     cfpose_net::engine::set_threads(args.threads);
     let device = args.device.to_device()?;
@@ -77,7 +62,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
         .with_precision(args.precision)?;
     let crop = match args.crop {
         Some(c) => c,
-        None => trained_crop(&args.weights)?,
+        None => est.trained_crop,
     };
     let masks = if args.masks == "gt" {
         MaskInput::Gt

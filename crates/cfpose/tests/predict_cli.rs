@@ -1,0 +1,411 @@
+//! `cfpose predict` on files a user would have: a generated RGB-D frame written as PNGs with
+//! a BOP `camera.json`, masks as a label PNG or a boxes file, and a BOP folder of frames; and
+//! the errors of bad input (sizes, 8-bit depth, a wrong depth scale, a missing camera file,
+//! an object the weights do not know). `cfpose bench` runs on fresh weights.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use cfpose_data::imageio;
+use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry};
+use cfpose_net::model::ModelConfig;
+use image::{GrayImage, ImageBuffer, Luma};
+
+fn run(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cfpose"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+fn ok(args: &[&str]) -> String {
+    let (success, text) = run(args);
+    assert!(success, "cfpose {args:?} failed:\n{text}");
+    text
+}
+
+fn fails(args: &[&str]) -> String {
+    let (success, text) = run(args);
+    assert!(!success, "cfpose {args:?} should have failed:\n{text}");
+    text
+}
+
+/// Fresh `small` weights for the nine built-in objects (poses are not accurate; the test
+/// checks the plumbing, formats and errors, not accuracy).
+fn weights(dir: &Path) -> PathBuf {
+    let objects = cfpose_data::objects::builtin_objects()
+        .into_iter()
+        .map(|o| ObjectEntry {
+            obj_id: o.obj_id,
+            name: o.name.to_string(),
+            symmetric: false,
+            diameter_m: None,
+        })
+        .collect::<Vec<_>>();
+    let config = ModelConfig::small().with_objects(objects.len());
+    let card = ModelCard::new(config, objects, "test".into()).unwrap();
+    let w = dir.join("weights");
+    Bundle::new(card, tch::Device::Cpu)
+        .unwrap()
+        .save(&w)
+        .unwrap();
+    w
+}
+
+struct Files {
+    rgb: PathBuf,
+    depth: PathBuf,
+    camera: PathBuf,
+    labels: PathBuf,
+    boxes: PathBuf,
+    ids: Vec<u32>,
+}
+
+/// A generated 320x240 frame of three objects, written as a user would have it.
+fn frame_files(dir: &Path) -> Files {
+    let ex = cfpose_data::synth::example_frame(320, 240, 3, 11).unwrap();
+    let (w, h) = (ex.frame.width(), ex.frame.height());
+    let rgb = dir.join("a.png");
+    imageio::write_rgb(&rgb, &ex.frame.rgb).unwrap();
+    let depth = dir.join("a_depth.png");
+    let raw: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_fn(w, h, |x, y| {
+        let d = ex.frame.depth_m[(y * w + x) as usize];
+        Luma([if d.is_finite() && d > 0.0 {
+            (d * 1000.0).round() as u16
+        } else {
+            0
+        }])
+    });
+    imageio::write_depth16(&depth, &raw).unwrap();
+    let k = ex.intrinsics;
+    let camera = dir.join("camera.json");
+    std::fs::write(
+        &camera,
+        format!(
+            r#"{{"fx": {}, "fy": {}, "cx": {}, "cy": {}, "width": {w}, "height": {h}, "depth_scale": 1.0}}"#,
+            k.fx, k.fy, k.cx, k.cy
+        ),
+    )
+    .unwrap();
+    let mut labels = vec![0u32; (w * h) as usize];
+    let mut boxes = Vec::new();
+    for inst in &ex.instances {
+        for (l, &m) in labels.iter_mut().zip(&inst.mask) {
+            if m {
+                *l = inst.obj_id;
+            }
+        }
+        let b = cfpose_data::synth::frame::mask_bbox(&inst.mask, w).unwrap();
+        boxes.push(format!(
+            r#"{{"obj_id": {}, "bbox": [{}, {}, {}, {}]}}"#,
+            inst.obj_id, b[0], b[1], b[2], b[3]
+        ));
+    }
+    let label_path = dir.join("a_label.png");
+    cfpose_data::masks::LabelMap::new(w, h, labels)
+        .unwrap()
+        .write_png(&label_path)
+        .unwrap();
+    let boxes_path = dir.join("boxes.json");
+    std::fs::write(&boxes_path, format!("[{}]", boxes.join(","))).unwrap();
+    let mut ids: Vec<u32> = ex.instances.iter().map(|i| i.obj_id).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    Files {
+        rgb,
+        depth,
+        camera,
+        labels: label_path,
+        boxes: boxes_path,
+        ids,
+    }
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn single_frame_writes_poses_csv_and_overlay() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = weights(tmp.path());
+    let f = frame_files(tmp.path());
+    let out = tmp.path().join("out");
+    let text = ok(&[
+        "predict",
+        "--weights",
+        s(&w),
+        "--rgb",
+        s(&f.rgb),
+        "--depth",
+        s(&f.depth),
+        "--camera",
+        s(&f.camera),
+        "--masks",
+        s(&f.labels),
+        "--out",
+        s(&out),
+    ]);
+    assert!(text.contains("poses.json"), "{text}");
+    let poses: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("poses.json")).unwrap()).unwrap();
+    let frames = poses["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 1);
+    let objects = frames[0]["objects"].as_array().unwrap();
+    let mut got: Vec<u32> = objects
+        .iter()
+        .map(|o| o["obj_id"].as_u64().unwrap() as u32)
+        .collect();
+    got.sort_unstable();
+    assert_eq!(got, f.ids, "one pose per object of the label PNG");
+    for o in objects {
+        let r: Vec<Vec<f64>> = serde_json::from_value(o["R"].clone()).unwrap();
+        let t: Vec<f64> = serde_json::from_value(o["t_m"].clone()).unwrap();
+        let q: Vec<f64> = serde_json::from_value(o["quaternion_wxyz"].clone()).unwrap();
+        // R is a rotation, the quaternion a unit one, t metres in front of the camera.
+        for i in 0..3 {
+            for j in 0..3 {
+                let dot: f64 = (0..3).map(|k| r[i][k] * r[j][k]).sum();
+                assert!((dot - f64::from(u8::from(i == j))).abs() < 1e-6, "{r:?}");
+            }
+        }
+        assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-9);
+        assert!(t[2] > 0.2 && t[2] < 3.0, "t {t:?} m");
+        assert!(!o["name"].as_str().unwrap().is_empty());
+        let c = o["confidence"].as_f64().unwrap();
+        assert!(c > 0.0 && c < 1.0);
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + objects.len(), "{csv}");
+    let overlay = image::open(out.join("overlay.png")).unwrap();
+    assert_eq!((overlay.width(), overlay.height()), (320, 240));
+
+    // Only some objects.
+    let out2 = tmp.path().join("out2");
+    let one = f.ids[0].to_string();
+    ok(&[
+        "predict",
+        "--weights",
+        s(&w),
+        "--rgb",
+        s(&f.rgb),
+        "--depth",
+        s(&f.depth),
+        "--camera",
+        s(&f.camera),
+        "--masks",
+        s(&f.labels),
+        "--objects",
+        &one,
+        "--no-overlay",
+        "--out",
+        s(&out2),
+    ]);
+    let poses: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out2.join("poses.json")).unwrap()).unwrap();
+    assert_eq!(poses["frames"][0]["objects"].as_array().unwrap().len(), 1);
+    assert!(!out2.join("overlay.png").exists());
+}
+
+#[test]
+fn bad_input_gives_errors_that_say_what_is_wrong() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = weights(tmp.path());
+    let f = frame_files(tmp.path());
+    let out = tmp.path().join("out");
+    let base = |rgb: &Path, depth: &Path| -> Vec<String> {
+        [
+            "predict",
+            "--weights",
+            s(&w),
+            "--rgb",
+            s(rgb),
+            "--depth",
+            s(depth),
+            "--masks",
+            s(&f.labels),
+            "--out",
+            s(&out),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect()
+    };
+    let with = |mut v: Vec<String>, extra: &[&str]| -> Vec<String> {
+        v.extend(extra.iter().map(|x| x.to_string()));
+        v
+    };
+    let call = |v: Vec<String>| fails(&v.iter().map(String::as_str).collect::<Vec<_>>());
+
+    // No camera file.
+    let e = call(base(&f.rgb, &f.depth));
+    assert!(e.contains("--camera"), "{e}");
+    let e = call(with(base(&f.rgb, &f.depth), &["--camera", "nope.json"]));
+    assert!(e.contains("nope.json"), "{e}");
+    // A depth scale that puts everything beyond 20 m.
+    let e = call(with(
+        base(&f.rgb, &f.depth),
+        &["--camera", s(&f.camera), "--depth-scale", "100"],
+    ));
+    assert!(
+        e.contains("farther than 20 m") && e.contains("depth scale"),
+        "{e}"
+    );
+    // RGB and depth of different sizes.
+    let small_depth = tmp.path().join("small_depth.png");
+    let raw: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_pixel(160, 120, Luma([800]));
+    imageio::write_depth16(&small_depth, &raw).unwrap();
+    let e = call(with(
+        base(&f.rgb, &small_depth),
+        &["--camera", s(&f.camera)],
+    ));
+    assert!(e.contains("160x120") && e.contains("320x240"), "{e}");
+    // 8-bit depth.
+    let d8 = tmp.path().join("d8.png");
+    imageio::write_mask(&d8, &GrayImage::from_pixel(320, 240, Luma([90]))).unwrap();
+    let e = call(with(base(&f.rgb, &d8), &["--camera", s(&f.camera)]));
+    assert!(e.contains("8-bit depth"), "{e}");
+    // An object the weights do not know, in the masks and in --objects.
+    let unknown = tmp.path().join("unknown.png");
+    let mut labels = vec![0u32; 320 * 240];
+    labels[..2000].iter_mut().for_each(|l| *l = 42);
+    cfpose_data::masks::LabelMap::new(320, 240, labels)
+        .unwrap()
+        .write_png(&unknown)
+        .unwrap();
+    let e = fails(&[
+        "predict",
+        "--weights",
+        s(&w),
+        "--rgb",
+        s(&f.rgb),
+        "--depth",
+        s(&f.depth),
+        "--camera",
+        s(&f.camera),
+        "--masks",
+        s(&unknown),
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("object id 42"), "{e}");
+    let e = call(with(
+        base(&f.rgb, &f.depth),
+        &["--camera", s(&f.camera), "--objects", "77"],
+    ));
+    assert!(e.contains("77"), "{e}");
+    // Weights that are not there.
+    let e = fails(&[
+        "predict",
+        "--weights",
+        "no_such_weights",
+        "--rgb",
+        s(&f.rgb),
+        "--depth",
+        s(&f.depth),
+        "--camera",
+        s(&f.camera),
+        "--masks",
+        s(&f.labels),
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("no_such_weights"), "{e}");
+    // Boxes (and the default, `seg`) need segmentation weights.
+    let e = fails(&[
+        "predict", "--weights", s(&w), "--rgb", s(&f.rgb), "--depth", s(&f.depth), "--camera",
+        s(&f.camera), "--masks", s(&f.boxes), "--out", s(&out),
+    ]);
+    assert!(e.contains("train-seg") && e.contains("segmentation"), "{e}");
+    // Nothing was written by the failed runs.
+    assert!(!out.join("poses.json").exists());
+}
+
+#[test]
+fn folder_mode_reads_a_bop_dataset_with_its_masks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = weights(tmp.path());
+    let data = tmp.path().join("data");
+    ok(&[
+        "synth",
+        "--out",
+        s(&data),
+        "--split",
+        "test",
+        "--scenes",
+        "1",
+        "--frames",
+        "2",
+        "--size",
+        "320x240",
+        "--seed",
+        "5",
+    ]);
+    let out = tmp.path().join("out");
+    ok(&[
+        "predict",
+        "--weights",
+        s(&w),
+        "--frames",
+        s(&data),
+        "--split",
+        "test",
+        "--masks",
+        "gt",
+        "--out",
+        s(&out),
+    ]);
+    let poses: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("poses.json")).unwrap()).unwrap();
+    let frames = poses["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2);
+    let ds = cfpose_data::Dataset::open(&data, None, "test", None).unwrap();
+    for (fj, fi) in frames.iter().zip(&ds.frames) {
+        assert_eq!(fj["im_id"].as_u64().unwrap() as u32, fi.im_id);
+        let n = fj["objects"].as_array().unwrap().len() + fj["lost"].as_array().unwrap().len();
+        assert_eq!(
+            n,
+            fi.instances.len(),
+            "every GT instance is posed or reported lost"
+        );
+        let name = fj["name"].as_str().unwrap();
+        assert!(out.join("overlays").join(format!("{name}.png")).is_file());
+    }
+}
+
+#[test]
+fn bench_reports_every_stage_and_the_batch_gain() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("bench.json");
+    let text = ok(&[
+        "bench",
+        "--preset",
+        "small",
+        "--reps",
+        "2",
+        "--objects",
+        "3",
+        "--json",
+        s(&json),
+    ]);
+    for stage in ["estimator", "refiner", "total", "one by one"] {
+        assert!(text.contains(stage), "{stage}: {text}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["frames"], 2);
+    assert!(v["estimator"]["mean_ms"].as_f64().unwrap() > 0.0);
+    assert!(
+        v["estimator"]["p95_ms"].as_f64().unwrap()
+            >= v["estimator"]["mean_ms"].as_f64().unwrap() * 0.5
+    );
+    assert!(v["batch_over_one_by_one"].as_f64().unwrap() > 0.0);
+}
