@@ -321,8 +321,19 @@ fn bad_input_gives_errors_that_say_what_is_wrong() {
     assert!(e.contains("no_such_weights"), "{e}");
     // Boxes (and the default, `seg`) need segmentation weights.
     let e = fails(&[
-        "predict", "--weights", s(&w), "--rgb", s(&f.rgb), "--depth", s(&f.depth), "--camera",
-        s(&f.camera), "--masks", s(&f.boxes), "--out", s(&out),
+        "predict",
+        "--weights",
+        s(&w),
+        "--rgb",
+        s(&f.rgb),
+        "--depth",
+        s(&f.depth),
+        "--camera",
+        s(&f.camera),
+        "--masks",
+        s(&f.boxes),
+        "--out",
+        s(&out),
     ]);
     assert!(e.contains("train-seg") && e.contains("segmentation"), "{e}");
     // Nothing was written by the failed runs.

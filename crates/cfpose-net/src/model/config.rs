@@ -202,6 +202,12 @@ pub struct ModelConfig {
     /// Whether the PSPNet's unused auxiliary classifier is built. The released checkpoints
     /// hold its weights, so the paper presets keep it; it never enters the forward pass.
     pub aux_classifier: bool,
+    /// Whether the geometry branch sees the cloud minus its mean (the translation hypotheses
+    /// stay offsets from the observed points). Not in the reference, which feeds raw camera
+    /// coordinates (the paper presets keep that); the `small` preset centres, which makes the
+    /// offsets translation-invariant and training in minutes much more accurate.
+    #[serde(default)]
+    pub centre_points: bool,
     /// Layer widths.
     pub widths: Widths,
 }
@@ -226,6 +232,7 @@ impl ModelConfig {
             attn_dim: PAPER_ATTN_DIM,
             refiner_mmcl: true,
             aux_classifier: true,
+            centre_points: false,
             widths: Widths::paper(),
         }
     }
@@ -252,6 +259,7 @@ impl ModelConfig {
             attn_dim: 8,
             refiner_mmcl: true,
             aux_classifier: false,
+            centre_points: true,
             widths: Widths::small(),
         }
     }

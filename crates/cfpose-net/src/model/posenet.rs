@@ -279,6 +279,7 @@ pub struct PoseNet {
     head_t: Head,
     head_c: Head,
     num_obj: i64,
+    centre_points: bool,
 }
 
 impl PoseNet {
@@ -294,7 +295,19 @@ impl PoseNet {
             head_t: Head::new(vs, "t", in_dim, h, k * TRANS_DIM),
             head_c: Head::new(vs, "c", in_dim, h, k),
             num_obj: k,
+            centre_points: cfg.centre_points,
         })
+    }
+
+    /// The geometry branch's input [B, 3, N]: the points, minus their mean when the config
+    /// centres them.
+    fn geometry_input(&self, points_cam: &Tensor) -> Tensor {
+        let x = if self.centre_points {
+            points_cam - points_cam.mean_dim(Some(&[1i64][..]), true, points_cam.kind())
+        } else {
+            points_cam.shallow_clone()
+        };
+        x.transpose(1, 2)
     }
 
     /// The colour branch alone: crop [B, 3, H, W] → [B, 32, H, W].
@@ -321,7 +334,7 @@ impl PoseNet {
     ) -> Result<PoseNetOutput> {
         self.check_inputs(img, points_cam, choose, obj)?;
         let emb = self.cnn.forward_chosen(img, choose, train); // [B, 32, N]
-        let x = points_cam.transpose(1, 2); // [B, 3, N]
+        let x = self.geometry_input(points_cam); // [B, 3, N]
         let (local, global) = self.feat.forward_parts(&x, &emb); // [B, 384, N], [B, 1024, 1]
         let rx = self.head_r.forward_split(&local, &global); // [B, num_obj·4, N]
         let tx = self.head_t.forward_split(&local, &global); // [B, num_obj·3, N]
@@ -373,7 +386,7 @@ impl PoseNet {
         let t0 = std::time::Instant::now();
         let emb = self.cnn.forward_chosen(img, choose, false); // [B, 32, N]
         let t1 = std::time::Instant::now();
-        let x = points_cam.transpose(1, 2); // [B, 3, N]
+        let x = self.geometry_input(points_cam); // [B, 3, N]
         let (local, global) = self.feat.forward_parts(&x, &emb);
         let t2 = std::time::Instant::now();
         times.colour += t1 - t0;

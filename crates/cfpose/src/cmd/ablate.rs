@@ -53,6 +53,11 @@ pub struct AblateArgs {
     /// A TOML file of TrainConfig fields shared by every variant.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Variants trained at once, each in its own `cfpose train` process with one libtorch
+    /// thread (so every variant sees the same conditions; 1 = one after another in this
+    /// process, with the libtorch default threads).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
 }
 
 /// The scores of one (variant, refinement) cell.
@@ -89,16 +94,13 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
     };
     let test = Dataset::open(&args.dataset, args.format, &args.test_split, None)
         .with_context(|| format!("opening the {} split", args.test_split))?;
-    let mut cells = Vec::new();
-    for &fusion in &fusions {
-        let run_dir = args.out.join(fusion.name());
-        println!(
-            "{fusion}: training {:.1} min -> {}",
-            args.budget,
-            run_dir.display()
-        );
-        let cfg = RunConfig {
+    if args.jobs > 1 {
+        train.threads = 1;
+    }
+    let run_cfg = |fusion: Fusion| -> anyhow::Result<RunConfig> {
+        Ok(RunConfig {
             preset: args.preset.clone(),
+            // num_objects is set by the trainer from the training split.
             model: ModelConfig::preset(&args.preset)?.with_fusion(fusion),
             train: train.clone(),
             data: DataConfig {
@@ -109,10 +111,65 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
                 crop,
                 replace_background: false,
             },
-        };
-        let mut t = Trainer::create(&run_dir, cfg, device)?;
-        t.run(&mut super::train::Bars::default())?;
-        drop(t);
+        })
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    for chunk in fusions.chunks(args.jobs.max(1)) {
+        if args.jobs <= 1 {
+            let fusion = chunk[0];
+            let run_dir = args.out.join(fusion.name());
+            println!(
+                "{fusion}: training {:.1} min -> {}",
+                args.budget,
+                run_dir.display()
+            );
+            let mut t = Trainer::create(&run_dir, run_cfg(fusion)?, device)?;
+            t.run(&mut super::train::Bars::default())?;
+            continue;
+        }
+        let mut children = Vec::new();
+        for &fusion in chunk {
+            let run_dir = args.out.join(fusion.name());
+            let cfg_path = args.out.join(format!("{}.config.toml", fusion.name()));
+            cfpose_data::io::write_atomic(&cfg_path, run_cfg(fusion)?.to_toml()?.as_bytes())?;
+            let log = args.out.join(format!("{}.train.log", fusion.name()));
+            println!(
+                "{fusion}: training {:.1} min -> {} (log {})",
+                args.budget,
+                run_dir.display(),
+                log.display()
+            );
+            let file = std::fs::File::create(&log)
+                .with_context(|| format!("creating {}", log.display()))?;
+            let child = std::process::Command::new(std::env::current_exe()?)
+                .args([
+                    "--log",
+                    "warn",
+                    "train",
+                    "--device",
+                    &args.device.to_string(),
+                ])
+                .arg("--run-config")
+                .arg(&cfg_path)
+                .arg("--out")
+                .arg(&run_dir)
+                .stdout(file.try_clone()?)
+                .stderr(file)
+                .spawn()
+                .context("starting a `cfpose train` process")?;
+            children.push((fusion, log, child));
+        }
+        for (fusion, log, mut child) in children {
+            let status = child.wait()?;
+            if !status.success() {
+                anyhow::bail!("training {fusion} failed ({status}); see {}", log.display());
+            }
+        }
+    }
+    let mut cells = Vec::new();
+    for &fusion in &fusions {
+        let run_dir = args.out.join(fusion.name());
         let est = Estimator::load(&run_dir, device)?;
         for refine in [0, ABLATE_REFINE_ITERATIONS] {
             let out = infer_dataset(

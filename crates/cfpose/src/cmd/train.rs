@@ -80,6 +80,10 @@ pub struct TrainArgs {
     /// Start the refiner phase at this fraction of the budget/epochs at the latest.
     #[arg(long)]
     pub refine_at_fraction: Option<f64>,
+    /// Feed the geometry branch the cloud minus its mean (`true`/`false`; default: the
+    /// preset's, on for `small`, off for the paper presets as in the reference).
+    #[arg(long)]
+    pub centre_points: Option<bool>,
     /// Cosine-anneal lr within each phase down to this fraction of it (e.g. 0.05).
     #[arg(long)]
     pub anneal_lr_to: Option<f64>,
@@ -113,6 +117,10 @@ pub struct TrainArgs {
     /// A TOML file with `[train]`-table fields (TrainConfig) applied before the flags.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Start a new run from a complete run config (a run's `config.toml`: model, schedule
+    /// and data) instead of the flags above.
+    #[arg(long, conflicts_with_all = ["config", "resume", "dataset"])]
+    pub run_config: Option<PathBuf>,
 }
 
 /// Parses `reference` or `resize:S`.
@@ -133,7 +141,10 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     let Some(dataset) = args.dataset.clone() else {
         bail!("--dataset is required for a new run (or pass --resume)");
     };
-    let model = ModelConfig::preset(&args.preset)?.with_fusion(args.fusion);
+    let mut model = ModelConfig::preset(&args.preset)?.with_fusion(args.fusion);
+    if let Some(c) = args.centre_points {
+        model.centre_points = c;
+    }
     let mut train = match &args.config {
         Some(p) => {
             let text =
@@ -207,7 +218,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         Trainer::resume(&args.out, device)
             .with_context(|| format!("resuming {}", args.out.display()))?
     } else {
-        let cfg = run_config(args)?;
+        let cfg = match &args.run_config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                RunConfig::from_toml(&text, p)?
+            }
+            None => run_config(args)?,
+        };
         Trainer::create(&args.out, cfg, device)
             .with_context(|| format!("starting a run in {}", args.out.display()))?
     };
