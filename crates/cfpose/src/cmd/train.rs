@@ -15,14 +15,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 /// Crop side of the `small` preset (resized square crops, so every batch stacks).
 /// The schedule of the short CPU runs (`demo`, `ablate`): the reference's margins, but
-/// lr 1e-3 annealed to 5 % within each phase, the refiner from 60 % of the budget at the
+/// lr 2e-3 annealed to 5 % within each phase, the refiner from 60 % of the budget at the
 /// latest, M = 200 (the nearest-neighbour matching of symmetric objects dominates a CPU step
 /// at M = 500) and 200 validation items.
 pub fn budget_train_config(budget_minutes: f64, seed: u64) -> TrainConfig {
     TrainConfig {
         budget_minutes: Some(budget_minutes),
         batch_size: 8,
-        lr: 1e-3,
+        lr: 2e-3,
         anneal_lr_to: Some(0.05),
         refine_at_fraction: Some(0.6),
         val_samples: 200,
