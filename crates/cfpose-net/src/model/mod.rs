@@ -4,7 +4,8 @@
 //! * [`pspnet`]: the colour branch, PSPNet on a modified ResNet-18 (§2);
 //! * [`posenet`]: `PoseNetFeat`, the estimator heads and [`PoseNet`] (§3–§5);
 //! * [`mmcl`]: IntraMCM, InterMCM and the fusion variants (paper III-B/C, §16);
-//! * [`refiner`]: `PoseRefineNetFeat`, [`PoseRefineNet`] and one refinement step (§8).
+//! * [`refiner`]: `PoseRefineNetFeat`, [`PoseRefineNet`] and one refinement step (§8);
+//! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18).
 //!
 //! Build one from a [`ModelConfig`] preset:
 //!
@@ -26,12 +27,14 @@ pub mod mmcl;
 pub mod posenet;
 pub mod pspnet;
 pub mod refiner;
+pub mod segnet;
 
 pub use config::{Fusion, MmclLevel, ModelConfig, Widths};
 pub use mmcl::Mmcl;
 pub use posenet::{Estimation, PoseNet, PoseNetFeat, PoseNetOutput, StageTimes};
 pub use pspnet::PspNet;
 pub use refiner::{BatchPose, PoseRefineNet, PoseRefineNetFeat, RefineDelta};
+pub use segnet::{SegNet, SegNetConfig};
 
 use tch::nn;
 
