@@ -266,7 +266,7 @@ fn strip_config_prefix(e: &NetError) -> String {
 /// A one-line reason for a TOML error: the line number and the parser's message, and for an
 /// error in well-formed TOML (`with_field`) the dotted field at the error's position, from the
 /// key on that line and the table headers above it (for a missing field, the table).
-fn describe_toml_error(text: &str, e: &toml::de::Error, with_field: bool) -> String {
+pub(crate) fn describe_toml_error(text: &str, e: &toml::de::Error, with_field: bool) -> String {
     let msg = e.message().trim().replace('\n', " ");
     let Some(span) = e.span() else {
         return msg;

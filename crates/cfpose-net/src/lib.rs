@@ -11,6 +11,7 @@ pub mod loss;
 pub mod model;
 pub mod optim;
 pub mod pth;
+pub mod seg;
 pub mod train;
 pub mod weights;
 

@@ -903,7 +903,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     cfpose_data::io::write_atomic(path, bytes).map_err(NetError::from)
 }
 
-fn open_log(path: &Path) -> Result<fs::File> {
+pub(crate) fn open_log(path: &Path) -> Result<fs::File> {
     fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -911,7 +911,7 @@ fn open_log(path: &Path) -> Result<fs::File> {
         .map_err(|e| io_err(path, e))
 }
 
-fn log_record<T: Serialize>(log: &mut fs::File, kind: &str, rec: &T) -> Result<()> {
+pub(crate) fn log_record<T: Serialize>(log: &mut fs::File, kind: &str, rec: &T) -> Result<()> {
     let mut v = serde_json::to_value(rec).map_err(|e| NetError::Config(format!("log: {e}")))?;
     if let serde_json::Value::Object(m) = &mut v {
         m.insert("kind".into(), kind.into());
