@@ -80,12 +80,12 @@ impl SegNetConfig {
         }
     }
 
-    /// A CPU-sized network (about 150 thousand parameters): widths 8–16–32–64, two convs
+    /// A CPU-sized network (about 290 thousand parameters): widths 16–32–64–64, two convs
     /// per stage, at half the frame's resolution.
     pub fn small(num_classes: i64) -> Self {
         Self {
             num_classes,
-            base_channels: 8,
+            base_channels: 16,
             max_channels: 64,
             stages: 4,
             deep_stage_convs: 2,
@@ -424,8 +424,9 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let cfg = SegNetConfig::small(4);
         let net = SegNet::new(&vs.root(), &cfg).unwrap();
-        let n = count_parameters(&vs);
-        assert!((50_000..300_000).contains(&n), "{n} parameters");
+        // Encoder 146,640 (convs 3→16→16, 16→32→32, 32→64→64, 64→64→64 and BatchNorms),
+        // decoder 146,016 without the logits conv (16 → 4 classes: 580).
+        assert_eq!(count_parameters(&vs), 146_640 + 146_016 + 580);
         // Sides that do not halve evenly: 75 / 2 = 37 → 18 → 9 → 4 → 2 at the bottom.
         for (h, w) in [(240, 320), (75, 101)] {
             let img = Tensor::randn([2, 3, h, w], (Kind::Float, Device::Cpu));
@@ -457,7 +458,7 @@ mod tests {
         );
         let mut c = SegNetConfig::small(3);
         assert_eq!(c.preset_name(), Some("small"));
-        assert_eq!((1..=4).map(|s| c.width(s)).collect::<Vec<_>>(), [8, 16, 32, 64]);
+        assert_eq!((1..=4).map(|s| c.width(s)).collect::<Vec<_>>(), [16, 32, 64, 64]);
         let r = SegNetConfig::reference(22);
         assert_eq!(
             (1..=5).map(|s| (r.width(s), r.convs(s))).collect::<Vec<_>>(),

@@ -230,7 +230,7 @@ mod tests {
                 .unwrap_err()
                 .to_string()
         };
-        let e = bad("base_channels = 8", "base_channels = \"8\"");
+        let e = bad("base_channels = 16", "base_channels = \"16\"");
         assert!(
             e.contains("seg.toml") && e.contains("config.base_channels"),
             "{e}"

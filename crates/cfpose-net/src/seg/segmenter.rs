@@ -183,7 +183,7 @@ mod tests {
         let e = Segmenter::load(dir.path(), Device::Cpu).unwrap_err().to_string();
         assert!(
             e.contains(SEG_WEIGHTS_FILE)
-                && e.contains("tensor bn11.weight: the model expects shape [64], the file has [8]")
+                && e.contains("tensor bn11.weight: the model expects shape [64], the file has [16]")
                 && e.contains("missing from the file: bn33.bias"),
             "{e}"
         );

@@ -1,0 +1,218 @@
+//! The segmentation network end to end on a tiny synthetic dataset: a short training run
+//! beats an untrained network and an all-background prediction on held-out frames, its
+//! folder round-trips, box masks stay in their boxes, runs are reproducible per seed, and a
+//! diverging run stops keeping its last weights.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::sync::Mutex;
+
+mod common;
+use common::make_dataset;
+
+use cfpose_data::Dataset;
+use cfpose_data::masks::{LabelMap, ObjectBox};
+use cfpose_data::sample::FrameImages;
+use cfpose_net::model::SegNetConfig;
+use cfpose_net::seg::{
+    self, Confusion, SEG_CARD_FILE, SEG_WEIGHTS_FILE, SegCard, SegDataConfig, SegRunConfig,
+    SegTrainConfig, SegTrainer, Segmenter,
+};
+use cfpose_net::train::{BEST_DIR, LogObserver, read_log};
+use tch::Device;
+
+/// libtorch's generator is global: tests that seed it must not interleave.
+static TORCH_RNG: Mutex<()> = Mutex::new(());
+
+fn run_config(dataset: &Path, epochs: usize) -> SegRunConfig {
+    SegRunConfig {
+        preset: "small".into(),
+        model: SegNetConfig::small(0),
+        train: SegTrainConfig {
+            epochs,
+            batch_size: 2,
+            lr: 3e-3,
+            anneal_lr_to: Some(0.05),
+            val_frames: 0,
+            workers: 1,
+            threads: 1,
+            log_every: 1,
+            seed: 5,
+            ..SegTrainConfig::default()
+        },
+        data: SegDataConfig {
+            dataset: dataset.to_path_buf(),
+            format: None,
+            train_split: "train".into(),
+            val_split: "test".into(),
+        },
+    }
+}
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+#[test]
+fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
+    let _rng = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let test = Dataset::open(&data, None, "test", None).unwrap();
+
+    // The baselines: an all-background prediction, and the untrained network of the run.
+    let mut all_bg = Confusion::new(&[0]);
+    for f in &test.frames {
+        let gt = seg::gt_label_map(f).unwrap();
+        let bg = LabelMap::new(gt.width, gt.height, vec![0; gt.labels.len()]).unwrap();
+        all_bg.add(&gt, &bg).unwrap();
+    }
+    let (bg_miou, objects) = all_bg.miou();
+    assert_eq!((bg_miou, objects), (Some(0.0), 3), "three objects, none found");
+    let bg_accuracy = all_bg.pixel_accuracy();
+
+    let dir = tmp.path().join("run");
+    let mut trainer = SegTrainer::create(&dir, run_config(&data, 30), Device::Cpu).unwrap();
+    let untrained = seg::evaluate(trainer.segmenter(), &test).unwrap();
+    let summary = trainer.run(&mut LogObserver).unwrap();
+    assert_eq!((summary.epochs, summary.stopped_by.as_str()), (30, "epochs"));
+    let weights = trainer.class_weights().unwrap();
+    assert!(weights[1..].iter().all(|&w| w > weights[0]), "{weights:?}");
+    drop(trainer);
+
+    // The best weights, as a fresh process would load them.
+    let segm = Segmenter::load(&dir, Device::Cpu).unwrap();
+    let report = seg::evaluate(&segm, &test).unwrap();
+    let (m, m0) = (report.miou.unwrap(), untrained.miou.unwrap());
+    println!(
+        "test mIoU: trained {m:.3}, untrained {m0:.3}, all background 0; pixel accuracy \
+         {:.3} vs {bg_accuracy:.3} for all background",
+        report.pixel_accuracy
+    );
+    // Four training frames of one scene, tested on another scene: far from perfect, but far
+    // from the baselines' 0.
+    assert!(m > 0.2 && m > m0 + 0.15, "mIoU {m} vs untrained {m0}");
+    // Not by painting everything: the background stays background and an object is found
+    // well (the untrained network, like an all-background guess, finds none).
+    assert!(report.background_iou().unwrap() > 0.7, "{report:?}");
+    let best_object = report.classes[1..].iter().filter_map(|c| c.iou).fold(0.0, f64::max);
+    assert!(best_object > 0.5, "{report:?}");
+    assert_eq!(report.miou_classes, 3);
+    // The best epoch's validation (same split, every frame) is this evaluation.
+    let best: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(BEST_DIR).join("best.json")).unwrap(),
+    )
+    .unwrap();
+    assert!((best["val_miou"].as_f64().unwrap() - m).abs() < 1e-9);
+    assert_eq!(summary.best_miou, Some(m));
+    let epochs = read_log(&dir, "epoch").unwrap();
+    assert_eq!(epochs.len(), 30);
+    let steps = read_log(&dir, "step").unwrap();
+    let first = steps[0]["loss"].as_f64().unwrap();
+    let last = epochs[29]["train_loss"].as_f64().unwrap();
+    println!("training loss {first:.3} -> {last:.3}");
+    assert!(last < 0.6 * first, "loss {first} -> {last}");
+
+    // The folder round-trips: saving the loaded network and loading it again segments alike.
+    let copy = tmp.path().join("copy");
+    segm.save(&copy).unwrap();
+    for f in [SEG_CARD_FILE, SEG_WEIGHTS_FILE] {
+        assert!(copy.join(f).is_file(), "{f}");
+    }
+    let again = Segmenter::load(&copy, Device::Cpu).unwrap();
+    assert_eq!(again.card, segm.card);
+    let frame = FrameImages::load(&test.frames[0]).unwrap();
+    let labels = segm.segment(&frame).unwrap();
+    assert_eq!(labels, again.segment(&frame).unwrap());
+
+    // Box masks stay inside their boxes, on pixels with depth, and find the objects.
+    let boxes: Vec<ObjectBox> = test.frames[0]
+        .instances
+        .iter()
+        .map(|i| ObjectBox {
+            obj_id: i.obj_id,
+            bbox: i.bbox_visib.unwrap(),
+        })
+        .collect();
+    let masks = segm.segment_boxes(&frame, &boxes, 20).unwrap();
+    assert_eq!(masks.len(), boxes.len());
+    let w = frame.width() as usize;
+    let mut found = 0;
+    for (b, m) in boxes.iter().zip(&masks) {
+        assert_eq!(m.obj_id, b.obj_id);
+        for (i, &on) in m.mask.iter().enumerate() {
+            if on {
+                assert!(b.contains((i % w) as u32, (i / w) as u32), "outside {b:?}");
+                assert!(frame.depth_valid(i));
+            }
+        }
+        found += usize::from(m.pixel_count() >= 20);
+    }
+    assert!(found >= 2, "{found} of {} boxes found", boxes.len());
+    let instances = segm.instances(&frame, 20).unwrap();
+    assert!(!instances.is_empty());
+    assert!(instances.iter().all(|i| segm.card.class_index(i.obj_id).is_some()));
+}
+
+#[test]
+fn runs_are_reproducible_per_seed() {
+    let _rng = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let train = |name: &str, seed: u64| {
+        let mut cfg = run_config(&data, 2);
+        cfg.train.seed = seed;
+        let dir = tmp.path().join(name);
+        SegTrainer::create(&dir, cfg, Device::Cpu)
+            .unwrap()
+            .run(&mut LogObserver)
+            .unwrap();
+        let mut v: Vec<_> = Segmenter::load(&dir, Device::Cpu)
+            .unwrap()
+            .vs
+            .variables()
+            .into_iter()
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    let (a, b, c) = (train("a", 5), train("b", 5), train("c", 6));
+    assert_eq!(a.len(), b.len());
+    for ((ka, ta), (_, tb)) in a.iter().zip(&b) {
+        assert!(ta.equal(tb), "{ka} differs between two runs with one seed");
+    }
+    assert!(a.iter().zip(&c).any(|((_, ta), (_, tc))| !ta.equal(tc)));
+    // A folder that holds a run is not overwritten.
+    let e = SegTrainer::create(&tmp.path().join("a"), run_config(&data, 1), Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("already holds"), "{e}");
+}
+
+#[test]
+fn a_diverging_run_stops_and_keeps_its_last_weights() {
+    let _rng = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let mut cfg = run_config(&data, 5);
+    // One batch per epoch; an absurd learning rate makes the second step's loss non-finite.
+    cfg.train.batch_size = 4;
+    cfg.train.lr = 1e30;
+    let dir = tmp.path().join("run");
+    let mut t = SegTrainer::create(&dir, cfg, Device::Cpu).unwrap();
+    let e = t.run(&mut LogObserver).unwrap_err().to_string();
+    assert!(e.contains("loss became") && e.contains("last good weights"), "{e}");
+    drop(t);
+    let epochs = read_log(&dir, "epoch").unwrap();
+    assert!(!epochs.is_empty() && epochs.len() < 5, "{} epochs", epochs.len());
+    // The weights of the last finished epoch are on disk and load.
+    let card = SegCard::read(&dir).unwrap();
+    assert_eq!(card.classes.len(), 4);
+    Segmenter::load(&dir, Device::Cpu).unwrap();
+}
