@@ -72,14 +72,21 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
         all_bg.add(&gt, &bg).unwrap();
     }
     let (bg_miou, objects) = all_bg.miou();
-    assert_eq!((bg_miou, objects), (Some(0.0), 3), "three objects, none found");
+    assert_eq!(
+        (bg_miou, objects),
+        (Some(0.0), 3),
+        "three objects, none found"
+    );
     let bg_accuracy = all_bg.pixel_accuracy();
 
     let dir = tmp.path().join("run");
     let mut trainer = SegTrainer::create(&dir, run_config(&data, 30), Device::Cpu).unwrap();
     let untrained = seg::evaluate(trainer.segmenter(), &test).unwrap();
     let summary = trainer.run(&mut LogObserver).unwrap();
-    assert_eq!((summary.epochs, summary.stopped_by.as_str()), (30, "epochs"));
+    assert_eq!(
+        (summary.epochs, summary.stopped_by.as_str()),
+        (30, "epochs")
+    );
     let weights = trainer.class_weights().unwrap();
     assert!(weights[1..].iter().all(|&w| w > weights[0]), "{weights:?}");
     drop(trainer);
@@ -99,7 +106,10 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     // Not by painting everything: the background stays background and an object is found
     // well (the untrained network, like an all-background guess, finds none).
     assert!(report.background_iou().unwrap() > 0.7, "{report:?}");
-    let best_object = report.classes[1..].iter().filter_map(|c| c.iou).fold(0.0, f64::max);
+    let best_object = report.classes[1..]
+        .iter()
+        .filter_map(|c| c.iou)
+        .fold(0.0, f64::max);
     assert!(best_object > 0.5, "{report:?}");
     assert_eq!(report.miou_classes, 3);
     // The best epoch's validation (same split, every frame) is this evaluation.
@@ -155,7 +165,11 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     assert!(found >= 2, "{found} of {} boxes found", boxes.len());
     let instances = segm.instances(&frame, 20).unwrap();
     assert!(!instances.is_empty());
-    assert!(instances.iter().all(|i| segm.card.class_index(i.obj_id).is_some()));
+    assert!(
+        instances
+            .iter()
+            .all(|i| segm.card.class_index(i.obj_id).is_some())
+    );
 }
 
 #[test]
@@ -207,10 +221,17 @@ fn a_diverging_run_stops_and_keeps_its_last_weights() {
     let dir = tmp.path().join("run");
     let mut t = SegTrainer::create(&dir, cfg, Device::Cpu).unwrap();
     let e = t.run(&mut LogObserver).unwrap_err().to_string();
-    assert!(e.contains("loss became") && e.contains("last good weights"), "{e}");
+    assert!(
+        e.contains("loss became") && e.contains("last good weights"),
+        "{e}"
+    );
     drop(t);
     let epochs = read_log(&dir, "epoch").unwrap();
-    assert!(!epochs.is_empty() && epochs.len() < 5, "{} epochs", epochs.len());
+    assert!(
+        !epochs.is_empty() && epochs.len() < 5,
+        "{} epochs",
+        epochs.len()
+    );
     // The weights of the last finished epoch are on disk and load.
     let card = SegCard::read(&dir).unwrap();
     assert_eq!(card.classes.len(), 4);

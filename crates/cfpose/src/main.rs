@@ -30,6 +30,8 @@ enum Command {
     /// Score pose results against a dataset's ground truth (ADD, ADD-S, AUC, <2 cm,
     /// ADD(-S)<0.1d, BOP MSSD/MSPD).
     Eval(cmd::eval::EvalArgs),
+    /// Score a segmentation network on a dataset split: per-class IoU, mIoU, pixel accuracy.
+    EvalSeg(cmd::seg::EvalSegArgs),
     /// Convert DenseFusion's released PyTorch checkpoints (.pth) into a cfpose weights folder.
     ImportDensefusion(cmd::import::ImportArgs),
     /// Run trained weights over a dataset split and write BOP19 results.
@@ -40,6 +42,8 @@ enum Command {
     Synth(cmd::synth::SynthArgs),
     /// Train the estimator, then the refiner, on a dataset.
     Train(cmd::train::TrainArgs),
+    /// Train the segmentation network (SegNet) on a dataset's ground-truth masks.
+    TrainSeg(cmd::seg::TrainSegArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -58,11 +62,13 @@ fn main() -> std::process::ExitCode {
         Command::Ablate(args) => cmd::ablate::run(&args),
         Command::Demo(args) => cmd::demo::run(&args),
         Command::Eval(args) => cmd::eval::run(&args),
+        Command::EvalSeg(args) => cmd::seg::eval(&args),
         Command::ImportDensefusion(args) => cmd::import::run(&args),
         Command::Infer(args) => cmd::infer::run(&args),
         Command::Info => cmd::info::run(),
         Command::Synth(args) => cmd::synth::run(&args),
         Command::Train(args) => cmd::train::run(&args),
+        Command::TrainSeg(args) => cmd::seg::train(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -153,7 +153,10 @@ impl SegNetConfig {
             );
         }
         if !(1..=MAX_STAGES).contains(&self.stages) {
-            return bad("stages", format!("{} is not in 1..={MAX_STAGES}", self.stages));
+            return bad(
+                "stages",
+                format!("{} is not in 1..={MAX_STAGES}", self.stages),
+            );
         }
         if !(1..=MAX_STAGE_CONVS).contains(&self.deep_stage_convs) {
             return bad(
@@ -412,7 +415,10 @@ mod tests {
         assert_eq!(vars["conv41d.weight"].size(), [256, 512, 3, 3]);
         assert_eq!(vars["conv11d.weight"].size(), [22, 64, 3, 3]);
         assert!(vars.contains_key("bn53d.running_var"));
-        assert!(!vars.contains_key("bn11d.weight"), "no BatchNorm on the logits");
+        assert!(
+            !vars.contains_key("bn11d.weight"),
+            "no BatchNorm on the logits"
+        );
         assert!(!vars.contains_key("conv23.weight"), "stage 2 has two convs");
         // BatchNorm starts as PyTorch's: scale 1, shift 0.
         assert!(vars["bn32.weight"].equal(&Tensor::ones([256], (Kind::Float, Device::Cpu))));
@@ -441,7 +447,10 @@ mod tests {
         assert!(!a.allclose(&net.forward_t(&img, true).unwrap(), 1e-4, 1e-4, false));
         // Too small for 4 stages at half resolution (needs 2 · 2^4 = 32 pixels), or not RGB.
         let e = net
-            .forward_t(&Tensor::zeros([1, 3, 31, 64], (Kind::Float, Device::Cpu)), false)
+            .forward_t(
+                &Tensor::zeros([1, 3, 31, 64], (Kind::Float, Device::Cpu)),
+                false,
+            )
             .unwrap_err()
             .to_string();
         assert!(e.contains("at least 32"), "{e}");
@@ -458,19 +467,34 @@ mod tests {
         );
         let mut c = SegNetConfig::small(3);
         assert_eq!(c.preset_name(), Some("small"));
-        assert_eq!((1..=4).map(|s| c.width(s)).collect::<Vec<_>>(), [16, 32, 64, 64]);
+        assert_eq!(
+            (1..=4).map(|s| c.width(s)).collect::<Vec<_>>(),
+            [16, 32, 64, 64]
+        );
         let r = SegNetConfig::reference(22);
         assert_eq!(
-            (1..=5).map(|s| (r.width(s), r.convs(s))).collect::<Vec<_>>(),
+            (1..=5)
+                .map(|s| (r.width(s), r.convs(s)))
+                .collect::<Vec<_>>(),
             [(64, 2), (128, 2), (256, 3), (512, 3), (512, 3)]
         );
         c.stages = 10;
         assert!(c.validate().unwrap_err().to_string().contains("stages"));
         let mut c = SegNetConfig::small(1);
-        assert!(c.validate().unwrap_err().to_string().contains("num_classes"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("num_classes")
+        );
         c.num_classes = 3;
         c.input_downscale = 0;
-        assert!(c.validate().unwrap_err().to_string().contains("input_downscale"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("input_downscale")
+        );
         c.input_downscale = 3;
         assert_eq!(c.preset_name(), None);
     }

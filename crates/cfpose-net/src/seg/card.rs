@@ -247,7 +247,9 @@ mod tests {
         assert!(e.contains("format_version"), "{e}");
         let e = bad("preset = \"small\"", "preset = \"small\"\ncolour = 1");
         assert!(e.contains("colour"), "{e}");
-        let e = SegCard::read(&dir.path().join("nope")).unwrap_err().to_string();
+        let e = SegCard::read(&dir.path().join("nope"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("seg.toml"), "{e}");
     }
 }

@@ -169,7 +169,10 @@ mod tests {
         let back = Segmenter::load(dir.path(), Device::Cpu).unwrap();
         assert_eq!(back.card, seg.card);
         let rgb = RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 4, y as u8 * 5, 90]));
-        let (a, b) = (seg.segment_rgb(&rgb).unwrap(), back.segment_rgb(&rgb).unwrap());
+        let (a, b) = (
+            seg.segment_rgb(&rgb).unwrap(),
+            back.segment_rgb(&rgb).unwrap(),
+        );
         assert_eq!(a, b);
         assert_eq!((a.width, a.height), (64, 48));
         assert!(a.labels.iter().all(|l| [0, 4, 9].contains(l)));
@@ -180,30 +183,42 @@ mod tests {
         wrong.config = SegNetConfig::reference(3);
         wrong.preset = "reference".into();
         wrong.write(dir.path()).unwrap();
-        let e = Segmenter::load(dir.path(), Device::Cpu).unwrap_err().to_string();
+        let e = Segmenter::load(dir.path(), Device::Cpu)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains(SEG_WEIGHTS_FILE)
-                && e.contains("tensor bn11.weight: the model expects shape [64], the file has [16]")
+                && e.contains(
+                    "tensor bn11.weight: the model expects shape [64], the file has [16]"
+                )
                 && e.contains("missing from the file: bn33.bias"),
             "{e}"
         );
         // Weights of a network with another class count.
         seg.card.write(dir.path()).unwrap();
-        small(&objects[..1]).save(&dir.path().join("other")).unwrap();
+        small(&objects[..1])
+            .save(&dir.path().join("other"))
+            .unwrap();
         fs::copy(
             dir.path().join("other").join(SEG_WEIGHTS_FILE),
             dir.path().join(SEG_WEIGHTS_FILE),
         )
         .unwrap();
-        let e = Segmenter::load(dir.path(), Device::Cpu).unwrap_err().to_string();
+        let e = Segmenter::load(dir.path(), Device::Cpu)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("conv11d"), "{e}");
         // No weights file, and a card field of the wrong type.
         fs::remove_file(dir.path().join(SEG_WEIGHTS_FILE)).unwrap();
-        let e = Segmenter::load(dir.path(), Device::Cpu).unwrap_err().to_string();
+        let e = Segmenter::load(dir.path(), Device::Cpu)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(SEG_WEIGHTS_FILE), "{e}");
         let text = fs::read_to_string(&card_path).unwrap();
         fs::write(&card_path, text.replace("stages = 4", "stages = \"four\"")).unwrap();
-        let e = Segmenter::load(dir.path(), Device::Cpu).unwrap_err().to_string();
+        let e = Segmenter::load(dir.path(), Device::Cpu)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("seg.toml") && e.contains("config.stages"), "{e}");
     }
 
@@ -231,6 +246,9 @@ mod tests {
             obj_id: 2,
             bbox: [0, 2, 4, 1],
         };
-        assert_eq!(box_mask(&labels, &frame, &empty, 1).unwrap().pixel_count(), 0);
+        assert_eq!(
+            box_mask(&labels, &frame, &empty, 1).unwrap().pixel_count(),
+            0
+        );
     }
 }

@@ -219,9 +219,14 @@ pub struct SegEpochRecord {
 /// What a segmentation trainer tells whoever watches it.
 #[derive(Debug)]
 pub enum SegEvent<'a> {
-    EpochStart { epoch: usize, batches: usize },
+    EpochStart {
+        epoch: usize,
+        batches: usize,
+    },
     Step(&'a SegStepRecord),
-    Validating { frames: usize },
+    Validating {
+        frames: usize,
+    },
     Epoch(&'a SegEpochRecord),
     /// A fact worth a line (class weights, a new best).
     Note(String),
@@ -533,20 +538,25 @@ impl SegTrainer {
 
 /// One Adam step on a batch; returns the batch's mean loss.
 fn train_step(
-opt: &mut Adam,
-seg: &Segmenter,
-items: &[SegItem],
-weights: Option<&Tensor>,
+    opt: &mut Adam,
+    seg: &Segmenter,
+    items: &[SegItem],
+    weights: Option<&Tensor>,
 ) -> Result<f64> {
     let (w, h) = (i64::from(items[0].width), i64::from(items[0].height));
     let b = items.len() as i64;
     let image: Vec<f32> = items.iter().flat_map(|i| i.image.iter().copied()).collect();
-    let target: Vec<i64> = items.iter().flat_map(|i| i.target.iter().copied()).collect();
+    let target: Vec<i64> = items
+        .iter()
+        .flat_map(|i| i.target.iter().copied())
+        .collect();
     let device = seg.device;
     let img = Tensor::from_slice(&image)
         .view([b, 3, h, w])
         .to_device(device);
-    let target = Tensor::from_slice(&target).view([b, h, w]).to_device(device);
+    let target = Tensor::from_slice(&target)
+        .view([b, h, w])
+        .to_device(device);
     let logits = seg.net.forward_t(&img, true)?; // [B, C, H, W]
     let loss = logits.cross_entropy_loss(&target, weights, Reduction::Mean, IGNORE_CLASS, 0.0);
     let value = loss.to_kind(Kind::Double).double_value(&[]);

@@ -7,5 +7,6 @@ pub mod import;
 pub mod infer;
 pub mod info;
 pub mod overlays;
+pub mod seg;
 pub mod synth;
 pub mod train;

@@ -1,0 +1,148 @@
+//! `cfpose synth` → `cfpose train-seg` → `cfpose eval-seg` on a tiny synthetic dataset: the
+//! chain runs, writes its weights and reports, prints an mIoU that agrees with the report,
+//! and a broken weights folder is an error naming the file.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn cfpose_output(args: &[&str]) -> (Output, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cfpose"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out, text)
+}
+
+fn cfpose(args: &[&str]) -> String {
+    let (out, text) = cfpose_output(args);
+    assert!(out.status.success(), "cfpose {args:?} failed:\n{text}");
+    text
+}
+
+fn synth(data: &Path, split: &str, frames: &str, seed: &str, append: bool) {
+    let mut a = vec![
+        "synth",
+        "--out",
+        data.to_str().unwrap(),
+        "--split",
+        split,
+        "--scenes",
+        "1",
+        "--frames",
+        frames,
+        "--size",
+        "320x240",
+        "--seed",
+        seed,
+    ];
+    if append {
+        a.push("--append");
+    }
+    cfpose(&a);
+}
+
+#[test]
+fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    synth(&data, "train", "4", "1", false);
+    synth(&data, "test", "2", "2", true);
+    let run = tmp.path().join("run");
+    let (d, r) = (data.to_str().unwrap(), run.to_str().unwrap());
+    let out = cfpose(&[
+        "train-seg",
+        "--dataset",
+        d,
+        "--out",
+        r,
+        "--preset",
+        "small",
+        "--epochs",
+        "3",
+        "--batch-size",
+        "2",
+        "--threads",
+        "1",
+        "--seed",
+        "3",
+    ]);
+    assert!(out.contains("trained 3 epochs"), "{out}");
+    assert!(out.contains("val mIoU"), "{out}");
+    for f in [
+        "seg_train.toml",
+        "seg.toml",
+        "segnet.safetensors",
+        "log.jsonl",
+        "best/seg.toml",
+        "best/segnet.safetensors",
+        "best/best.json",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    // A second start in the same folder is refused.
+    let (again, text) = cfpose_output(&["train-seg", "--dataset", d, "--out", r]);
+    assert!(!again.status.success());
+    assert!(text.contains("already holds"), "{text}");
+
+    let report_dir = tmp.path().join("eval");
+    let out = cfpose(&[
+        "eval-seg",
+        "--dataset",
+        d,
+        "--split",
+        "test",
+        "--weights",
+        r,
+        "--out",
+        report_dir.to_str().unwrap(),
+        "--threads",
+        "1",
+    ]);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report_dir.join("seg_report.json")).unwrap())
+            .unwrap();
+    let miou = report["miou"].as_f64().unwrap();
+    assert!(
+        out.contains(&format!("mIoU {:.1} %", miou * 100.0)),
+        "{out}"
+    );
+    assert!(out.contains("background") && out.contains("IoU %"), "{out}");
+    assert_eq!(report["frames"].as_u64(), Some(2));
+    assert!(report_dir.join("seg_report.md").is_file());
+    // eval-seg reads best/, which train-seg picked by this split's mIoU.
+    let best: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("best/best.json")).unwrap())
+            .unwrap();
+    assert!((best["val_miou"].as_f64().unwrap() - miou).abs() < 1e-9);
+
+    // A folder without weights, and one whose card has a bad field.
+    let bad = tmp.path().join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::copy(run.join("seg.toml"), bad.join("seg.toml")).unwrap();
+    let eval_bad = |w: &Path| {
+        let (o, text) =
+            cfpose_output(&["eval-seg", "--dataset", d, "--weights", w.to_str().unwrap()]);
+        assert!(!o.status.success(), "{text}");
+        text
+    };
+    let text = eval_bad(&bad);
+    assert!(text.contains("segnet.safetensors"), "{text}");
+    let card = std::fs::read_to_string(bad.join("seg.toml")).unwrap();
+    std::fs::write(
+        bad.join("seg.toml"),
+        card.replace("input_downscale = 2", "input_downscale = -2"),
+    )
+    .unwrap();
+    let text = eval_bad(&bad);
+    assert!(
+        text.contains("seg.toml") && text.contains("config.input_downscale"),
+        "{text}"
+    );
+}
