@@ -92,6 +92,7 @@ fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
     assert!(text.contains("already holds"), "{text}");
 
     let report_dir = tmp.path().join("eval");
+    let labels_dir = tmp.path().join("labels");
     let out = cfpose(&[
         "eval-seg",
         "--dataset",
@@ -102,6 +103,8 @@ fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
         r,
         "--out",
         report_dir.to_str().unwrap(),
+        "--save-labels",
+        labels_dir.to_str().unwrap(),
         "--threads",
         "1",
     ]);
@@ -116,6 +119,21 @@ fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
     assert!(out.contains("background") && out.contains("IoU %"), "{out}");
     assert_eq!(report["frames"].as_u64(), Some(2));
     assert!(report_dir.join("seg_report.md").is_file());
+    // The label PNGs sit where `cfpose infer --masks` looks (scene 0, images 0 and 1) and
+    // hold the ids of the report's predicted pixel counts.
+    let mut predicted = std::collections::BTreeMap::<u64, u64>::new();
+    for im in 0..2 {
+        let p = labels_dir.join("000000").join(format!("{im:06}.png"));
+        let map = cfpose_data::masks::LabelMap::read_png(&p, Some((320, 240))).unwrap();
+        for l in map.labels {
+            *predicted.entry(u64::from(l)).or_default() += 1;
+        }
+    }
+    for c in report["classes"].as_array().unwrap() {
+        let id = c["obj_id"].as_u64().unwrap();
+        let n = c["predicted_pixels"].as_u64().unwrap();
+        assert_eq!(predicted.get(&id).copied().unwrap_or(0), n, "object {id}");
+    }
     // eval-seg reads best/, which train-seg picked by this split's mIoU.
     let best: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("best/best.json")).unwrap())

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cfpose_data::masks::{BACKGROUND, LabelMap};
-use cfpose_data::{Dataset, imageio};
+use cfpose_data::{Dataset, FrameInfo, imageio};
 use serde::{Deserialize, Serialize};
 
 use super::card::BACKGROUND_NAME;
@@ -278,20 +278,21 @@ impl SegReport {
 /// ([`super::gt_label_map`]).
 pub fn evaluate(seg: &Segmenter, dataset: &Dataset) -> Result<SegReport> {
     let all: Vec<usize> = (0..dataset.frames.len()).collect();
-    evaluate_frames(seg, dataset, &all, &mut |_, _| {})
+    evaluate_frames(seg, dataset, &all, &mut |_, _| Ok(()))
 }
 
-/// [`evaluate`] over the frames `frames` (indices into `dataset.frames`), calling
-/// `on_frame(done, total)` after each.
+/// [`evaluate`] over the frames `frames` (indices into `dataset.frames`), handing each
+/// frame's predicted label map to `on_frame` (to save it, or to count progress); an error
+/// from `on_frame` stops the evaluation.
 pub fn evaluate_frames(
     seg: &Segmenter,
     dataset: &Dataset,
     frames: &[usize],
-    on_frame: &mut dyn FnMut(usize, usize),
+    on_frame: &mut dyn FnMut(&FrameInfo, &LabelMap) -> Result<()>,
 ) -> Result<SegReport> {
     let mut confusion = Confusion::new(&seg.card.obj_ids());
     let mut seconds = 0.0;
-    for (done, &i) in frames.iter().enumerate() {
+    for &i in frames {
         let frame = dataset.frames.get(i).ok_or_else(|| NetError::Input {
             what: "frames".into(),
             reason: format!("index {i} of a split with {} frames", dataset.frames.len()),
@@ -302,7 +303,7 @@ pub fn evaluate_frames(
         let pred = seg.segment_rgb(&rgb)?;
         seconds += t0.elapsed().as_secs_f64();
         confusion.add(&gt, &pred)?;
-        on_frame(done + 1, frames.len());
+        on_frame(frame, &pred)?;
     }
     let names = |id: u32| {
         seg.card

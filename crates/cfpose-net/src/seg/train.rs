@@ -482,7 +482,8 @@ impl SegTrainer {
             obs.event(SegEvent::Validating {
                 frames: self.val_frames.len(),
             });
-            let report = evaluate_frames(&self.seg, &self.val, &self.val_frames, &mut |_, _| {})?;
+            let report =
+                evaluate_frames(&self.seg, &self.val, &self.val_frames, &mut |_, _| Ok(()))?;
             let record = SegEpochRecord {
                 epoch,
                 train_loss: loss_sum / count.max(1) as f64,

@@ -6,13 +6,13 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use cfpose_data::{Dataset, DatasetFormat};
-use cfpose_net::DeviceSpec;
 use cfpose_net::model::SegNetConfig;
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
     SegTrainer, Segmenter, evaluate_frames,
     train::{REFERENCE_SEG_BATCH, REFERENCE_SEG_LR},
 };
+use cfpose_net::{DeviceSpec, NetError};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -101,6 +101,10 @@ pub struct EvalSegArgs {
     /// Folder for `seg_report.md` and `seg_report.json` (not written when omitted).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write each frame's predicted label PNG (pixel = object id) as
+    /// `DIR/SSSSSS/IIIIII.png` (scene, image id), the layout `cfpose infer --masks DIR` reads.
+    #[arg(long)]
+    pub save_labels: Option<PathBuf>,
     /// libtorch threads (0 = its default).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -194,8 +198,17 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let frames: Vec<usize> = (0..dataset.frames.len()).collect();
-    let report = evaluate_frames(&seg, &dataset, &frames, &mut |done, _| {
-        bar.set_position(done as u64);
+    let report = evaluate_frames(&seg, &dataset, &frames, &mut |frame, labels| {
+        if let Some(dir) = &args.save_labels {
+            let scene = dir.join(format!("{:06}", frame.scene_id));
+            std::fs::create_dir_all(&scene).map_err(|source| NetError::CheckpointIo {
+                path: scene.clone(),
+                source,
+            })?;
+            labels.write_png(&scene.join(format!("{:06}.png", frame.im_id)))?;
+        }
+        bar.inc(1);
+        Ok(())
     });
     bar.finish_and_clear();
     let report = report.with_context(|| format!("segmenting split {}", args.split))?;
@@ -206,6 +219,9 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
             .with_context(|| format!("writing the report to {}", out.display()))?;
         println!("report: {}", paths.json.display());
         println!("table:  {}", paths.markdown.display());
+    }
+    if let Some(dir) = &args.save_labels {
+        println!("labels: {}", dir.display());
     }
     Ok(())
 }
