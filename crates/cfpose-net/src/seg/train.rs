@@ -16,9 +16,10 @@
 //! training split ([`ClassWeighting::InverseSqrtFrequency`], the default), because in these
 //! frames the background holds most pixels (about nine in ten in the synthetic ones) and plain
 //! cross-entropy ([`ClassWeighting::Plain`], the reference's) spends a short CPU budget mostly
-//! on it. The square root (rather than SegNet's median-frequency balancing, i.e. 1/frequency)
-//! keeps the rare classes from drowning the background and painting halos of false positives
-//! around every object, which costs IoU. The weights are capped at
+//! on it: after 3 minutes on the built-in objects it reached 6.0 % test mIoU against 22.8 % with
+//! the weights (BENCHMARKS.md). The square root, rather than SegNet's median-frequency
+//! balancing (1/frequency), is meant to keep the rare classes from overwhelming the background
+//! (the weighted run already over-predicts objects); the weights are also capped at
 //! [`MAX_CLASS_WEIGHT_RATIO`] times the smallest.
 //!
 //! **Determinism.** The network is initialised from libtorch's generator seeded with `seed`,
