@@ -30,6 +30,7 @@ use tch::Device;
 use crate::checkpoint::{self, Bundle, MODEL_CARD_FILE};
 use crate::engine::Precision;
 use crate::model::BatchPose;
+use crate::seg::Segmenter;
 use crate::train::{BEST_DIR, CONFIG_FILE, RunConfig, batch};
 use crate::{NetError, Result};
 
@@ -132,6 +133,8 @@ pub struct Estimator {
     /// The objects' model points (metres), when the weights folder carries them.
     pub object_points: Option<BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
     pub options: EstimateOptions,
+    /// The segmentation network, when loaded ([`Estimator::with_segmenter`]).
+    pub segmenter: Option<Segmenter>,
 }
 
 impl Estimator {
@@ -169,6 +172,7 @@ impl Estimator {
             trained_crop,
             object_points,
             options: EstimateOptions::default(),
+            segmenter: None,
         })
     }
 
@@ -316,29 +320,61 @@ impl Estimator {
         })
     }
 
-    /// Instance masks of `frame` from the segmentation network.
-    fn segment(&self, _frame: &RgbdFrame) -> Result<Vec<InstanceMask>> {
-        Err(NetError::Input {
-            what: "masks".into(),
-            reason: "no masks were given and no segmentation weights are loaded".into(),
-        })
+    /// The same estimator with a segmentation network for [`Self::estimate`] without masks
+    /// and for masks from boxes.
+    pub fn with_segmenter(mut self, segmenter: Segmenter) -> Self {
+        self.segmenter = Some(segmenter);
+        self
     }
 
-    /// TEMPORARY until the segmentation module lands.
+    /// [`Self::with_segmenter`] with the segmentation weights in `dir` (`cfpose train-seg
+    /// --out DIR`; its `best/` when present), on this estimator's device. Every object the
+    /// segmenter labels must be one these weights know.
     pub fn with_segmenter_from(self, dir: &Path) -> Result<Self> {
-        Err(NetError::Input {
-            what: "segmentation".into(),
-            reason: format!("{}: not loaded", dir.display()),
+        let seg = Segmenter::load(dir, self.device)?;
+        let known = self.obj_ids();
+        if let Some(id) = seg
+            .card
+            .obj_ids()
+            .into_iter()
+            .find(|id| *id != cfpose_data::masks::BACKGROUND && !known.contains(id))
+        {
+            return Err(NetError::Input {
+                what: format!("segmentation weights {}", dir.display()),
+                reason: format!(
+                    "they label object {id}, which the pose weights do not know (they know \
+                     {known:?})"
+                ),
+            });
+        }
+        Ok(self.with_segmenter(seg))
+    }
+
+    fn segmenter(&self) -> Result<&Segmenter> {
+        self.segmenter.as_ref().ok_or_else(|| NetError::Input {
+            what: "masks".into(),
+            reason: "no masks were given and no segmentation weights are loaded \
+                     (Estimator::with_segmenter_from, `cfpose train-seg`)"
+                .into(),
         })
     }
 
-    /// TEMPORARY until the segmentation module lands.
+    /// Instance masks of `frame` from the segmentation network: connected components of its
+    /// labels with at least `min_mask_pixels` pixels.
+    pub fn segment(&self, frame: &RgbdFrame) -> Result<Vec<InstanceMask>> {
+        self.segmenter()?
+            .instances(frame, self.options.min_mask_pixels.max(1))
+    }
+
+    /// One mask per box: the pixels inside it that the segmentation network labels as the
+    /// box's object (or as any object when too few are), with valid depth.
     pub fn segment_boxes(
         &self,
         frame: &RgbdFrame,
-        _boxes: &[cfpose_data::masks::ObjectBox],
+        boxes: &[cfpose_data::masks::ObjectBox],
     ) -> Result<Vec<InstanceMask>> {
-        self.segment(frame)
+        self.segmenter()?
+            .segment_boxes(frame, boxes, self.options.min_mask_pixels.max(1))
     }
 
     /// The same estimator running at `precision` (mixed precision needs CUDA).

@@ -341,6 +341,58 @@ fn bad_input_gives_errors_that_say_what_is_wrong() {
 }
 
 #[test]
+fn boxes_and_the_default_use_the_segmentation_weights_beside_the_pose_weights() {
+    use cfpose_net::model::segnet::SegNetConfig;
+    use cfpose_net::seg::{SegCard, Segmenter};
+    let tmp = tempfile::tempdir().unwrap();
+    let w = weights(tmp.path());
+    let objects: Vec<(u32, String)> = cfpose_data::objects::builtin_objects()
+        .into_iter()
+        .map(|o| (o.obj_id, o.name.to_string()))
+        .collect();
+    let card = SegCard::new(SegNetConfig::small(0), &objects, "test".into()).unwrap();
+    Segmenter::new(card, tch::Device::Cpu)
+        .unwrap()
+        .save(&w.join("segmentation"))
+        .unwrap();
+    let f = frame_files(tmp.path());
+    for (masks, name) in [(s(&f.boxes), "boxes"), ("seg", "seg")] {
+        let out = tmp.path().join(name);
+        ok(&[
+            "predict",
+            "--weights",
+            s(&w),
+            "--rgb",
+            s(&f.rgb),
+            "--depth",
+            s(&f.depth),
+            "--camera",
+            s(&f.camera),
+            "--masks",
+            masks,
+            "--min-mask-pixels",
+            "1",
+            "--out",
+            s(&out),
+        ]);
+        let poses: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("poses.json")).unwrap())
+                .unwrap();
+        let fr = &poses["frames"][0];
+        let posed = fr["objects"].as_array().unwrap().len();
+        let lost = fr["lost"].as_array().unwrap().len();
+        if name == "boxes" {
+            // One mask per box: each object is posed or reported lost, none vanishes.
+            assert_eq!(posed + lost, f.ids.len(), "{fr}");
+        }
+        assert!(
+            fr["timings_ms"]["segmentation_s"].as_f64().unwrap() > 0.0,
+            "{fr}"
+        );
+    }
+}
+
+#[test]
 fn folder_mode_reads_a_bop_dataset_with_its_masks() {
     let tmp = tempfile::tempdir().unwrap();
     let w = weights(tmp.path());

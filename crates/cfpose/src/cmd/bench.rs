@@ -17,7 +17,9 @@ use cfpose_geom::Intrinsics;
 use cfpose_net::DeviceSpec;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
 use cfpose_net::infer::{EstimateOptions, Estimator, FrameTimings};
+use cfpose_net::model::segnet::SegNetConfig;
 use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::seg::{SegCard, Segmenter};
 use clap::Args;
 use serde::Serialize;
 
@@ -54,8 +56,9 @@ pub struct BenchArgs {
     /// Refiner iterations.
     #[arg(long, default_value_t = super::infer::DEFAULT_REFINE_ITERATIONS)]
     pub refine: usize,
-    /// Segmentation weights to time; without them, fresh small segmentation weights time
-    /// the stage (the masks used for the poses are the GT ones either way).
+    /// Segmentation weights to time; without them, fresh `small` segmentation weights time
+    /// the stage (the poses use the GT masks either way, so the figures do not depend on
+    /// how well the segmenter is trained).
     #[arg(long)]
     pub seg: Option<PathBuf>,
     #[arg(long, default_value = "cpu")]
@@ -95,7 +98,7 @@ struct Report {
     frames: usize,
     image: (u32, u32),
     objects_per_frame: f64,
-    segmentation: Option<Stat>,
+    segmentation: Stat,
     sampling: Stat,
     estimator: Stat,
     refiner: Stat,
@@ -148,6 +151,7 @@ fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Resu
         },
         object_points: None,
         options: EstimateOptions::default(),
+        segmenter: None,
     })
 }
 
@@ -217,20 +221,31 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         CropMode::Resize { .. } => (320, 240),
         CropMode::Reference => (640, 480),
     };
-    let seg: Option<()> = None;
+    est = match &args.seg {
+        Some(dir) => est
+            .with_segmenter_from(dir)
+            .with_context(|| format!("loading segmentation weights from {}", dir.display()))?,
+        None => {
+            let objects: Vec<(u32, String)> = est
+                .bundle
+                .card
+                .objects
+                .iter()
+                .map(|o| (o.obj_id, o.name.clone()))
+                .collect();
+            let card = SegCard::new(SegNetConfig::small(0), &objects, "bench".into())?;
+            est.with_segmenter(Segmenter::new(card, device)?)
+        }
+    };
     let cases = cases(args, image)?;
     let (mut seg_s, mut sampling, mut estimator, mut refiner, mut total) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut batched, mut single) = (Vec::new(), Vec::new());
     let mut objects = 0usize;
     for (i, c) in cases.iter().enumerate() {
-        let seg_t = match &seg {
-            Some(()) => {
-                let t0 = Instant::now();
-                Some(t0.elapsed().as_secs_f64())
-            }
-            None => None,
-        };
+        let t0 = Instant::now();
+        est.segment(&c.frame)?;
+        let seg_t = t0.elapsed().as_secs_f64();
         let out = est.estimate_frame(&c.frame, &c.k, Some(&c.masks))?;
         let mut one: FrameTimings = FrameTimings::default();
         for m in &c.masks {
@@ -242,14 +257,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
             continue; // warm-up
         }
         objects += out.poses.len();
-        if let Some(t) = seg_t {
-            seg_s.push(t);
-        }
+        seg_s.push(seg_t);
         let t = out.timings;
         sampling.push(t.sampling_s);
         estimator.push(t.estimator_s);
         refiner.push(t.refiner_s);
-        total.push(t.total_s + seg_t.unwrap_or(0.0));
+        total.push(t.total_s + seg_t);
         batched.push(t.estimator_s + t.refiner_s);
         single.push(one.estimator_s + one.refiner_s);
     }
@@ -264,7 +277,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         frames,
         image: (cases[0].frame.width(), cases[0].frame.height()),
         objects_per_frame: objects as f64 / frames.max(1) as f64,
-        segmentation: (!seg_s.is_empty()).then(|| stat(&seg_s)),
+        segmentation: stat(&seg_s),
         sampling: stat(&sampling),
         estimator: stat(&estimator),
         refiner: stat(&refiner),
@@ -301,7 +314,7 @@ fn print_report(r: &Report, args: &BenchArgs) {
         });
         println!("{name:<14} {m:>10} {p:>10} {:>14}", paper(name));
     };
-    row("segmentation", r.segmentation);
+    row("segmentation", Some(r.segmentation));
     row("sampling", Some(r.sampling));
     row("estimator", Some(r.estimator));
     row("refiner", Some(r.refiner));

@@ -9,5 +9,6 @@ pub mod infer;
 pub mod info;
 pub mod overlays;
 pub mod predict;
+pub mod seg;
 pub mod synth;
 pub mod train;
