@@ -319,6 +319,39 @@ fn bad_input_gives_errors_that_say_what_is_wrong() {
         s(&out),
     ]);
     assert!(e.contains("no_such_weights"), "{e}");
+    // Weights whose tensors are another preset's: the card says wider layers than the
+    // safetensors hold.
+    let other = tmp.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    for f in ["estimator.safetensors", "refiner.safetensors"] {
+        std::fs::copy(w.join(f), other.join(f)).unwrap();
+    }
+    let card = std::fs::read_to_string(w.join("model.toml")).unwrap();
+    assert!(card.contains("emb = 32"), "{card}");
+    std::fs::write(
+        other.join("model.toml"),
+        card.replace("emb = 32", "emb = 64"),
+    )
+    .unwrap();
+    let e = fails(&[
+        "predict",
+        "--weights",
+        s(&other),
+        "--rgb",
+        s(&f.rgb),
+        "--depth",
+        s(&f.depth),
+        "--camera",
+        s(&f.camera),
+        "--masks",
+        s(&f.labels),
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        e.contains("estimator.safetensors") && e.contains("shape"),
+        "{e}"
+    );
     // Boxes (and the default, `seg`) need segmentation weights.
     let e = fails(&[
         "predict",
