@@ -18,7 +18,7 @@ use std::time::Instant;
 use cfpose_data::masks::InstanceMask;
 use cfpose_data::sample::{
     CropMode, LostSample, ObjectInput, Sample, SampleConfig, SampleId, SampleOutcome, SampleSet,
-    SampleSetConfig, build_frame_samples, set::MaskSource,
+    SampleSetConfig, build_sample, set::MaskSource,
 };
 use cfpose_data::{Dataset, Estimate, RgbdFrame};
 use cfpose_geom::{Intrinsics, Pose};
@@ -231,7 +231,7 @@ impl Estimator {
         let t_seg = t0.elapsed().as_secs_f64();
         let opts = &self.options;
         let mut lost = Vec::new();
-        let mut inputs = Vec::new();
+        let (mut inputs, mut seeds) = (Vec::new(), Vec::new());
         for (i, m) in masks.iter().enumerate() {
             if (m.width, m.height) != (w, h) {
                 return Err(NetError::Input {
@@ -273,6 +273,7 @@ impl Estimator {
                 });
                 continue;
             }
+            seeds.push(opts.seed ^ (u64::from(m.obj_id) << 40) ^ px as u64);
             inputs.push(ObjectInput {
                 id: SampleId {
                     scene_id: 0,
@@ -288,9 +289,15 @@ impl Estimator {
             });
         }
         let cfg = self.sample_config(opts.crop.unwrap_or(self.trained_crop));
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
         let mut samples = Vec::new();
-        for out in build_frame_samples(frame, k, &inputs, &cfg, &mut rng)? {
+        // Each object keeps its own snapped crop (the reference's); `estimate_samples` batches
+        // the objects whose crops agree in size. A common crop for the whole frame would give
+        // small objects the largest object's crop and cost more than it saves.
+        for (input, seed) in inputs.iter().zip(&seeds) {
+            // The pixel choice depends on the object and its mask, not on the other objects
+            // of the frame.
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(*seed);
+            let out = build_sample(frame, k, input, &cfg, None, &mut rng)?;
             match out {
                 SampleOutcome::Sample(s) => samples.push(*s),
                 SampleOutcome::Lost(l) => lost.push(LostObject {
@@ -578,7 +585,22 @@ pub fn infer_dataset(
     let frames = by_frame.len();
     for (k, items) in by_frame.iter().enumerate() {
         let t0 = Instant::now();
-        let batch = set.get_batch(items, 0)?;
+        let batch = match crop {
+            // Resized crops share one size: one batch, each image decoded once.
+            CropMode::Resize { .. } => set.get_batch(items, 0)?,
+            // Reference crops keep each object's own snapped crop (as the reference evaluates);
+            // `estimate_samples` batches the objects whose crops agree in size.
+            CropMode::Reference => {
+                let mut b = cfpose_data::sample::Batch::default();
+                for &i in items {
+                    match set.get(i, 0)? {
+                        SampleOutcome::Sample(s) => b.samples.push(*s),
+                        SampleOutcome::Lost(l) => b.lost.push(l),
+                    }
+                }
+                b
+            }
+        };
         let poses = est.estimate_samples(&batch.samples, refine)?;
         let image_s = t0.elapsed().as_secs_f64();
         total_s += image_s;

@@ -9,7 +9,7 @@ mod common;
 use cfpose_data::Dataset;
 use cfpose_data::sample::{CropMode, LostReason, SampleSet, SampleSetConfig};
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry};
-use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
+use cfpose_net::infer::{EstimateOptions, Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::{Fusion, ModelConfig};
 use tch::Device;
 
@@ -139,6 +139,23 @@ fn estimate_on_a_frame_reports_lost_masks_and_rejects_bad_ones() {
         again.iter().map(|p| p.pose).collect::<Vec<_>>(),
         all.poses.iter().map(|p| p.pose).collect::<Vec<_>>()
     );
+
+    // Reference crops: each object keeps its own crop, so the frame's batch gives exactly
+    // what each object gives alone.
+    let reference = builtin_estimator(&tmp.path().join("r")).with_options(EstimateOptions {
+        crop: Some(CropMode::Reference),
+        ..EstimateOptions::default()
+    });
+    let together = reference
+        .estimate(&ex.frame, &ex.intrinsics, Some(&masks))
+        .unwrap();
+    for (m, p) in masks.iter().zip(&together) {
+        let alone = reference
+            .estimate(&ex.frame, &ex.intrinsics, Some(std::slice::from_ref(m)))
+            .unwrap();
+        let d = (alone[0].pose.t - p.pose.t).norm();
+        assert!(d < 1e-5, "batched and single differ by {d} m");
+    }
 
     // A mask that covers nothing: that object is lost, the others keep their poses.
     let blank_id = masks[1].obj_id;

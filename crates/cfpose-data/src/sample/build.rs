@@ -188,31 +188,6 @@ pub fn build_sample(
     )
 }
 
-/// Builds the samples of several objects of one frame as one batch: in reference-crop mode
-/// every crop takes the largest snapped height and width among them (each re-centred on its
-/// own object), as [`super::SampleSet::get_batch`] does; resized crops stack as they are.
-/// Returns the outcomes in the order of `objects`.
-pub fn build_frame_samples(
-    frame: &FrameImages,
-    intrinsics: &Intrinsics,
-    objects: &[ObjectInput<'_>],
-    cfg: &SampleConfig,
-    rng: &mut impl Rng,
-) -> Result<Vec<SampleOutcome>> {
-    let common = match cfg.crop {
-        CropMode::Reference => objects
-            .iter()
-            .filter_map(|o| object_crop(frame, o, cfg, None))
-            .map(|c| (c.height(), c.width()))
-            .reduce(|a, b| (a.0.max(b.0), a.1.max(b.1))),
-        CropMode::Resize { .. } => None,
-    };
-    objects
-        .iter()
-        .map(|o| build_sample(frame, intrinsics, o, cfg, common, rng))
-        .collect()
-}
-
 fn config_error(field: &str, reason: String) -> DataError {
     DataError::Config {
         field: field.into(),

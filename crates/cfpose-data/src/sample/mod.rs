@@ -47,7 +47,7 @@ use cfpose_geom::Pose;
 use serde::{Deserialize, Serialize};
 
 pub use augment::{Augment, Background, ColorJitter, Occluder};
-pub use build::{FrameImages, GtInput, ObjectInput, build_frame_samples, build_sample};
+pub use build::{FrameImages, GtInput, ObjectInput, build_sample};
 pub use choose::choose_indices;
 pub use crop::{CropMode, PixelBox, crop_box, place_crop, snapped_size};
 pub use loader::{EpochBatches, Loader, LoaderConfig};

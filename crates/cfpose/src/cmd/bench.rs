@@ -16,7 +16,7 @@ use cfpose_data::{RgbdFrame, frame_io};
 use cfpose_geom::Intrinsics;
 use cfpose_net::DeviceSpec;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
-use cfpose_net::infer::{EstimateOptions, Estimator, FrameTimings};
+use cfpose_net::infer::{DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FrameTimings};
 use cfpose_net::model::segnet::SegNetConfig;
 use cfpose_net::model::{Fusion, ModelConfig};
 use cfpose_net::seg::{SegCard, Segmenter};
@@ -185,9 +185,28 @@ fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
         }
         return Ok(out);
     }
-    (0..n as u64)
-        .map(|seed| {
-            let ex = cfpose_data::synth::example_frame(image.0, image.1, args.objects, 100 + seed)?;
+    // Generated frames with at least `--objects` objects in view (a scene places that many,
+    // but some may fall outside the image or be hidden).
+    let mut out = Vec::new();
+    for seed in 100..100 + 20 * n as u64 {
+        if out.len() == n {
+            break;
+        }
+        let ex = cfpose_data::synth::example_frame(image.0, image.1, args.objects, seed)?;
+        if ex.instances.len() < args.objects {
+            continue;
+        }
+        out.push(ex);
+    }
+    if out.len() < n {
+        bail!(
+            "found only {} generated frames with {} objects in view; ask for fewer --objects",
+            out.len(),
+            args.objects
+        );
+    }
+    out.into_iter()
+        .map(|ex| {
             let (w, h) = (ex.frame.width(), ex.frame.height());
             let masks = ex
                 .instances
@@ -221,9 +240,8 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         CropMode::Resize { .. } => (320, 240),
         CropMode::Reference => (640, 480),
     };
-    est = match &args.seg {
-        Some(dir) => est
-            .with_segmenter_from(dir)
+    let seg = match &args.seg {
+        Some(dir) => Segmenter::load(dir, device)
             .with_context(|| format!("loading segmentation weights from {}", dir.display()))?,
         None => {
             let objects: Vec<(u32, String)> = est
@@ -234,7 +252,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
                 .map(|o| (o.obj_id, o.name.clone()))
                 .collect();
             let card = SegCard::new(SegNetConfig::small(0), &objects, "bench".into())?;
-            est.with_segmenter(Segmenter::new(card, device)?)
+            Segmenter::new(card, device)?
         }
     };
     let cases = cases(args, image)?;
@@ -244,7 +262,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let mut objects = 0usize;
     for (i, c) in cases.iter().enumerate() {
         let t0 = Instant::now();
-        est.segment(&c.frame)?;
+        seg.instances(&c.frame, DEFAULT_MIN_MASK_PIXELS)?;
         let seg_t = t0.elapsed().as_secs_f64();
         let out = est.estimate_frame(&c.frame, &c.k, Some(&c.masks))?;
         let mut one: FrameTimings = FrameTimings::default();
