@@ -110,6 +110,21 @@ impl LabelMap {
         out.sort_by_key(|m| std::cmp::Reverse(m.pixel_count()));
         out
     }
+
+    /// [`Self::instances`], keeping of each object id only the components with at least
+    /// `min_fraction` of its largest component's pixels (a segmentation network's stray
+    /// fragments of an object are dropped; a second instance of similar size is kept).
+    pub fn instances_relative(&self, min_pixels: usize, min_fraction: f64) -> Vec<InstanceMask> {
+        let all = self.instances(min_pixels);
+        let mut largest: std::collections::BTreeMap<u32, usize> = Default::default();
+        for m in &all {
+            let e = largest.entry(m.obj_id).or_default();
+            *e = (*e).max(m.pixel_count());
+        }
+        all.into_iter()
+            .filter(|m| m.pixel_count() as f64 >= min_fraction * largest[&m.obj_id] as f64)
+            .collect()
+    }
 }
 
 /// One object instance's pixels in a frame.
@@ -240,6 +255,14 @@ mod tests {
             .map(|i| (i.obj_id, i.pixel_count()))
             .collect();
         assert_eq!(big, vec![(2, 5), (1, 4)]);
+        // Relative to the largest component of the same id: the 1-pixel fragment of object 1
+        // goes, object 3's only component stays.
+        let rel: Vec<(u32, usize)> = m
+            .instances_relative(1, 0.5)
+            .iter()
+            .map(|i| (i.obj_id, i.pixel_count()))
+            .collect();
+        assert_eq!(rel, vec![(2, 5), (1, 4), (3, 1)]);
         // The pixels are the component's.
         let two = &inst[0];
         assert!(two.mask[4] && two.mask[5] && two.mask[10] && !two.mask[0]);

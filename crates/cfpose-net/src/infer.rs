@@ -101,6 +101,9 @@ pub struct EstimateOptions {
     pub objects: Option<Vec<u32>>,
     /// Masks (given or segmented) with fewer pixels are dropped as noise.
     pub min_mask_pixels: usize,
+    /// Segmented components smaller than this fraction of the largest component of the
+    /// same object are dropped as fragments.
+    pub min_fraction_of_largest: f64,
     /// Seed of the pixel choice (the same frame gives the same poses).
     pub seed: u64,
 }
@@ -112,11 +115,14 @@ impl Default for EstimateOptions {
             crop: None,
             objects: None,
             min_mask_pixels: DEFAULT_MIN_MASK_PIXELS,
+            min_fraction_of_largest: DEFAULT_MIN_FRACTION_OF_LARGEST,
             seed: 0,
         }
     }
 }
 
+/// Default of [`EstimateOptions::min_fraction_of_largest`].
+pub const DEFAULT_MIN_FRACTION_OF_LARGEST: f64 = 0.25;
 /// Default of [`EstimateOptions::min_mask_pixels`].
 pub const DEFAULT_MIN_MASK_PIXELS: usize = 30;
 
@@ -367,10 +373,13 @@ impl Estimator {
     }
 
     /// Instance masks of `frame` from the segmentation network: connected components of its
-    /// labels with at least `min_mask_pixels` pixels.
+    /// labels with at least `min_mask_pixels` pixels and `min_fraction_of_largest` of the
+    /// object's largest component.
     pub fn segment(&self, frame: &RgbdFrame) -> Result<Vec<InstanceMask>> {
-        self.segmenter()?
-            .instances(frame, self.options.min_mask_pixels.max(1))
+        Ok(self.segmenter()?.segment(frame)?.instances_relative(
+            self.options.min_mask_pixels.max(1),
+            self.options.min_fraction_of_largest,
+        ))
     }
 
     /// One mask per box: the pixels inside it that the segmentation network labels as the

@@ -12,7 +12,8 @@ use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
 use cfpose_geom::{Intrinsics, Pose};
 use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{
-    DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FramePoses, ObjectPose,
+    DEFAULT_MIN_FRACTION_OF_LARGEST, DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator,
+    FramePoses, ObjectPose,
 };
 use clap::Args;
 use serde::Serialize;
@@ -71,6 +72,10 @@ pub struct PredictArgs {
     /// Masks with fewer pixels are dropped as noise.
     #[arg(long, default_value_t = DEFAULT_MIN_MASK_PIXELS)]
     pub min_mask_pixels: usize,
+    /// With `seg`: components under this fraction of the object's largest one are dropped
+    /// as fragments (0 keeps every component).
+    #[arg(long, default_value_t = DEFAULT_MIN_FRACTION_OF_LARGEST)]
+    pub min_fraction: f64,
     /// Do not draw overlays.
     #[arg(long)]
     pub no_overlay: bool,
@@ -202,6 +207,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             refine: args.refine,
             objects: (!args.objects.is_empty()).then(|| args.objects.clone()),
             min_mask_pixels: args.min_mask_pixels,
+            min_fraction_of_largest: args.min_fraction,
             ..EstimateOptions::default()
         });
     for id in &args.objects {
