@@ -110,6 +110,21 @@ pub struct ObjectEntry {
 }
 
 impl ObjectEntry {
+    /// The table of the built-in objects (`cfpose_data::objects`, ids 1..=9), symmetric where
+    /// they have a symmetry.
+    pub fn builtin() -> Vec<Self> {
+        cfpose_data::objects::builtin_objects()
+            .into_iter()
+            .map(|o| Self {
+                obj_id: o.obj_id,
+                name: o.name.to_string(),
+                symmetric: !(o.symmetries.discrete.is_empty()
+                    && o.symmetries.continuous.is_empty()),
+                diameter_m: Some(cfpose_data::synth::model_diameter(&o.mesh.vertices_m)),
+            })
+            .collect()
+    }
+
     /// The entry of a dataset's object (its id, name, ADD-S flag and diameter).
     pub fn from_info(info: &cfpose_data::ObjectInfo) -> Self {
         Self {

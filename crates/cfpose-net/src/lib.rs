@@ -20,10 +20,9 @@
 //! // `cfpose train --out runs/NAME` writes them and `Estimator::load("runs/NAME", ..)` reads
 //! // them.
 //! let dir = tempfile::tempdir()?;
-//! let objects = (1..=9)
-//!     .map(|id| ObjectEntry { obj_id: id, name: format!("obj{id}"), symmetric: false, diameter_m: None })
-//!     .collect();
-//! let card = ModelCard::new(ModelConfig::small().with_objects(9), objects, "doc example".into())?;
+//! let objects = ObjectEntry::builtin();
+//! let config = ModelConfig::small().with_objects(objects.len());
+//! let card = ModelCard::new(config, objects, "doc example".into())?;
 //! Bundle::new(card, tch::Device::Cpu)?.save(dir.path())?;
 //! let est = Estimator::load(dir.path(), tch::Device::Cpu)?;
 //!

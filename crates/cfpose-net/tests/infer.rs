@@ -95,15 +95,7 @@ fn a_frame_batch_equals_its_objects_one_by_one() {
 
 /// Fresh small weights for the nine built-in objects, loaded.
 fn builtin_estimator(dir: &std::path::Path) -> Estimator {
-    let objects: Vec<ObjectEntry> = cfpose_data::objects::builtin_objects()
-        .into_iter()
-        .map(|o| ObjectEntry {
-            obj_id: o.obj_id,
-            name: o.name.to_string(),
-            symmetric: false,
-            diameter_m: None,
-        })
-        .collect();
+    let objects: Vec<ObjectEntry> = ObjectEntry::builtin();
     let cfg = ModelConfig::small().with_objects(objects.len());
     tch::manual_seed(3);
     let card = ModelCard::new(cfg, objects, "test".into()).unwrap();

@@ -5,51 +5,19 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod cli;
+use cli::{fails, ok};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use cfpose_data::imageio;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry};
 use cfpose_net::model::ModelConfig;
 use image::{GrayImage, ImageBuffer, Luma};
 
-fn run(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cfpose"))
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
-}
-
-fn ok(args: &[&str]) -> String {
-    let (success, text) = run(args);
-    assert!(success, "cfpose {args:?} failed:\n{text}");
-    text
-}
-
-fn fails(args: &[&str]) -> String {
-    let (success, text) = run(args);
-    assert!(!success, "cfpose {args:?} should have failed:\n{text}");
-    text
-}
-
 /// Fresh `small` weights for the nine built-in objects (poses are not accurate; the test
 /// checks the plumbing, formats and errors, not accuracy).
 fn weights(dir: &Path) -> PathBuf {
-    let objects = cfpose_data::objects::builtin_objects()
-        .into_iter()
-        .map(|o| ObjectEntry {
-            obj_id: o.obj_id,
-            name: o.name.to_string(),
-            symmetric: false,
-            diameter_m: None,
-        })
-        .collect::<Vec<_>>();
+    let objects = ObjectEntry::builtin();
     let config = ModelConfig::small().with_objects(objects.len());
     let card = ModelCard::new(config, objects, "test".into()).unwrap();
     let w = dir.join("weights");

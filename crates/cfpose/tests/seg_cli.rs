@@ -4,49 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
-use std::process::{Command, Output};
-
-fn cfpose_output(args: &[&str]) -> (Output, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cfpose"))
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out, text)
-}
-
-fn cfpose(args: &[&str]) -> String {
-    let (out, text) = cfpose_output(args);
-    assert!(out.status.success(), "cfpose {args:?} failed:\n{text}");
-    text
-}
-
-fn synth(data: &Path, split: &str, frames: &str, seed: &str, append: bool) {
-    let mut a = vec![
-        "synth",
-        "--out",
-        data.to_str().unwrap(),
-        "--split",
-        split,
-        "--scenes",
-        "1",
-        "--frames",
-        frames,
-        "--size",
-        "320x240",
-        "--seed",
-        seed,
-    ];
-    if append {
-        a.push("--append");
-    }
-    cfpose(&a);
-}
+mod cli;
+use cli::{fails, ok as cfpose, synth};
 
 #[test]
 fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
@@ -87,8 +46,7 @@ fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
         assert!(run.join(f).is_file(), "{f} missing");
     }
     // A second start in the same folder is refused.
-    let (again, text) = cfpose_output(&["train-seg", "--dataset", d, "--out", r]);
-    assert!(!again.status.success());
+    let text = fails(&["train-seg", "--dataset", d, "--out", r]);
     assert!(text.contains("already holds"), "{text}");
 
     let report_dir = tmp.path().join("eval");
@@ -144,11 +102,8 @@ fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
     let bad = tmp.path().join("bad");
     std::fs::create_dir_all(&bad).unwrap();
     std::fs::copy(run.join("seg.toml"), bad.join("seg.toml")).unwrap();
-    let eval_bad = |w: &Path| {
-        let (o, text) =
-            cfpose_output(&["eval-seg", "--dataset", d, "--weights", w.to_str().unwrap()]);
-        assert!(!o.status.success(), "{text}");
-        text
+    let eval_bad = |w: &std::path::Path| {
+        fails(&["eval-seg", "--dataset", d, "--weights", w.to_str().unwrap()])
     };
     let text = eval_bad(&bad);
     assert!(text.contains("segnet.safetensors"), "{text}");

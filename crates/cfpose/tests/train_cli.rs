@@ -4,44 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
-use std::process::Command;
-
-fn cfpose(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_cfpose"))
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "cfpose {args:?} failed:\n{text}");
-    text
-}
-
-fn synth(data: &Path, split: &str, frames: &str, seed: &str, append: bool) {
-    let mut a = vec![
-        "synth",
-        "--out",
-        data.to_str().unwrap(),
-        "--split",
-        split,
-        "--scenes",
-        "1",
-        "--frames",
-        frames,
-        "--size",
-        "320x240",
-        "--seed",
-        seed,
-    ];
-    if append {
-        a.push("--append");
-    }
-    cfpose(&a);
-}
+mod cli;
+use cli::{fails, ok as cfpose, synth};
 
 #[test]
 fn train_then_infer_then_eval_agree_with_the_logged_validation() {
@@ -86,12 +50,8 @@ fn train_then_infer_then_eval_agree_with_the_logged_validation() {
         assert!(run.join(f).is_file(), "{f} missing");
     }
     // A second start in the same folder is refused, nothing overwritten.
-    let again = Command::new(env!("CARGO_BIN_EXE_cfpose"))
-        .args(["train", "--dataset", d, "--out", r])
-        .output()
-        .unwrap();
-    assert!(!again.status.success());
-    assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    let again = fails(&["train", "--dataset", d, "--out", r]);
+    assert!(again.contains("--resume"), "{again}");
 
     let csv = tmp.path().join("results.csv");
     let out = cfpose(&[

@@ -119,15 +119,7 @@ struct Case {
 
 fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Result<Estimator> {
     let card = if args.preset == "small" {
-        let objects = cfpose_data::objects::builtin_objects()
-            .into_iter()
-            .map(|o| ObjectEntry {
-                obj_id: o.obj_id,
-                name: o.name.to_string(),
-                symmetric: false,
-                diameter_m: None,
-            })
-            .collect::<Vec<_>>();
+        let objects = ObjectEntry::builtin();
         ModelCard::new(
             ModelConfig::small()
                 .with_fusion(args.fusion)
