@@ -101,16 +101,18 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-#[test]
-fn single_frame_writes_poses_csv_and_overlay() {
-    let tmp = tempfile::tempdir().unwrap();
-    let w = weights(tmp.path());
-    let f = frame_files(tmp.path());
-    let out = tmp.path().join("out");
-    let text = ok(&[
+/// `cfpose predict` on the single frame `f` with `weights`, `masks` and `out`, plus `extra`.
+fn predict_frame<'a>(
+    weights: &'a str,
+    f: &'a Files,
+    masks: &'a str,
+    out: &'a Path,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut a = vec![
         "predict",
         "--weights",
-        s(&w),
+        weights,
         "--rgb",
         s(&f.rgb),
         "--depth",
@@ -118,10 +120,21 @@ fn single_frame_writes_poses_csv_and_overlay() {
         "--camera",
         s(&f.camera),
         "--masks",
-        s(&f.labels),
+        masks,
         "--out",
-        s(&out),
-    ]);
+        s(out),
+    ];
+    a.extend_from_slice(extra);
+    a
+}
+
+#[test]
+fn single_frame_writes_poses_csv_and_overlay() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = weights(tmp.path());
+    let f = frame_files(tmp.path());
+    let out = tmp.path().join("out");
+    let text = ok(&predict_frame(s(&w), &f, s(&f.labels), &out, &[]));
     assert!(text.contains("poses.json"), "{text}");
     let poses: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("poses.json")).unwrap()).unwrap();
@@ -159,24 +172,13 @@ fn single_frame_writes_poses_csv_and_overlay() {
     // Only some objects.
     let out2 = tmp.path().join("out2");
     let one = f.ids[0].to_string();
-    ok(&[
-        "predict",
-        "--weights",
+    ok(&predict_frame(
         s(&w),
-        "--rgb",
-        s(&f.rgb),
-        "--depth",
-        s(&f.depth),
-        "--camera",
-        s(&f.camera),
-        "--masks",
+        &f,
         s(&f.labels),
-        "--objects",
-        &one,
-        "--no-overlay",
-        "--out",
-        s(&out2),
-    ]);
+        &out2,
+        &["--objects", &one, "--no-overlay"],
+    ));
     let poses: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out2.join("poses.json")).unwrap()).unwrap();
     assert_eq!(poses["frames"][0]["objects"].as_array().unwrap().len(), 1);
@@ -249,21 +251,7 @@ fn bad_input_gives_errors_that_say_what_is_wrong() {
         .unwrap()
         .write_png(&unknown)
         .unwrap();
-    let e = fails(&[
-        "predict",
-        "--weights",
-        s(&w),
-        "--rgb",
-        s(&f.rgb),
-        "--depth",
-        s(&f.depth),
-        "--camera",
-        s(&f.camera),
-        "--masks",
-        s(&unknown),
-        "--out",
-        s(&out),
-    ]);
+    let e = fails(&predict_frame(s(&w), &f, s(&unknown), &out, &[]));
     assert!(e.contains("object id 42"), "{e}");
     let e = call(with(
         base(&f.rgb, &f.depth),
@@ -271,21 +259,13 @@ fn bad_input_gives_errors_that_say_what_is_wrong() {
     ));
     assert!(e.contains("77"), "{e}");
     // Weights that are not there.
-    let e = fails(&[
-        "predict",
-        "--weights",
+    let e = fails(&predict_frame(
         "no_such_weights",
-        "--rgb",
-        s(&f.rgb),
-        "--depth",
-        s(&f.depth),
-        "--camera",
-        s(&f.camera),
-        "--masks",
+        &f,
         s(&f.labels),
-        "--out",
-        s(&out),
-    ]);
+        &out,
+        &[],
+    ));
     assert!(e.contains("no_such_weights"), "{e}");
     // Weights whose tensors are another preset's: the card says wider layers than the
     // safetensors hold.
@@ -301,41 +281,13 @@ fn bad_input_gives_errors_that_say_what_is_wrong() {
         card.replace("emb = 32", "emb = 64"),
     )
     .unwrap();
-    let e = fails(&[
-        "predict",
-        "--weights",
-        s(&other),
-        "--rgb",
-        s(&f.rgb),
-        "--depth",
-        s(&f.depth),
-        "--camera",
-        s(&f.camera),
-        "--masks",
-        s(&f.labels),
-        "--out",
-        s(&out),
-    ]);
+    let e = fails(&predict_frame(s(&other), &f, s(&f.labels), &out, &[]));
     assert!(
         e.contains("estimator.safetensors") && e.contains("shape"),
         "{e}"
     );
     // Boxes (and the default, `seg`) need segmentation weights.
-    let e = fails(&[
-        "predict",
-        "--weights",
-        s(&w),
-        "--rgb",
-        s(&f.rgb),
-        "--depth",
-        s(&f.depth),
-        "--camera",
-        s(&f.camera),
-        "--masks",
-        s(&f.boxes),
-        "--out",
-        s(&out),
-    ]);
+    let e = fails(&predict_frame(s(&w), &f, s(&f.boxes), &out, &[]));
     assert!(e.contains("train-seg") && e.contains("segmentation"), "{e}");
     // Nothing was written by the failed runs.
     assert!(!out.join("poses.json").exists());
@@ -359,23 +311,13 @@ fn boxes_and_the_default_use_the_segmentation_weights_beside_the_pose_weights() 
     let f = frame_files(tmp.path());
     for (masks, name) in [(s(&f.boxes), "boxes"), ("seg", "seg")] {
         let out = tmp.path().join(name);
-        ok(&[
-            "predict",
-            "--weights",
+        ok(&predict_frame(
             s(&w),
-            "--rgb",
-            s(&f.rgb),
-            "--depth",
-            s(&f.depth),
-            "--camera",
-            s(&f.camera),
-            "--masks",
+            &f,
             masks,
-            "--min-mask-pixels",
-            "1",
-            "--out",
-            s(&out),
-        ]);
+            &out,
+            &["--min-mask-pixels", "1"],
+        ));
         let poses: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("poses.json")).unwrap())
                 .unwrap();
