@@ -265,51 +265,24 @@ fn print_report(r: &SegReport) {
 
 /// A progress bar per epoch and one line per finished epoch.
 #[derive(Default)]
-struct Bars {
-    bar: Option<ProgressBar>,
-}
-
-impl Bars {
-    fn finish(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
-        }
-    }
-}
+struct Bars(super::train::EpochBar);
 
 impl SegObserver for Bars {
     fn event(&mut self, event: SegEvent<'_>) {
         match event {
             SegEvent::EpochStart { epoch, batches } => {
-                self.finish();
-                let bar = ProgressBar::new(batches as u64);
-                bar.set_style(
-                    ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-                        .unwrap_or_else(|_| ProgressStyle::default_bar())
-                        .progress_chars("=> "),
-                );
-                bar.set_prefix(format!("epoch {}", epoch + 1));
-                self.bar = Some(bar);
+                self.0.start(batches, format!("epoch {}", epoch + 1));
             }
-            SegEvent::Step(r) => {
-                if let Some(b) = &self.bar {
-                    b.set_position(r.batch as u64);
-                    b.set_message(format!("loss {:.4} {:.1} frames/s", r.loss, r.frames_per_s));
-                }
-            }
+            SegEvent::Step(r) => self.0.update(
+                Some(r.batch),
+                format!("loss {:.4} {:.1} frames/s", r.loss, r.frames_per_s),
+            ),
             SegEvent::Validating { frames } => {
-                if let Some(b) = &self.bar {
-                    b.set_message(format!("validating on {frames} frames"));
-                }
+                self.0
+                    .update(None, format!("validating on {frames} frames"));
             }
-            SegEvent::Epoch(r) => {
-                self.finish();
-                eprintln!("{}", epoch_line(r));
-            }
-            SegEvent::Note(s) => match &self.bar {
-                Some(b) => b.println(&s),
-                None => eprintln!("{s}"),
-            },
+            SegEvent::Epoch(r) => self.0.finish(&epoch_line(r)),
+            SegEvent::Note(s) => self.0.note(&s),
         }
     }
 }

@@ -252,19 +252,61 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Progress bars: one per epoch, with loss, dis, samples/s and ETA.
+/// One progress bar per epoch (prefix, position, message, ETA) and a plain line per finished
+/// epoch; shared by the pose and segmentation trainers' observers.
 #[derive(Default)]
-pub struct Bars {
+pub struct EpochBar {
     bar: Option<ProgressBar>,
 }
 
-impl Bars {
-    fn finish(&mut self) {
+impl EpochBar {
+    /// Replaces the bar with a new one of `len` steps.
+    pub fn start(&mut self, len: usize, prefix: String) {
+        self.clear();
+        let bar = ProgressBar::new(len as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(prefix);
+        self.bar = Some(bar);
+    }
+
+    /// Moves the bar to `pos` (when `Some`) and shows `msg`.
+    pub fn update(&self, pos: Option<usize>, msg: String) {
+        if let Some(b) = &self.bar {
+            if let Some(p) = pos {
+                b.set_position(p as u64);
+            }
+            b.set_message(msg);
+        }
+    }
+
+    /// Clears the bar and prints the epoch's line.
+    pub fn finish(&mut self, line: &str) {
+        self.clear();
+        eprintln!("{line}");
+    }
+
+    /// Prints a note above the bar.
+    pub fn note(&self, s: &str) {
+        match &self.bar {
+            Some(b) => b.println(s),
+            None => eprintln!("{s}"),
+        }
+    }
+
+    fn clear(&mut self) {
         if let Some(b) = self.bar.take() {
             b.finish_and_clear();
         }
     }
 }
+
+/// Progress bars: one per epoch, with loss, dis, samples/s and ETA.
+#[derive(Default)]
+pub struct Bars(EpochBar);
 
 impl TrainObserver for Bars {
     fn event(&mut self, event: TrainEvent<'_>) {
@@ -274,47 +316,27 @@ impl TrainObserver for Bars {
                 batches,
                 phase,
             } => {
-                self.finish();
-                let bar = ProgressBar::new(batches as u64);
-                bar.set_style(
-                    ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-                        .unwrap_or_else(|_| ProgressStyle::default_bar())
-                        .progress_chars("=> "),
-                );
                 let p = match phase {
                     Phase::Estimator => "estimator",
                     Phase::Refiner => "refiner",
                 };
-                bar.set_prefix(format!("epoch {} {p}", epoch + 1));
-                self.bar = Some(bar);
+                self.0.start(batches, format!("epoch {} {p}", epoch + 1));
             }
-            TrainEvent::Step(r) => {
-                if let Some(b) = &self.bar {
-                    b.set_position(r.batch as u64);
-                    b.set_message(format!(
-                        "loss {:.4} dis {:.2} cm {:.1} samples/s",
-                        r.loss,
-                        r.dis_m * 100.0,
-                        r.samples_per_s
-                    ));
-                }
-            }
+            TrainEvent::Step(r) => self.0.update(
+                Some(r.batch),
+                format!(
+                    "loss {:.4} dis {:.2} cm {:.1} samples/s",
+                    r.loss,
+                    r.dis_m * 100.0,
+                    r.samples_per_s
+                ),
+            ),
             TrainEvent::Validating { samples } => {
-                if let Some(b) = &self.bar {
-                    b.set_message(format!("validating on {samples} samples"));
-                }
+                self.0
+                    .update(None, format!("validating on {samples} samples"));
             }
-            TrainEvent::Epoch(r) => {
-                self.finish();
-                eprintln!("{}", epoch_line(r));
-            }
-            TrainEvent::Note(s) => {
-                if let Some(b) = &self.bar {
-                    b.println(&s);
-                } else {
-                    eprintln!("{s}");
-                }
-            }
+            TrainEvent::Epoch(r) => self.0.finish(&epoch_line(r)),
+            TrainEvent::Note(s) => self.0.note(&s),
         }
     }
 }
