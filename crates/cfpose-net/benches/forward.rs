@@ -80,7 +80,7 @@ fn main() {
                 let mut st = StageTimes::default();
                 let t1 = Instant::now();
                 let out = est
-                    .estimate_timed(&img, &pts, &choose, &obj, &mut st)
+                    .estimate_timed(&img, &pts, &choose, &obj, 1, &mut st)
                     .unwrap();
                 let pose = out.pose;
                 let t2 = Instant::now();

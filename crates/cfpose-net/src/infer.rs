@@ -29,7 +29,7 @@ use tch::Device;
 
 use crate::checkpoint::{self, Bundle, MODEL_CARD_FILE};
 use crate::engine::Precision;
-use crate::model::BatchPose;
+use crate::model::{BatchPose, StageTimes};
 use crate::seg::Segmenter;
 use crate::train::{BEST_DIR, CONFIG_FILE, RunConfig, batch};
 use crate::{NetError, Result};
@@ -106,6 +106,9 @@ pub struct EstimateOptions {
     pub min_fraction_of_largest: f64,
     /// Seed of the pixel choice (the same frame gives the same poses).
     pub seed: u64,
+    /// How many of the most confident per-pixel hypotheses the estimator's pose averages
+    /// (1 = the reference's single best; see [`crate::model::PoseNet::estimate_timed`]).
+    pub votes: usize,
 }
 
 impl Default for EstimateOptions {
@@ -117,9 +120,13 @@ impl Default for EstimateOptions {
             min_mask_pixels: DEFAULT_MIN_MASK_PIXELS,
             min_fraction_of_largest: DEFAULT_MIN_FRACTION_OF_LARGEST,
             seed: 0,
+            votes: DEFAULT_VOTES,
         }
     }
 }
+
+/// Default of [`EstimateOptions::votes`].
+pub const DEFAULT_VOTES: usize = 1;
 
 /// Default of [`EstimateOptions::min_fraction_of_largest`].
 pub const DEFAULT_MIN_FRACTION_OF_LARGEST: f64 = 0.25;
@@ -441,11 +448,14 @@ impl Estimator {
         self.precision.run(|| {
             tch::no_grad(|| {
                 let t0 = Instant::now();
-                let est = self
-                    .bundle
-                    .estimator
-                    .net
-                    .estimate(&t.img, &t.points, &t.choose, &t.obj)?;
+                let est = self.bundle.estimator.net.estimate_timed(
+                    &t.img,
+                    &t.points,
+                    &t.choose,
+                    &t.obj,
+                    self.options.votes as i64,
+                    &mut StageTimes::default(),
+                )?;
                 let unrefined = to_poses(&est.pose)?;
                 let t1 = Instant::now();
                 let mut pose = est.pose.shallow_clone();

@@ -185,7 +185,7 @@ impl Widths {
 }
 
 /// Everything that fixes the networks' shapes. Written beside every checkpoint.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
     /// Points sampled per object instance (N).
     pub num_points: i64,
@@ -208,8 +208,23 @@ pub struct ModelConfig {
     /// offsets translation-invariant and training in minutes much more accurate.
     #[serde(default)]
     pub centre_points: bool,
+    /// Factor on the input coordinates of the estimator's geometry branch and of the
+    /// refiner (1 = metres, as the reference and the paper presets). A centred cloud spans a
+    /// few centimetres, so its inputs to the first 1×1 conv are ~0.05; the `small` preset
+    /// multiplies them by [`SMALL_GEOMETRY_SCALE`] (the outputs stay in metres).
+    #[serde(default = "unit_scale")]
+    pub geometry_scale: f64,
     /// Layer widths.
     pub widths: Widths,
+}
+
+/// The `small` preset's [`ModelConfig::geometry_scale`]. At 6,000 training samples on the
+/// demo's data it lifted the estimator's test ADD-S AUC from 62.9 (scale 1) to 75.9 (10) and
+/// 76.5 (30); BENCHMARKS.md.
+pub const SMALL_GEOMETRY_SCALE: f64 = 30.0;
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 impl Default for ModelConfig {
@@ -233,6 +248,7 @@ impl ModelConfig {
             refiner_mmcl: true,
             aux_classifier: true,
             centre_points: false,
+            geometry_scale: 1.0,
             widths: Widths::paper(),
         }
     }
@@ -260,6 +276,7 @@ impl ModelConfig {
             refiner_mmcl: true,
             aux_classifier: false,
             centre_points: true,
+            geometry_scale: SMALL_GEOMETRY_SCALE,
             widths: Widths::small(),
         }
     }
@@ -304,6 +321,12 @@ impl ModelConfig {
         }
         if let Some(v) = self.widths.all().find(|&v| v <= 0) {
             return Err(bad("every layer width", v));
+        }
+        if !(self.geometry_scale.is_finite() && self.geometry_scale > 0.0) {
+            return Err(NetError::Config(format!(
+                "geometry_scale must be a positive number, got {}",
+                self.geometry_scale
+            )));
         }
         Ok(())
     }
@@ -353,5 +376,22 @@ mod tests {
         assert_eq!(Fusion::deserialize(d).unwrap(), Fusion::DenseFusion);
         let d: StrDeserializer<'_, Error> = "both".into_deserializer();
         assert_eq!(MmclLevel::deserialize(d).unwrap(), MmclLevel::Both);
+    }
+
+    /// A model card written before `geometry_scale` existed (every run before it was trained
+    /// at 1) reads as 1; the paper presets keep the reference's metres.
+    #[test]
+    fn geometry_scale_defaults_to_metres_for_older_cards() {
+        let card = toml::to_string(&ModelConfig::small()).unwrap();
+        assert!(card.contains("geometry_scale = 30.0"), "{card}");
+        let old: String = card
+            .lines()
+            .filter(|l| !l.starts_with("geometry_scale"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let read: ModelConfig = toml::from_str(&old).unwrap();
+        assert_eq!(read.geometry_scale, 1.0);
+        assert_eq!(ModelConfig::paper_ycbv().geometry_scale, 1.0);
+        assert_eq!(ModelConfig::paper_lm().geometry_scale, 1.0);
     }
 }

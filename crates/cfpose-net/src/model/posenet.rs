@@ -280,6 +280,7 @@ pub struct PoseNet {
     head_c: Head,
     num_obj: i64,
     centre_points: bool,
+    geometry_scale: f64,
 }
 
 impl PoseNet {
@@ -296,18 +297,23 @@ impl PoseNet {
             head_c: Head::new(vs, "c", in_dim, h, k),
             num_obj: k,
             centre_points: cfg.centre_points,
+            geometry_scale: cfg.geometry_scale,
         })
     }
 
     /// The geometry branch's input [B, 3, N]: the points, minus their mean when the config
-    /// centres them.
+    /// centres them, times the config's geometry scale.
     fn geometry_input(&self, points_cam: &Tensor) -> Tensor {
         let x = if self.centre_points {
             points_cam - points_cam.mean_dim(Some(&[1i64][..]), true, points_cam.kind())
         } else {
             points_cam.shallow_clone()
         };
-        x.transpose(1, 2)
+        if self.geometry_scale == 1.0 {
+            x.transpose(1, 2)
+        } else {
+            (x * self.geometry_scale).transpose(1, 2)
+        }
     }
 
     /// The colour branch alone: crop [B, 3, H, W] → [B, 32, H, W].
@@ -360,25 +366,39 @@ impl PoseNet {
         choose: &Tensor,
         obj: &Tensor,
     ) -> Result<Estimation> {
-        self.estimate_timed(img, points_cam, choose, obj, &mut StageTimes::default())
+        self.estimate_timed(img, points_cam, choose, obj, 1, &mut StageTimes::default())
     }
 
-    /// [`Self::estimate`], adding the wall time of each stage to `times` (host clock: on a
-    /// CUDA device the stages run asynchronously, so only the total is meaningful there).
+    /// [`Self::estimate`] with `votes` hypotheses pooled, adding the wall time of each stage
+    /// to `times` (host clock: on a CUDA device the stages run asynchronously, so only the
+    /// total is meaningful there).
+    ///
+    /// `votes` = 1 is the reference's single best hypothesis. With `votes` = k > 1 the k most
+    /// confident hypotheses are averaged with their confidences as weights: the translations
+    /// p_i + t_i, and the unit quaternions after flipping each into the best one's
+    /// hemisphere (q and −q are one rotation). The heads run on those k points only.
     pub fn estimate_timed(
         &self,
         img: &Tensor,
         points_cam: &Tensor,
         choose: &Tensor,
         obj: &Tensor,
+        votes: i64,
         times: &mut StageTimes,
     ) -> Result<Estimation> {
-        let (b, _, _) = self.check_inputs(img, points_cam, choose, obj)?;
+        let (b, n, _) = self.check_inputs(img, points_cam, choose, obj)?;
+        if votes < 1 {
+            return Err(NetError::Input {
+                what: "votes".into(),
+                reason: format!("must be at least 1, got {votes}"),
+            });
+        }
         if b > INFERENCE_MICRO_BATCH {
             let parts = micro_batches(b)
                 .map(|(start, len)| {
                     let cut = |t: &Tensor| t.narrow(0, start, len);
-                    self.estimate_timed(&cut(img), &cut(points_cam), &cut(choose), &cut(obj), times)
+                    let (i, p, c, o) = (cut(img), cut(points_cam), cut(choose), cut(obj));
+                    self.estimate_timed(&i, &p, &c, &o, votes, times)
                 })
                 .collect::<Result<Vec<_>>>()?;
             return Ok(Estimation::cat(&parts));
@@ -393,34 +413,51 @@ impl PoseNet {
         times.geometry += t2 - t1;
         let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
         let conf = select_object(&cx, obj, self.num_obj, 1).squeeze_dim(2); // [B, N]
-        let best = conf.argmax(1, false); // [B]
-        let confidence = conf.gather(1, &best.view([b, 1]), false).squeeze_dim(1); // [B]
+        let k = votes.min(n);
+        let (top_c, top_i) = if k == 1 {
+            let best = conf.argmax(1, true); // [B, 1]
+            (conf.gather(1, &best, false), best)
+        } else {
+            conf.topk(k, 1, true, true) // [B, k], most confident first
+        };
+        let best = top_i.select(1, 0); // [B]
+        let confidence = top_c.select(1, 0); // [B]
         let cl = local.size()[1];
-        let at_best = local.gather(2, &best.view([b, 1, 1]).expand([b, cl, 1], false), false); // [B, 384, 1]
+        let at_top = local.gather(2, &top_i.view([b, 1, k]).expand([b, cl, k], false), false); // [B, 384, k]
         let r = select_object(
-            &self.head_r.forward_split(&at_best, &global),
+            &self.head_r.forward_split(&at_top, &global),
             obj,
             self.num_obj,
             QUAT_DIM,
-        )
-        .squeeze_dim(1); // [B, 4]
+        ); // [B, k, 4]
         let t = select_object(
-            &self.head_t.forward_split(&at_best, &global),
+            &self.head_t.forward_split(&at_top, &global),
             obj,
             self.num_obj,
             TRANS_DIM,
-        )
-        .squeeze_dim(1); // [B, 3]
-        let p = points_cam
-            .gather(
-                1,
-                &best.view([b, 1, 1]).expand([b, 1, POINT_DIM], false),
-                false,
-            )
-            .squeeze_dim(1); // [B, 3]
-        let pose = BatchPose {
-            rot: quaternion_to_matrix(&r),
-            trans: p + t,
+        ); // [B, k, 3]
+        let p = points_cam.gather(
+            1,
+            &top_i.view([b, k, 1]).expand([b, k, POINT_DIM], false),
+            false,
+        ); // [B, k, 3]
+        let pose = if k == 1 {
+            BatchPose {
+                rot: quaternion_to_matrix(&r.squeeze_dim(1)),
+                trans: (p + t).squeeze_dim(1),
+            }
+        } else {
+            let w = (&top_c / top_c.sum_dim_intlist(1, true, None::<Kind>)).unsqueeze(2); // [B, k, 1]
+            let q = &r / r.norm_scalaropt_dim(2, [2i64].as_slice(), true); // [B, k, 4]
+            let q_best = q.narrow(1, 0, 1); // [B, 1, 4]
+            let side = (&q * &q_best)
+                .sum_dim_intlist(2, true, None::<Kind>)
+                .ge(0.0);
+            let sign = side.to_kind(q.kind()) * 2.0 - 1.0; // [B, k, 1]
+            BatchPose {
+                rot: quaternion_to_matrix(&(q * sign * &w).sum_dim_intlist(1, false, None::<Kind>)),
+                trans: ((p + t) * &w).sum_dim_intlist(1, false, None::<Kind>),
+            }
         };
         times.heads += t2.elapsed();
         Ok(Estimation {
@@ -623,6 +660,114 @@ mod tests {
             assert!(stepped.rot.allclose(&direct.rot, 1e-5, 1e-6, false));
             assert!(stepped.trans.allclose(&direct.trans, 1e-5, 1e-6, false));
         });
+    }
+
+    /// The pooled pose, recomputed on the host from the full forward's per-point outputs.
+    #[test]
+    fn votes_average_the_most_confident_hypotheses_weighted_by_confidence() {
+        let cfg = ModelConfig::small();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PoseNet::new(&vs.root(), &cfg).unwrap();
+        let (img, points, choose, obj) = inputs(2, 40);
+        let host = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).unwrap();
+        let (full, one, pooled) = tch::no_grad(|| {
+            let full = net.forward(&img, &points, &choose, &obj, false).unwrap();
+            let e = |k| {
+                net.estimate_timed(&img, &points, &choose, &obj, k, &mut StageTimes::default())
+                    .unwrap()
+            };
+            (full, e(1), e(7))
+        });
+        assert!(
+            one.pose
+                .trans
+                .allclose(&full.best_pose(&points).trans, 1e-5, 1e-6, false)
+        );
+        let (c, r, t, p) = (
+            host(&full.pred_c),
+            host(&full.pred_r),
+            host(&full.pred_t),
+            host(&points),
+        );
+        let got_t = host(&pooled.pose.trans);
+        let got_r = host(&pooled.pose.rot);
+        for bi in 0..2 {
+            let mut idx: Vec<usize> = (0..40).collect();
+            idx.sort_by(|&a, &b| c[bi * 40 + b].total_cmp(&c[bi * 40 + a]));
+            let top = &idx[..7];
+            let wsum: f32 = top.iter().map(|&i| c[bi * 40 + i]).sum();
+            let unit = |i: usize| {
+                let q = &r[(bi * 40 + i) * 4..(bi * 40 + i) * 4 + 4];
+                let n = q.iter().map(|x| x * x).sum::<f32>().sqrt();
+                [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+            };
+            let q0 = unit(top[0]);
+            let (mut tm, mut qm) = ([0f32; 3], [0f32; 4]);
+            for &i in top {
+                let w = c[bi * 40 + i] / wsum;
+                for k in 0..3 {
+                    tm[k] += w * (p[(bi * 40 + i) * 3 + k] + t[(bi * 40 + i) * 3 + k]);
+                }
+                let q = unit(i);
+                let side = if q.iter().zip(&q0).map(|(a, b)| a * b).sum::<f32>() >= 0.0 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                for k in 0..4 {
+                    qm[k] += w * side * q[k];
+                }
+            }
+            for k in 0..3 {
+                assert!((got_t[bi * 3 + k] - tm[k]).abs() < 1e-5, "{bi} {k}");
+            }
+            let want_r = host(&quaternion_to_matrix(&Tensor::from_slice(&qm).view([1, 4])));
+            for k in 0..9 {
+                assert!((got_r[bi * 9 + k] - want_r[k]).abs() < 1e-5, "{bi} {k}");
+            }
+            // The pooled estimate keeps the best hypothesis's index and confidence.
+            assert_eq!(host(&pooled.best.to_kind(Kind::Float))[bi] as usize, top[0]);
+        }
+        let zero = net.estimate_timed(&img, &points, &choose, &obj, 0, &mut StageTimes::default());
+        assert!(zero.unwrap_err().to_string().contains("votes"));
+    }
+
+    /// The geometry scale multiplies the geometry branch's input: scale s on p is scale 1
+    /// on s·p (the centred cloud scales with it), with the colour branch unchanged.
+    #[test]
+    fn geometry_scale_scales_the_geometry_input() {
+        let scaled = ModelConfig {
+            geometry_scale: 10.0,
+            ..ModelConfig::small()
+        };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let a = PoseNet::new(&vs.root(), &scaled).unwrap();
+        let mut vs_b = nn::VarStore::new(Device::Cpu);
+        let unscaled = ModelConfig {
+            geometry_scale: 1.0,
+            ..ModelConfig::small()
+        };
+        let b = PoseNet::new(&vs_b.root(), &unscaled).unwrap();
+        vs_b.copy(&vs).unwrap();
+        let (img, points, choose, obj) = inputs(2, 30);
+        tch::no_grad(|| {
+            let oa = a.forward(&img, &points, &choose, &obj, false).unwrap();
+            let ob = b
+                .forward(&img, &(&points * 10.0), &choose, &obj, false)
+                .unwrap();
+            assert!(oa.pred_r.allclose(&ob.pred_r, 1e-4, 1e-5, false));
+            assert!(oa.pred_c.allclose(&ob.pred_c, 1e-4, 1e-5, false));
+            let plain = b.forward(&img, &points, &choose, &obj, false).unwrap();
+            assert!(!oa.pred_c.allclose(&plain.pred_c, 1e-4, 1e-5, false));
+        });
+        for bad in [0.0, -1.0, f64::NAN] {
+            let cfg = ModelConfig {
+                geometry_scale: bad,
+                ..ModelConfig::small()
+            };
+            let err = cfg.validate().unwrap_err().to_string();
+            assert!(err.contains("geometry_scale"), "{err}");
+        }
     }
 
     #[test]

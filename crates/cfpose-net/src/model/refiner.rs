@@ -160,6 +160,7 @@ pub struct PoseRefineNet {
     head_r: FcHead,
     head_t: FcHead,
     num_obj: i64,
+    geometry_scale: f64,
 }
 
 impl PoseRefineNet {
@@ -173,6 +174,7 @@ impl PoseRefineNet {
             head_r: FcHead::new(vs, "r", in_dim, h, k * QUAT_DIM),
             head_t: FcHead::new(vs, "t", in_dim, h, k * TRANS_DIM),
             num_obj: k,
+            geometry_scale: cfg.geometry_scale,
         })
     }
 
@@ -204,7 +206,12 @@ impl PoseRefineNet {
                 ),
             });
         }
-        let x = points_local.transpose(1, 2); // [B, 3, N]
+        // The same input scale as the estimator's geometry branch (1 = metres).
+        let x = if self.geometry_scale == 1.0 {
+            points_local.transpose(1, 2)
+        } else {
+            (points_local * self.geometry_scale).transpose(1, 2)
+        }; // [B, 3, N]
         let ap_x = self.feat.forward(&x, emb); // [B, 1024]
         Ok(RefineDelta {
             dq: select_object(&self.head_r.forward(&ap_x), obj, self.num_obj, QUAT_DIM),

@@ -8,7 +8,7 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use cfpose_net::DeviceSpec;
 use cfpose_net::engine::Precision;
-use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
+use cfpose_net::infer::{EstimateOptions, Estimator, MaskInput, infer_dataset};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -36,6 +36,10 @@ pub struct InferArgs {
     /// Refiner iterations (0 = estimator only).
     #[arg(long, default_value_t = DEFAULT_REFINE_ITERATIONS)]
     pub refine: usize,
+    /// Hypotheses the estimator's pose averages: the most confident ones, weighted by
+    /// confidence (1 = the reference's single best).
+    #[arg(long, default_value_t = cfpose_net::infer::DEFAULT_VOTES)]
+    pub votes: usize,
     /// Crop mode (`reference` or `resize:S`); default: the run's training crop, or
     /// `reference` for imported weights.
     #[arg(long, value_parser = super::train::parse_crop)]
@@ -59,7 +63,11 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
     let device = args.device.to_device()?;
     let est = Estimator::load(&args.weights, device)
         .with_context(|| format!("loading weights from {}", args.weights.display()))?
-        .with_precision(args.precision)?;
+        .with_precision(args.precision)?
+        .with_options(EstimateOptions {
+            votes: args.votes,
+            ..EstimateOptions::default()
+        });
     let crop = match args.crop {
         Some(c) => c,
         None => est.trained_crop,
