@@ -309,11 +309,7 @@ impl PoseNet {
         } else {
             points_cam.shallow_clone()
         };
-        if self.geometry_scale == 1.0 {
-            x.transpose(1, 2)
-        } else {
-            (x * self.geometry_scale).transpose(1, 2)
-        }
+        (x * self.geometry_scale).transpose(1, 2)
     }
 
     /// The colour branch alone: crop [B, 3, H, W] → [B, 32, H, W].
@@ -414,12 +410,7 @@ impl PoseNet {
         let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
         let conf = select_object(&cx, obj, self.num_obj, 1).squeeze_dim(2); // [B, N]
         let k = votes.min(n);
-        let (top_c, top_i) = if k == 1 {
-            let best = conf.argmax(1, true); // [B, 1]
-            (conf.gather(1, &best, false), best)
-        } else {
-            conf.topk(k, 1, true, true) // [B, k], most confident first
-        };
+        let (top_c, top_i) = conf.topk(k, 1, true, true); // [B, k], most confident first
         let best = top_i.select(1, 0); // [B]
         let confidence = top_c.select(1, 0); // [B]
         let cl = local.size()[1];
@@ -441,23 +432,17 @@ impl PoseNet {
             &top_i.view([b, k, 1]).expand([b, k, POINT_DIM], false),
             false,
         ); // [B, k, 3]
-        let pose = if k == 1 {
-            BatchPose {
-                rot: quaternion_to_matrix(&r.squeeze_dim(1)),
-                trans: (p + t).squeeze_dim(1),
-            }
-        } else {
-            let w = (&top_c / top_c.sum_dim_intlist(1, true, None::<Kind>)).unsqueeze(2); // [B, k, 1]
-            let q = &r / r.norm_scalaropt_dim(2, [2i64].as_slice(), true); // [B, k, 4]
-            let q_best = q.narrow(1, 0, 1); // [B, 1, 4]
-            let side = (&q * &q_best)
-                .sum_dim_intlist(2, true, None::<Kind>)
-                .ge(0.0);
-            let sign = side.to_kind(q.kind()) * 2.0 - 1.0; // [B, k, 1]
-            BatchPose {
-                rot: quaternion_to_matrix(&(q * sign * &w).sum_dim_intlist(1, false, None::<Kind>)),
-                trans: ((p + t) * &w).sum_dim_intlist(1, false, None::<Kind>),
-            }
+        // Confidence weights; quaternions unit and flipped into the best one's hemisphere.
+        // At k = 1 this is the best hypothesis itself.
+        let w = (&top_c / top_c.sum_dim_intlist(1, true, None::<Kind>)).unsqueeze(2); // [B, k, 1]
+        let q = &r / r.norm_scalaropt_dim(2, [2i64].as_slice(), true); // [B, k, 4]
+        let side = (&q * q.narrow(1, 0, 1))
+            .sum_dim_intlist(2, true, None::<Kind>)
+            .ge(0.0);
+        let sign = side.to_kind(q.kind()) * 2.0 - 1.0; // [B, k, 1]
+        let pose = BatchPose {
+            rot: quaternion_to_matrix(&(q * sign * &w).sum_dim_intlist(1, false, None::<Kind>)),
+            trans: ((p + t) * &w).sum_dim_intlist(1, false, None::<Kind>),
         };
         times.heads += t2.elapsed();
         Ok(Estimation {

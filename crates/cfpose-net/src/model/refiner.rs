@@ -207,11 +207,7 @@ impl PoseRefineNet {
             });
         }
         // The same input scale as the estimator's geometry branch (1 = metres).
-        let x = if self.geometry_scale == 1.0 {
-            points_local.transpose(1, 2)
-        } else {
-            (points_local * self.geometry_scale).transpose(1, 2)
-        }; // [B, 3, N]
+        let x = (points_local * self.geometry_scale).transpose(1, 2); // [B, 3, N]
         let ap_x = self.feat.forward(&x, emb); // [B, 1024]
         Ok(RefineDelta {
             dq: select_object(&self.head_r.forward(&ap_x), obj, self.num_obj, QUAT_DIM),
