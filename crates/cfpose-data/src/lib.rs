@@ -16,6 +16,7 @@ pub mod mesh;
 pub mod objects;
 pub mod overlay;
 pub mod plot;
+pub mod poses_file;
 pub mod render;
 pub mod results;
 pub mod sample;

@@ -38,6 +38,9 @@ pub struct Stats {
     pub ad_auc: Option<f64>,
     /// ADD-S strictly below 2 cm, percent.
     pub adi_lt_2cm: Option<f64>,
+    /// ADD(-S) strictly below 2 cm (ADD-S for symmetric objects, ADD otherwise), percent: with
+    /// `ad_auc`, the paper's YCB-Video metrics.
+    pub ad_lt_2cm: Option<f64>,
     /// ADD(-S) strictly below 0.1 diameter (BOP matching), percent.
     #[serde(rename = "ad_lt_0.1d")]
     pub ad_lt_01d: Option<f64>,
@@ -133,6 +136,11 @@ fn stats(
         ad_auc: if ad_available { auc(&ad) } else { None },
         adi_lt_2cm: if has(Metric::Adi) {
             finite_or_none(metrics::rate_below(&adi, YCB_2CM_M) * PERCENT)
+        } else {
+            None
+        },
+        ad_lt_2cm: if ad_available {
+            finite_or_none(metrics::rate_below(&ad, YCB_2CM_M) * PERCENT)
         } else {
             None
         },
@@ -234,23 +242,24 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "| object | count | missed | ADD-S AUC | ADD-S <2cm | ADD AUC | ADD(-S) AUC | \
-             ADD(-S) <0.1d | MSSD | MSPD | mean ADD-S (mm) | mean ADD (mm) |"
+            "| object | count | missed | ADD(-S) AUC | ADD(-S) <2cm | ADD-S AUC | ADD-S <2cm | \
+             ADD AUC | ADD(-S) <0.1d | MSSD | MSPD | mean ADD-S (mm) | mean ADD (mm) |"
         );
         let _ = writeln!(
             s,
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
         );
         let mut row = |name: String, st: &Stats| {
             let _ = writeln!(
                 s,
-                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 st.count,
                 st.missed,
+                fmt(st.ad_auc),
+                fmt(st.ad_lt_2cm),
                 fmt(st.adi_auc),
                 fmt(st.adi_lt_2cm),
                 fmt(st.add_auc),
-                fmt(st.ad_auc),
                 fmt(st.ad_lt_01d),
                 fmt(st.mssd_recall),
                 fmt(st.mspd_recall),

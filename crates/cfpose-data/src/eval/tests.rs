@@ -170,6 +170,7 @@ fn ground_truth_as_results_scores_100_everywhere() {
         s.adi_auc,
         s.ad_auc,
         s.adi_lt_2cm,
+        s.ad_lt_2cm,
         s.ad_lt_01d,
         s.mssd_recall,
         s.mspd_recall,
@@ -226,6 +227,8 @@ fn misses_count_as_infinite_and_translations_give_hand_computed_numbers() {
         "{adi:?} vs {oracle}"
     );
     assert!((o1.adi_lt_2cm.unwrap() - 200.0 / 3.0).abs() < 1e-9);
+    // Object 1 is not symmetric: ADD(-S) is ADD = [1 cm, 3 cm, inf], one of three under 2 cm.
+    assert!((o1.ad_lt_2cm.unwrap() - 100.0 / 3.0).abs() < 1e-9);
     // 0.1 d = 1.73 cm: only the 1 cm estimate passes.
     assert!((o1.ad_lt_01d.unwrap() - 100.0 / 3.0).abs() < 1e-9);
     let o2 = &rep.objects[&2];
@@ -250,6 +253,7 @@ fn misses_count_as_infinite_and_translations_give_hand_computed_numbers() {
         "add_auc",
         "adi_auc",
         "adi_lt_2cm",
+        "ad_lt_2cm",
         "ad_lt_0.1d",
         "mssd_recall",
         "mspd_recall",
