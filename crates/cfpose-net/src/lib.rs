@@ -51,6 +51,7 @@ pub mod infer;
 pub mod loss;
 pub mod model;
 pub mod optim;
+pub mod preset;
 pub mod pth;
 pub mod seg;
 pub mod train;

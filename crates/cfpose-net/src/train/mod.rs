@@ -22,6 +22,7 @@
 //! stopped. A non-finite loss stops the run and keeps the last good checkpoint.
 
 pub mod batch;
+pub mod budget;
 pub mod config;
 
 use std::fs;

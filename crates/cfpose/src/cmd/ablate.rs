@@ -8,11 +8,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use cfpose_data::eval::{self, EvalConfig, Report};
 use cfpose_data::plot::{BarGroup, write_bar_chart};
-use cfpose_data::sample::CropMode;
 use cfpose_data::{Dataset, DatasetFormat};
 use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
-use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::model::Fusion;
+use cfpose_net::preset::Preset;
 use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::Args;
 
@@ -81,17 +81,12 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             toml::from_str::<TrainConfig>(&text)
                 .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
         }
-        None => super::train::budget_train_config(args.budget, args.seed),
+        None => TrainConfig::budget(args.budget, args.seed),
     };
     train.budget_minutes = Some(args.budget);
     train.seed = args.seed;
-    let crop = if args.preset == "small" {
-        CropMode::Resize {
-            size: super::train::SMALL_CROP_PX,
-        }
-    } else {
-        CropMode::Reference
-    };
+    let preset: Preset = args.preset.parse()?;
+    let crop = preset.default_crop();
     let test = Dataset::open(&args.dataset, args.format, &args.test_split, None)
         .with_context(|| format!("opening the {} split", args.test_split))?;
     if args.jobs > 1 {
@@ -99,9 +94,9 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
     }
     let run_cfg = |fusion: Fusion| -> anyhow::Result<RunConfig> {
         Ok(RunConfig {
-            preset: args.preset.clone(),
+            preset: preset.as_str().into(),
             // num_objects is set by the trainer from the training split.
-            model: ModelConfig::preset(&args.preset)?.with_fusion(fusion),
+            model: preset.model_config().with_fusion(fusion),
             train: train.clone(),
             data: DataConfig {
                 dataset: args.dataset.clone(),

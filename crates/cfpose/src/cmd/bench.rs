@@ -17,8 +17,9 @@ use cfpose_geom::Intrinsics;
 use cfpose_net::DeviceSpec;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
 use cfpose_net::infer::{DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FrameTimings};
+use cfpose_net::model::Fusion;
 use cfpose_net::model::segnet::SegNetConfig;
-use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::preset::Preset;
 use cfpose_net::seg::{SegCard, Segmenter};
 use clap::Args;
 use serde::Serialize;
@@ -118,29 +119,25 @@ struct Case {
 }
 
 fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Result<Estimator> {
-    let card = if args.preset == "small" {
+    let preset: Preset = args.preset.parse()?;
+    let card = if preset == Preset::Small {
         let objects = ObjectEntry::builtin();
         ModelCard::new(
-            ModelConfig::small()
+            preset
+                .model_config()
                 .with_fusion(args.fusion)
                 .with_objects(objects.len()),
             objects,
             "bench".into(),
         )?
     } else {
-        paper_card(&args.preset, args.fusion, "bench".into())?
+        paper_card(preset.as_str(), args.fusion, "bench".into())?
     };
     Ok(Estimator {
         bundle: Bundle::new(card, device)?,
         device,
         precision: cfpose_net::engine::Precision::F32,
-        trained_crop: if args.preset == "small" {
-            CropMode::Resize {
-                size: super::train::SMALL_CROP_PX,
-            }
-        } else {
-            CropMode::Reference
-        },
+        trained_crop: preset.default_crop(),
         object_points: None,
         options: EstimateOptions::default(),
         segmenter: None,

@@ -11,12 +11,12 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use cfpose_data::Dataset;
 use cfpose_data::eval::{self, EvalConfig, write_report};
-use cfpose_data::sample::CropMode;
 use cfpose_data::synth::{self, OutputMode, SynthConfig, builtin_synth_objects};
 use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
-use cfpose_net::model::{Fusion, ModelConfig};
-use cfpose_net::train::{DataConfig, RunConfig, Trainer};
+use cfpose_net::model::Fusion;
+use cfpose_net::preset::Preset;
+use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::Args;
 
 /// Image size of the demo's frames (small images render and load fast; the crops are
@@ -128,17 +128,15 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         run_dir.display()
     );
     let cfg = RunConfig {
-        preset: "small".into(),
-        model: ModelConfig::small().with_fusion(args.fusion),
-        train: super::train::budget_train_config(budget, args.seed),
+        preset: Preset::Small.as_str().into(),
+        model: Preset::Small.model_config().with_fusion(args.fusion),
+        train: TrainConfig::budget(budget, args.seed),
         data: DataConfig {
             dataset: data.clone(),
             format: None,
             train_split: "train".into(),
             val_split: "val".into(),
-            crop: CropMode::Resize {
-                size: super::train::SMALL_CROP_PX,
-            },
+            crop: Preset::Small.default_crop(),
             replace_background: false,
         },
     };
@@ -156,9 +154,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     println!("3/4 inference and evaluation on the test split");
     let est = Estimator::load(&run_dir, device)?;
-    let crop = CropMode::Resize {
-        size: super::train::SMALL_CROP_PX,
-    };
+    let crop = Preset::Small.default_crop();
     let mut lines = Vec::new();
     let mut refined = Vec::new();
     for (name, refine) in [("estimator", 0usize), ("refined", 2)] {

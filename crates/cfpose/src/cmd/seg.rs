@@ -6,23 +6,13 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use cfpose_data::{Dataset, DatasetFormat};
-use cfpose_net::model::SegNetConfig;
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
-    SegTrainer, Segmenter, evaluate_frames,
-    train::{REFERENCE_SEG_BATCH, REFERENCE_SEG_LR},
+    SegTrainer, Segmenter, evaluate_frames, preset::SegPreset,
 };
 use cfpose_net::{DeviceSpec, NetError};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-
-/// Adam's lr for the `small` preset: ten times the reference's, for a run of minutes.
-pub const SMALL_SEG_LR: f64 = 3e-3;
-/// Frames per batch for the `small` preset.
-pub const SMALL_SEG_BATCH: usize = 8;
-/// The `small` preset anneals lr to this fraction of it (so the BatchNorm running statistics
-/// settle on the final weights).
-pub const SMALL_SEG_ANNEAL_TO: f64 = 0.05;
 
 #[derive(Debug, Args)]
 pub struct TrainSegArgs {
@@ -115,23 +105,16 @@ pub struct EvalSegArgs {
 
 /// The run config the flags describe (preset-dependent defaults filled in).
 pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
+    let preset: SegPreset = args.preset.parse()?;
     // num_classes is set from the training split when the run starts.
-    let model = SegNetConfig::preset(&args.preset, 0)?;
-    let small = model.preset_name() == Some("small");
+    let model = preset.model_config(0);
+    let defaults = preset.train_config();
     let train = SegTrainConfig {
         epochs: args.epochs,
         budget_minutes: args.budget_minutes,
-        batch_size: args.batch_size.unwrap_or(if small {
-            SMALL_SEG_BATCH
-        } else {
-            REFERENCE_SEG_BATCH
-        }),
-        lr: args.lr.unwrap_or(if small {
-            SMALL_SEG_LR
-        } else {
-            REFERENCE_SEG_LR
-        }),
-        anneal_lr_to: args.anneal_lr_to.or(small.then_some(SMALL_SEG_ANNEAL_TO)),
+        batch_size: args.batch_size.unwrap_or(defaults.batch_size),
+        lr: args.lr.unwrap_or(defaults.lr),
+        anneal_lr_to: args.anneal_lr_to.or(defaults.anneal_lr_to),
         class_weighting: if args.plain_loss {
             cfpose_net::seg::ClassWeighting::Plain
         } else {
@@ -142,10 +125,10 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
         workers: args.workers,
         threads: args.threads,
         seed: args.seed,
-        ..SegTrainConfig::default()
+        ..defaults
     };
     Ok(SegRunConfig {
-        preset: args.preset.clone(),
+        preset: preset.as_str().into(),
         model,
         train,
         data: SegDataConfig {

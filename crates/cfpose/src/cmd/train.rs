@@ -6,34 +6,13 @@ use anyhow::{Context, bail};
 use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use cfpose_net::DeviceSpec;
-use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::model::Fusion;
+use cfpose_net::preset::Preset;
 use cfpose_net::train::{
     DataConfig, EpochRecord, Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer,
 };
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-
-/// Crop side of the `small` preset (resized square crops, so every batch stacks).
-/// The schedule of the short CPU runs (`demo`, `ablate`): the reference's margins, but
-/// lr 2e-3 annealed to 5 % within each phase, the refiner from 60 % of the budget at the
-/// latest, M = 200 (the nearest-neighbour matching of symmetric objects dominates a CPU step
-/// at M = 500) and 200 validation items.
-pub fn budget_train_config(budget_minutes: f64, seed: u64) -> TrainConfig {
-    TrainConfig {
-        budget_minutes: Some(budget_minutes),
-        batch_size: 8,
-        lr: 2e-3,
-        anneal_lr_to: Some(0.05),
-        refine_at_fraction: Some(0.6),
-        val_samples: 200,
-        num_model_points: 200,
-        refine_num_model_points: 200,
-        seed,
-        ..TrainConfig::default()
-    }
-}
-
-pub const SMALL_CROP_PX: u32 = 80;
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -141,7 +120,8 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     let Some(dataset) = args.dataset.clone() else {
         bail!("--dataset is required for a new run (or pass --resume)");
     };
-    let mut model = ModelConfig::preset(&args.preset)?.with_fusion(args.fusion);
+    let preset: Preset = args.preset.parse()?;
+    let mut model = preset.model_config().with_fusion(args.fusion);
     if let Some(c) = args.centre_points {
         model.centre_points = c;
     }
@@ -190,15 +170,9 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if let Some(s) = args.seed {
         train.seed = s;
     }
-    let crop = args.crop.unwrap_or(if args.preset == "small" {
-        CropMode::Resize {
-            size: SMALL_CROP_PX,
-        }
-    } else {
-        CropMode::Reference
-    });
+    let crop = args.crop.unwrap_or(preset.default_crop());
     Ok(RunConfig {
-        preset: args.preset.clone(),
+        preset: preset.as_str().into(),
         model,
         train,
         data: DataConfig {
