@@ -49,6 +49,7 @@ pub mod engine;
 pub mod error;
 pub mod infer;
 pub mod loss;
+pub mod mask_source;
 pub mod model;
 pub mod optim;
 pub mod preset;

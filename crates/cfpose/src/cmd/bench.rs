@@ -17,6 +17,7 @@ use cfpose_geom::Intrinsics;
 use cfpose_net::DeviceSpec;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
 use cfpose_net::infer::{DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FrameTimings};
+use cfpose_net::mask_source::{FrameRef, MaskSource};
 use cfpose_net::model::Fusion;
 use cfpose_net::model::segnet::SegNetConfig;
 use cfpose_net::preset::Preset;
@@ -48,6 +49,10 @@ pub struct BenchArgs {
     pub frames: Option<PathBuf>,
     #[arg(long, default_value = "test")]
     pub split: String,
+    /// Masks the poses use: `gt` (the dataset's, or the generated frames' own), or with
+    /// --frames a folder of label PNGs `SSSSSS/IIIIII.png` or one label PNG.
+    #[arg(long, default_value = "gt", value_parser = super::parse_masks)]
+    pub masks: MaskSource,
     /// Objects per generated frame.
     #[arg(long, default_value_t = 5)]
     pub objects: usize,
@@ -144,8 +149,15 @@ fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Resu
     })
 }
 
-fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
+fn cases(args: &BenchArgs, est: &Estimator, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
     let n = args.reps + 1;
+    if args.masks.needs_segmenter() {
+        bail!(
+            "--masks {}: bench times the segmentation stage on its own; the poses take gt or \
+             label masks",
+            args.masks
+        );
+    }
     if let Some(dir) = &args.frames {
         let ds = cfpose_data::Dataset::open(dir, None, &args.split, None)
             .with_context(|| format!("opening {} split {}", dir.display(), args.split))?;
@@ -153,12 +165,18 @@ fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
         for f in ds.frames.iter().filter(|f| f.depth_path.is_some()).take(n) {
             let Some(depth) = &f.depth_path else { continue };
             let frame = frame_io::load_rgbd(&f.rgb_path, depth, f.depth_scale_mm, None)?;
-            let mut masks = Vec::new();
-            for inst in &f.instances {
-                if let Some(p) = inst.mask_visib_path.as_ref().or(inst.mask_path.as_ref()) {
-                    masks.push(InstanceMask::read_png(p, inst.obj_id, None)?);
-                }
-            }
+            let name = format!("{:06}_{:06}", f.scene_id, f.im_id);
+            let at = FrameRef {
+                scene_id: f.scene_id,
+                im_id: f.im_id,
+                name: &name,
+                info: Some(f),
+            };
+            let masks = args
+                .masks
+                .instances(est, &frame, at, DEFAULT_MIN_MASK_PIXELS)
+                .with_context(|| format!("--masks of {}", f.rgb_path.display()))?
+                .unwrap_or_default();
             out.push(Case {
                 frame,
                 k: f.intrinsics,
@@ -173,6 +191,12 @@ fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
             );
         }
         return Ok(out);
+    }
+    if args.masks != MaskSource::Gt {
+        bail!(
+            "--masks {}: generated frames carry their own masks only (gt); give --frames",
+            args.masks
+        );
     }
     // Generated frames with at least `--objects` objects in view (a scene places that many,
     // but some may fall outside the image or be hidden).
@@ -244,7 +268,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
             Segmenter::new(card, device)?
         }
     };
-    let cases = cases(args, image)?;
+    let cases = cases(args, &est, image)?;
     let (mut seg_s, mut sampling, mut estimator, mut refiner, mut total) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut batched, mut single) = (Vec::new(), Vec::new());

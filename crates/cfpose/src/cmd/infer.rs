@@ -8,7 +8,8 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use cfpose_net::DeviceSpec;
 use cfpose_net::engine::Precision;
-use cfpose_net::infer::{EstimateOptions, Estimator, MaskInput, infer_dataset};
+use cfpose_net::infer::{EstimateOptions, Estimator, infer_dataset};
+use cfpose_net::mask_source::MaskSource;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -31,8 +32,8 @@ pub struct InferArgs {
     pub weights: PathBuf,
     /// `gt` (the dataset's masks) or a folder of label PNGs `SSSSSS/IIIIII.png` whose pixel
     /// values are object ids.
-    #[arg(long, default_value = "gt")]
-    pub masks: String,
+    #[arg(long, default_value = "gt", value_parser = super::parse_masks)]
+    pub masks: MaskSource,
     /// Refiner iterations (0 = estimator only).
     #[arg(long, default_value_t = DEFAULT_REFINE_ITERATIONS)]
     pub refine: usize,
@@ -72,11 +73,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
         Some(c) => c,
         None => est.trained_crop,
     };
-    let masks = if args.masks == "gt" {
-        MaskInput::Gt
-    } else {
-        MaskInput::LabelDir(PathBuf::from(&args.masks))
-    };
+    let masks = args.masks.dataset_input().context("--masks")?;
     let dataset = cfpose_data::Dataset::open(&args.dataset, args.format, &args.split, None)
         .with_context(|| format!("opening {} split {}", args.dataset.display(), args.split))?;
     let bar = ProgressBar::new(dataset.frames.len() as u64);

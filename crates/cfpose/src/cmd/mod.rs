@@ -12,3 +12,8 @@ pub mod predict;
 pub mod seg;
 pub mod synth;
 pub mod train;
+
+/// `--masks`: [`cfpose_net::mask_source::MaskSource`]'s parser, for clap.
+pub fn parse_masks(s: &str) -> Result<cfpose_net::mask_source::MaskSource, String> {
+    s.parse().map_err(|e: cfpose_net::NetError| e.to_string())
+}

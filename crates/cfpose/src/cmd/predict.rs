@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cfpose_data::frame_io::{self, DEFAULT_DEPTH_SCALE_MM};
-use cfpose_data::masks::{InstanceMask, LabelMap, read_boxes};
 use cfpose_data::overlay::{OverlayObject, OverlayStyle, write_overlay};
 use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
 use cfpose_geom::{Intrinsics, Pose};
@@ -15,6 +14,7 @@ use cfpose_net::infer::{
     DEFAULT_MIN_FRACTION_OF_LARGEST, DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator,
     FramePoses, ObjectPose,
 };
+use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
 use serde::Serialize;
 
@@ -58,8 +58,8 @@ pub struct PredictArgs {
     /// own masks: BOP mask_visib, YCB-Video labels), a label PNG (pixel = object id; a
     /// folder of them in folder mode: `SSSSSS/IIIIII.png` or `NAME.png`), or a boxes JSON
     /// (`[{"obj_id": N, "bbox": [x, y, w, h]}]`, segmented inside each box by the network).
-    #[arg(long, default_value = "seg")]
-    pub masks: String,
+    #[arg(long, default_value = "seg", value_parser = super::parse_masks)]
+    pub masks: MaskSource,
     /// Segmentation weights (`cfpose train-seg --out`); default: `WEIGHTS/segmentation`.
     #[arg(long)]
     pub seg: Option<PathBuf>,
@@ -87,32 +87,6 @@ pub struct PredictArgs {
     /// Output folder (`poses.json`, `results.csv`, `overlay.png` or `overlays/`).
     #[arg(long)]
     pub out: PathBuf,
-}
-
-/// Where a frame's masks come from.
-#[derive(Debug, Clone, PartialEq, Eq)]
-enum MaskSpec {
-    Seg,
-    Gt,
-    LabelPng(PathBuf),
-    LabelDir(PathBuf),
-    Boxes(PathBuf),
-}
-
-fn parse_masks(s: &str, folder_mode: bool) -> anyhow::Result<MaskSpec> {
-    let p = PathBuf::from(s);
-    Ok(match s {
-        "seg" => MaskSpec::Seg,
-        "gt" if folder_mode => MaskSpec::Gt,
-        "gt" => bail!("--masks gt needs --frames with a dataset (a single frame has no GT)"),
-        _ if p.is_dir() && folder_mode => MaskSpec::LabelDir(p),
-        _ if p.is_dir() => bail!("--masks {s}: a folder of label PNGs needs --frames"),
-        _ if !p.is_file() => bail!(
-            "--masks {s}: no such file (expected seg, gt, a label PNG, a folder of them, or a boxes JSON)"
-        ),
-        _ if s.ends_with(".json") => MaskSpec::Boxes(p),
-        _ => MaskSpec::LabelPng(p),
-    })
 }
 
 /// One frame to predict.
@@ -200,7 +174,8 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
     if !folder_mode && args.rgb.is_none() {
         bail!("give a frame (--rgb, --depth, --camera) or a folder of frames (--frames)");
     }
-    let masks = parse_masks(&args.masks, folder_mode)?;
+    let masks = &args.masks;
+    masks.check_frames(folder_mode).context("--masks")?;
     let mut est = Estimator::load(&args.weights, device)
         .with_context(|| format!("loading weights from {}", args.weights.display()))?
         .with_options(EstimateOptions {
@@ -218,7 +193,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             );
         }
     }
-    if matches!(masks, MaskSpec::Seg | MaskSpec::Boxes(_)) {
+    if masks.needs_segmenter() {
         let dir = args
             .seg
             .clone()
@@ -239,7 +214,15 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
     for job in &jobs {
         let frame =
             frame_io::load_rgbd(&job.rgb, &job.depth, job.depth_scale_mm, job.expected_size)?;
-        let instance_masks = frame_masks(&est, &masks, job, &frame, args.min_mask_pixels)?;
+        let at = FrameRef {
+            scene_id: job.scene_id,
+            im_id: job.im_id,
+            name: &job.name,
+            info: job.info.as_ref(),
+        };
+        let instance_masks = masks
+            .instances(&est, &frame, at, args.min_mask_pixels)
+            .with_context(|| format!("masks of {}", job.rgb.display()))?;
         let out = est
             .estimate_frame(&frame, &job.intrinsics, instance_masks.as_deref())
             .with_context(|| format!("estimating poses in {}", job.rgb.display()))?;
@@ -429,75 +412,6 @@ fn stem(p: &Path) -> String {
         .to_string()
 }
 
-/// The instance masks of a job, or `None` for the segmentation network.
-fn frame_masks(
-    est: &Estimator,
-    spec: &MaskSpec,
-    job: &Job,
-    frame: &RgbdFrame,
-    min_pixels: usize,
-) -> anyhow::Result<Option<Vec<InstanceMask>>> {
-    let size = Some((frame.width(), frame.height()));
-    Ok(match spec {
-        MaskSpec::Seg => None,
-        MaskSpec::LabelPng(p) => Some(LabelMap::read_png(p, size)?.instances(min_pixels)),
-        MaskSpec::LabelDir(dir) => {
-            let candidates = [
-                dir.join(format!("{:06}", job.scene_id))
-                    .join(format!("{:06}.png", job.im_id)),
-                dir.join(format!("{}.png", job.name)),
-            ];
-            let Some(p) = candidates.iter().find(|p| p.is_file()) else {
-                bail!(
-                    "no label image for {} in {} (looked for {})",
-                    job.rgb.display(),
-                    dir.display(),
-                    candidates
-                        .iter()
-                        .map(|p| p.display().to_string())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                );
-            };
-            Some(LabelMap::read_png(p, size)?.instances(min_pixels))
-        }
-        MaskSpec::Boxes(p) => Some(est.segment_boxes(frame, &read_boxes(p)?)?),
-        MaskSpec::Gt => {
-            let Some(info) = &job.info else {
-                bail!("--masks gt needs a dataset folder");
-            };
-            Some(gt_masks(info, size)?)
-        }
-    })
-}
-
-/// A dataset frame's own masks: BOP `mask_visib` (else `mask`) per instance, or the
-/// YCB-Video label image split by GT object.
-fn gt_masks(info: &FrameInfo, size: Option<(u32, u32)>) -> anyhow::Result<Vec<InstanceMask>> {
-    let mut out = Vec::new();
-    let label = info
-        .label_path
-        .as_deref()
-        .map(|p| LabelMap::read_png(p, size))
-        .transpose()?;
-    for inst in &info.instances {
-        if let Some(p) = inst.mask_visib_path.as_ref().or(inst.mask_path.as_ref()) {
-            out.push(InstanceMask::read_png(p, inst.obj_id, size)?);
-        } else if let Some(l) = &label {
-            let mask = l.labels.iter().map(|&v| v == inst.obj_id).collect();
-            out.push(InstanceMask::new(inst.obj_id, l.width, l.height, mask)?);
-        } else {
-            bail!(
-                "{}: instance {} (object {}) has no mask file and the frame no label image",
-                info.rgb_path.display(),
-                inst.gt_index,
-                inst.obj_id
-            );
-        }
-    }
-    Ok(out)
-}
-
 /// Draws a frame's poses: model points in the object's colour, 3D box, axes and label.
 fn draw(
     est: &Estimator,
@@ -537,37 +451,4 @@ fn draw(
     }
     write_overlay(path, &frame.rgb, k, &objects, &OverlayStyle::default())
         .with_context(|| format!("writing {}", path.display()))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn mask_specs_parse_by_name_and_kind() {
-        let dir = tempfile::tempdir().unwrap();
-        let png = dir.path().join("l.png");
-        let json = dir.path().join("b.json");
-        std::fs::write(&png, b"x").unwrap();
-        std::fs::write(&json, b"[]").unwrap();
-        assert_eq!(parse_masks("seg", false).unwrap(), MaskSpec::Seg);
-        assert_eq!(parse_masks("gt", true).unwrap(), MaskSpec::Gt);
-        assert!(parse_masks("gt", false).is_err());
-        let s = |p: &Path| p.to_str().unwrap().to_string();
-        assert_eq!(
-            parse_masks(&s(&png), false).unwrap(),
-            MaskSpec::LabelPng(png.clone())
-        );
-        assert_eq!(
-            parse_masks(&s(&json), false).unwrap(),
-            MaskSpec::Boxes(json.clone())
-        );
-        assert_eq!(
-            parse_masks(&s(dir.path()), true).unwrap(),
-            MaskSpec::LabelDir(dir.path().to_path_buf())
-        );
-        assert!(parse_masks(&s(dir.path()), false).is_err());
-        let e = parse_masks("nope.png", false).unwrap_err().to_string();
-        assert!(e.contains("nope.png"), "{e}");
-    }
 }

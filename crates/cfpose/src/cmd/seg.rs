@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use cfpose_data::{Dataset, DatasetFormat};
+use cfpose_net::mask_source::label_path;
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
     SegTrainer, Segmenter, evaluate_frames, preset::SegPreset,
@@ -183,12 +184,14 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
     let frames: Vec<usize> = (0..dataset.frames.len()).collect();
     let report = evaluate_frames(&seg, &dataset, &frames, &mut |frame, labels| {
         if let Some(dir) = &args.save_labels {
-            let scene = dir.join(format!("{:06}", frame.scene_id));
-            std::fs::create_dir_all(&scene).map_err(|source| NetError::CheckpointIo {
-                path: scene.clone(),
-                source,
-            })?;
-            labels.write_png(&scene.join(format!("{:06}.png", frame.im_id)))?;
+            let path = label_path(dir, frame.scene_id, frame.im_id);
+            if let Some(scene) = path.parent() {
+                std::fs::create_dir_all(scene).map_err(|source| NetError::CheckpointIo {
+                    path: scene.to_path_buf(),
+                    source,
+                })?;
+            }
+            labels.write_png(&path)?;
         }
         bar.inc(1);
         Ok(())
