@@ -100,3 +100,75 @@ fn error_chain(e: &anyhow::Error) -> String {
     }
     msg
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Command {
+        match Cli::try_parse_from([&["cfpose"], args].concat()) {
+            Ok(cli) => cli.command,
+            Err(e) => panic!("{args:?}: {e}"),
+        }
+    }
+
+    #[test]
+    fn old_overwrite_spelling_still_parses() {
+        let import = ["import-densefusion", "--estimator", "e.pth"];
+        let rest = ["--preset", "paper-lm", "--out", "w"];
+        for flag in ["--overwrite", "--force"] {
+            match parse(&[&import[..], &rest[..], &[flag]].concat()) {
+                Command::ImportDensefusion(a) => assert!(a.overwrite, "{flag}"),
+                c => panic!("{c:?}"),
+            }
+        }
+        match parse(&["synth", "--out", "d", "--force"]) {
+            Command::Synth(a) => assert!(a.overwrite),
+            c => panic!("{c:?}"),
+        }
+    }
+
+    #[test]
+    fn old_budget_spellings_still_parse() {
+        for flag in ["--minutes", "--budget-minutes", "--budget"] {
+            match parse(&["train", "--dataset", "d", "--out", "r", flag, "2.5"]) {
+                Command::Train(a) => assert_eq!(a.minutes, Some(2.5), "{flag}"),
+                c => panic!("{c:?}"),
+            }
+            match parse(&["train-seg", "--dataset", "d", "--out", "r", flag, "3"]) {
+                Command::TrainSeg(a) => assert_eq!(a.minutes, Some(3.0), "{flag}"),
+                c => panic!("{c:?}"),
+            }
+            match parse(&["ablate", "--dataset", "d", flag, "7"]) {
+                Command::Ablate(a) => assert_eq!(a.minutes, 7.0, "{flag}"),
+                c => panic!("{c:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn old_spellings_are_hidden_from_help() {
+        use clap::CommandFactory;
+        let mut cmd = Cli::command();
+        let help = |cmd: &mut clap::Command, name: &str| {
+            let sub = cmd.find_subcommand_mut(name).map(|c| c.render_long_help());
+            sub.map(|h| h.to_string()).unwrap_or_default()
+        };
+        let train = help(&mut cmd, "train");
+        assert!(
+            train.contains("--minutes") && !train.contains("--budget"),
+            "{train}"
+        );
+        let import = help(&mut cmd, "import-densefusion");
+        assert!(
+            import.contains("--overwrite") && !import.contains("--force"),
+            "{import}"
+        );
+    }
+
+    #[test]
+    fn cli_is_well_formed() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+}

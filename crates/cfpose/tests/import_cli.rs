@@ -271,7 +271,7 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
     assert!(bundle.refiner.is_none() && !bundle.card.has_refiner);
     assert!(!out.join(REFINER_FILE).exists());
 
-    // An existing model is kept unless --force.
+    // An existing model is kept unless --overwrite (or its old spelling --force).
     let card_before = std::fs::read(out.join(MODEL_CARD_FILE)).unwrap();
     let args = [
         "import-densefusion",
@@ -287,13 +287,14 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
     let o = cfpose(&args);
     let (_, stderr) = text(&o);
     assert!(
-        !o.status.success() && stderr.contains("--force"),
+        !o.status.success() && stderr.contains("--overwrite"),
         "{stderr}"
     );
     assert_eq!(
         std::fs::read(out.join(MODEL_CARD_FILE)).unwrap(),
         card_before
     );
+    // The hidden alias of one release.
     let o = cfpose(&[&args[..], &["--force"]].concat());
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stdout}\n{stderr}");

@@ -6,32 +6,31 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
+use cfpose_data::Dataset;
 use cfpose_data::eval::{self, EvalConfig, Report};
 use cfpose_data::plot::{BarGroup, write_bar_chart};
-use cfpose_data::{Dataset, DatasetFormat};
-use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
 use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::Args;
 
+use super::args::{BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, PresetArg, RuntimeArgs};
+
 /// Refiner iterations of the "refined" columns.
 pub const ABLATE_REFINE_ITERATIONS: usize = 2;
 
 #[derive(Debug, Args)]
 pub struct AblateArgs {
-    /// Dataset root with a training split and a test split.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
-    /// Model preset.
-    #[arg(long, default_value = "small")]
-    pub preset: String,
-    /// Training minutes per variant.
-    #[arg(long)]
-    pub budget: f64,
+    // The dataset, with a training split and a test split.
+    #[command(flatten)]
+    pub data: DatasetArgs,
+    /// Model preset (architecture and crop).
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: PresetArg,
+    /// Wall-clock training budget in minutes, per variant.
+    #[arg(long, aliases = BUDGET_ALIASES)]
+    pub minutes: f64,
     /// Variants to compare (default: all six).
     #[arg(long, value_delimiter = ',')]
     pub fusions: Vec<Fusion>,
@@ -46,9 +45,12 @@ pub struct AblateArgs {
     /// omitted (then the scores of the test split are not held out from model selection).
     #[arg(long)]
     pub val_split: Option<String>,
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
-    #[arg(long, default_value_t = 1)]
+    // --threads: libtorch threads of each variant's training when --jobs is 1 (more jobs
+    // train with one thread each).
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+    /// Random seed, the same for every variant.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
     /// A TOML file of TrainConfig fields shared by every variant.
     #[arg(long)]
@@ -68,7 +70,7 @@ struct Cell {
 }
 
 pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
+    let device = args.runtime.device.to_device()?;
     let fusions = if args.fusions.is_empty() {
         Fusion::ALL.to_vec()
     } else {
@@ -81,13 +83,16 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             toml::from_str::<TrainConfig>(&text)
                 .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
         }
-        None => TrainConfig::budget(args.budget, args.seed),
+        None => TrainConfig::budget(args.minutes, args.seed),
     };
-    train.budget_minutes = Some(args.budget);
+    train.budget_minutes = Some(args.minutes);
     train.seed = args.seed;
-    let preset: Preset = args.preset.parse()?;
+    if let Some(t) = args.runtime.threads {
+        train.threads = t;
+    }
+    let preset = Preset::from(args.preset);
     let crop = preset.default_crop();
-    let test = Dataset::open(&args.dataset, args.format, &args.test_split, None)
+    let test = Dataset::open(&args.data.dataset, args.data.format, &args.test_split, None)
         .with_context(|| format!("opening the {} split", args.test_split))?;
     if args.jobs > 1 {
         train.threads = 1;
@@ -99,8 +104,8 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             model: preset.model_config().with_fusion(fusion),
             train: train.clone(),
             data: DataConfig {
-                dataset: args.dataset.clone(),
-                format: args.format,
+                dataset: args.data.dataset.clone(),
+                format: args.data.format,
                 train_split: args.train_split.clone(),
                 val_split: args.val_split.clone().unwrap_or(args.test_split.clone()),
                 crop,
@@ -116,7 +121,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             let run_dir = args.out.join(fusion.name());
             println!(
                 "{fusion}: training {:.1} min -> {}",
-                args.budget,
+                args.minutes,
                 run_dir.display()
             );
             let mut t = Trainer::create(&run_dir, run_cfg(fusion)?, device)?;
@@ -131,7 +136,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             let log = args.out.join(format!("{}.train.log", fusion.name()));
             println!(
                 "{fusion}: training {:.1} min -> {} (log {})",
-                args.budget,
+                args.minutes,
                 run_dir.display(),
                 log.display()
             );
@@ -143,7 +148,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
                     "warn",
                     "train",
                     "--device",
-                    &args.device.to_string(),
+                    &args.runtime.device.to_string(),
                 ])
                 .arg("--run-config")
                 .arg(&cfg_path)
@@ -217,7 +222,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         .collect();
     write_bar_chart(
         &chart,
-        &format!("fusion variants, {} min each, refined", args.budget),
+        &format!("fusion variants, {} min each, refined", args.minutes),
         "percent",
         &categories,
         &groups,

@@ -14,7 +14,6 @@ use cfpose_data::masks::InstanceMask;
 use cfpose_data::sample::CropMode;
 use cfpose_data::{RgbdFrame, frame_io};
 use cfpose_geom::Intrinsics;
-use cfpose_net::DeviceSpec;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
 use cfpose_net::infer::{DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FrameTimings};
 use cfpose_net::mask_source::{FrameRef, MaskSource};
@@ -24,6 +23,8 @@ use cfpose_net::preset::Preset;
 use cfpose_net::seg::{SegCard, Segmenter};
 use clap::Args;
 use serde::Serialize;
+
+use super::args::{PresetArg, RuntimeArgs};
 
 /// The paper's per-stage times on a 2080 Ti (Section IV-D), ms per image.
 pub const PAPER_MS: [(&str, f64); 3] = [
@@ -37,10 +38,9 @@ pub struct BenchArgs {
     /// Trained weights; without them, fresh weights of --preset (timing only).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Preset of fresh weights: `small` (320x240 frames, 80x80 crops) or `paper-ycbv` /
-    /// `paper-lm` (640x480, reference crops).
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    /// Preset of fresh weights: `small` times 320x240 frames, the paper presets 640x480.
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: PresetArg,
     #[arg(long, default_value = "v2")]
     pub fusion: Fusion,
     /// A dataset folder whose split's frames and GT masks are timed; default: generated
@@ -67,11 +67,8 @@ pub struct BenchArgs {
     /// how well the segmenter is trained).
     #[arg(long)]
     pub seg: Option<PathBuf>,
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -124,7 +121,7 @@ struct Case {
 }
 
 fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Result<Estimator> {
-    let preset: Preset = args.preset.parse()?;
+    let preset = Preset::from(args.preset);
     let card = if preset == Preset::Small {
         let objects = ObjectEntry::builtin();
         ModelCard::new(
@@ -236,8 +233,7 @@ fn cases(args: &BenchArgs, est: &Estimator, image: (u32, u32)) -> anyhow::Result
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
-    cfpose_net::engine::set_threads(args.threads);
-    let device = args.device.to_device()?;
+    let device = args.runtime.apply()?;
     let mut est = match &args.weights {
         Some(w) => Estimator::load(w, device)
             .with_context(|| format!("loading weights from {}", w.display()))?,
@@ -301,9 +297,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let report = Report {
         preset: match &args.weights {
             Some(w) => w.display().to_string(),
-            None => format!("fresh {}/{}", args.preset, args.fusion),
+            None => format!("fresh {}/{}", Preset::from(args.preset), args.fusion),
         },
-        device: args.device.to_string(),
+        device: args.runtime.device.to_string(),
         threads: cfpose_net::engine::engine_info().threads,
         frames,
         image: (cases[0].frame.width(), cases[0].frame.height()),

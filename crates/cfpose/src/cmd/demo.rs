@@ -12,12 +12,13 @@ use anyhow::{Context, bail};
 use cfpose_data::Dataset;
 use cfpose_data::eval::{self, EvalConfig, write_report};
 use cfpose_data::synth::{self, OutputMode, SynthConfig, builtin_synth_objects};
-use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
 use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::Args;
+
+use super::args::{BUDGET_ALIASES, DEFAULT_SEED, OVERWRITE_ALIAS, RuntimeArgs};
 
 /// Image size of the demo's frames (small images render and load fast; the crops are
 /// resized to 80×80 anyway).
@@ -38,19 +39,19 @@ pub struct DemoArgs {
     /// Output folder (dataset, run, results, report, overlays).
     #[arg(long, default_value = "runs/demo")]
     pub out: PathBuf,
-    /// Total budget in minutes (synthesis, training, evaluation).
-    #[arg(long, default_value_t = 10.0)]
+    /// Wall-clock budget in minutes, all stages (synthesis, training, evaluation).
+    #[arg(long, aliases = BUDGET_ALIASES, default_value_t = 10.0)]
     pub minutes: f64,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// Fusion variant to train.
     #[arg(long, default_value = "v2")]
     pub fusion: Fusion,
     /// Replace an existing demo folder.
-    #[arg(long)]
+    #[arg(long, alias = OVERWRITE_ALIAS)]
     pub overwrite: bool,
-    #[arg(long, default_value_t = 1)]
+    /// Random seed (data, training).
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
 }
 
@@ -105,7 +106,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         std::fs::remove_dir_all(&args.out)
             .with_context(|| format!("removing {}", args.out.display()))?;
     }
-    let device = args.device.to_device()?;
+    let device = args.runtime.apply()?;
     let data = args.out.join("data");
     println!(
         "1/4 synthesising the built-in objects ({}x{}) -> {}",
@@ -123,14 +124,17 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     println!(
         "2/4 training small/{} on {} for {:.1} minutes -> {}",
         args.fusion,
-        args.device,
+        args.runtime.device,
         budget,
         run_dir.display()
     );
     let cfg = RunConfig {
         preset: Preset::Small.as_str().into(),
         model: Preset::Small.model_config().with_fusion(args.fusion),
-        train: TrainConfig::budget(budget, args.seed),
+        train: TrainConfig {
+            threads: args.runtime.threads(),
+            ..TrainConfig::budget(budget, args.seed)
+        },
         data: DataConfig {
             dataset: data.clone(),
             format: None,

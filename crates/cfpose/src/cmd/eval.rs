@@ -7,9 +7,11 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use cfpose_data::eval::{self, EvalConfig, Metric, write_report};
-use cfpose_data::{Dataset, DatasetFormat, Estimate, results};
+use cfpose_data::{Dataset, Estimate, results};
 use cfpose_geom::metrics::AdiDirection;
 use clap::{Args, ValueEnum};
+
+use super::args::DatasetSplitArgs;
 
 /// Layouts of a results input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -32,15 +34,8 @@ pub enum Direction {
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// Dataset folder (BOP, original YCB-Video, or DenseFusion's preprocessed LineMOD).
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Dataset layout; detected from the folder when omitted.
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
-    /// Split to evaluate (BOP split folder, YCB-V image_sets list or list file, LineMOD split).
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    #[command(flatten)]
+    pub data: DatasetSplitArgs,
     /// Targets file (BOP19 layout); default: the dataset's `test_targets_bop19.json` for test
     /// splits, else every annotated (image, object).
     #[arg(long)]
@@ -95,13 +90,14 @@ fn read_densefusion_ycb(dir: &Path, dataset: &Dataset) -> anyhow::Result<Vec<Est
 /// Runs the evaluation.
 pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     let started = Instant::now();
+    let root = &args.data.source.dataset;
     let dataset = Dataset::open(
-        &args.dataset,
-        args.format,
-        &args.split,
+        root,
+        args.data.source.format,
+        &args.data.split,
         args.targets.as_deref(),
     )
-    .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
+    .with_context(|| format!("opening dataset {}", root.display()))?;
     tracing::info!(
         "dataset {} ({}, split {}): {} frames, {} objects, {} targets",
         dataset.root.display(),

@@ -19,6 +19,8 @@ use cfpose_net::checkpoint::{
 use cfpose_net::model::Fusion;
 use clap::{Args, ValueEnum};
 
+use super::args::OVERWRITE_ALIAS;
+
 /// The presets DenseFusion released weights for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PaperPreset {
@@ -57,8 +59,8 @@ pub struct ImportArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Replace a model already in `--out`.
-    #[arg(long)]
-    pub force: bool,
+    #[arg(long, alias = OVERWRITE_ALIAS)]
+    pub overwrite: bool,
 }
 
 fn parse_fusion(s: &str) -> Result<Fusion, String> {
@@ -68,9 +70,9 @@ fn parse_fusion(s: &str) -> Result<Fusion, String> {
 /// Imports, writes the bundle and prints what was imported.
 pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
     let card_path = args.out.join(MODEL_CARD_FILE);
-    if card_path.exists() && !args.force {
+    if card_path.exists() && !args.overwrite {
         bail!(
-            "{} already holds a model ({MODEL_CARD_FILE}); pass --force to replace it",
+            "{} already holds a model ({MODEL_CARD_FILE}); pass --overwrite to replace it",
             args.out.display()
         );
     }

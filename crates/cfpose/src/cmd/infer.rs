@@ -4,29 +4,22 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
-use cfpose_net::DeviceSpec;
 use cfpose_net::engine::Precision;
 use cfpose_net::infer::{EstimateOptions, Estimator, infer_dataset};
 use cfpose_net::mask_source::MaskSource;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::args::{DatasetSplitArgs, RuntimeArgs};
+
 /// Refiner iterations at evaluation (the reference's YCB-Video setting).
 pub const DEFAULT_REFINE_ITERATIONS: usize = 2;
 
 #[derive(Debug, Args)]
 pub struct InferArgs {
-    /// Dataset root.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
-    /// Split to run on.
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    #[command(flatten)]
+    pub data: DatasetSplitArgs,
     /// A run directory (its `best/` is used when present) or a weights folder.
     #[arg(long)]
     pub weights: PathBuf,
@@ -45,23 +38,18 @@ pub struct InferArgs {
     /// `reference` for imported weights.
     #[arg(long, value_parser = super::train::parse_crop)]
     pub crop: Option<CropMode>,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// `f32`, or `mixed` (CUDA autocast, f16 convolutions and products).
     #[arg(long, default_value = "f32")]
     pub precision: Precision,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
     /// Output BOP19 CSV.
     #[arg(long)]
     pub out: PathBuf,
 }
 
 pub fn run(args: &InferArgs) -> anyhow::Result<()> {
-    cfpose_net::engine::set_threads(args.threads);
-    let device = args.device.to_device()?;
+    let device = args.runtime.apply()?;
     let est = Estimator::load(&args.weights, device)
         .with_context(|| format!("loading weights from {}", args.weights.display()))?
         .with_precision(args.precision)?
@@ -74,8 +62,9 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
         None => est.trained_crop,
     };
     let masks = args.masks.dataset_input().context("--masks")?;
-    let dataset = cfpose_data::Dataset::open(&args.dataset, args.format, &args.split, None)
-        .with_context(|| format!("opening {} split {}", args.dataset.display(), args.split))?;
+    let (root, split) = (&args.data.source.dataset, &args.data.split);
+    let dataset = cfpose_data::Dataset::open(root, args.data.source.format, split, None)
+        .with_context(|| format!("opening {} split {split}", root.display()))?;
     let bar = ProgressBar::new(dataset.frames.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("infer [{bar:30}] {pos}/{len} frames ETA {eta}")

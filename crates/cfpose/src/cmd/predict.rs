@@ -9,7 +9,6 @@ use cfpose_data::frame_io::{self, DEFAULT_DEPTH_SCALE_MM};
 use cfpose_data::overlay::{OverlayObject, OverlayStyle, write_overlay};
 use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
 use cfpose_geom::{Intrinsics, Pose};
-use cfpose_net::DeviceSpec;
 use cfpose_net::infer::{
     DEFAULT_MIN_FRACTION_OF_LARGEST, DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator,
     FramePoses, ObjectPose,
@@ -17,6 +16,8 @@ use cfpose_net::infer::{
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
 use serde::Serialize;
+
+use super::args::RuntimeArgs;
 
 /// File names in the output folder.
 pub const POSES_JSON: &str = "poses.json";
@@ -48,6 +49,7 @@ pub struct PredictArgs {
     /// Split of a dataset folder.
     #[arg(long, default_value = "test")]
     pub split: String,
+    /// Layout of a dataset folder (`bop`, `ycbv`, `linemod`); detected when omitted.
     #[arg(long)]
     pub format: Option<DatasetFormat>,
     /// Millimetres per raw depth unit. Default: the camera file's / dataset's `depth_scale`,
@@ -79,11 +81,8 @@ pub struct PredictArgs {
     /// Do not draw overlays.
     #[arg(long)]
     pub no_overlay: bool,
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// Output folder (`poses.json`, `results.csv`, `overlay.png` or `overlays/`).
     #[arg(long)]
     pub out: PathBuf,
@@ -168,8 +167,7 @@ fn object_json(p: &ObjectPose) -> ObjectJson {
 }
 
 pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
-    cfpose_net::engine::set_threads(args.threads);
-    let device = args.device.to_device()?;
+    let device = args.runtime.apply()?;
     let folder_mode = args.frames.is_some();
     if !folder_mode && args.rgb.is_none() {
         bail!("give a frame (--rgb, --depth, --camera) or a folder of frames (--frames)");

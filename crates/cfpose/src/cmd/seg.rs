@@ -5,40 +5,39 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cfpose_data::{Dataset, DatasetFormat};
+use cfpose_data::Dataset;
+use cfpose_net::NetError;
 use cfpose_net::mask_source::label_path;
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
     SegTrainer, Segmenter, evaluate_frames, preset::SegPreset,
 };
-use cfpose_net::{DeviceSpec, NetError};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::args::{
+    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPresetArg,
+};
+
 #[derive(Debug, Args)]
 pub struct TrainSegArgs {
-    /// Dataset root (BOP, YCB-Video or LineMOD layout).
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
+    #[command(flatten)]
+    pub data: DatasetArgs,
     /// Training split.
     #[arg(long, default_value = "train")]
     pub train_split: String,
     /// Held-out split whose mIoU is measured after each epoch (picks `best/`).
     #[arg(long, default_value = "test")]
     pub val_split: String,
-    /// Network preset: `small` (about 290k parameters, half resolution, for CPUs) or
-    /// `reference` (§18's VGG-16 SegNet, 29M parameters).
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    /// Network preset (architecture and schedule).
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: SegPresetArg,
     /// Most epochs (one epoch = one pass over the training frames).
     #[arg(long, default_value_t = 100)]
     pub epochs: usize,
     /// Wall-clock budget in minutes (the run validates, saves and stops when it is spent).
-    #[arg(long)]
-    pub budget_minutes: Option<f64>,
+    #[arg(long, aliases = BUDGET_ALIASES)]
+    pub minutes: Option<f64>,
     /// Adam learning rate [default: 3e-3 for small, 1e-4 (the reference's) otherwise].
     #[arg(long)]
     pub lr: Option<f64>,
@@ -61,14 +60,11 @@ pub struct TrainSegArgs {
     /// Frame loading threads per batch.
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    #[arg(long, default_value_t = 1)]
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+    /// Random seed (initial weights, batch order, augmentation).
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
     /// Run directory (created): latest weights, `best/`, `log.jsonl`, `seg_train.toml`.
     #[arg(long)]
     pub out: PathBuf,
@@ -76,15 +72,8 @@ pub struct TrainSegArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalSegArgs {
-    /// Dataset root.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Dataset layout; detected when omitted.
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
-    /// Split to score.
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    #[command(flatten)]
+    pub data: DatasetSplitArgs,
     /// Weights folder (`seg.toml` + `segnet.safetensors`), or a `train-seg` run (its
     /// `best/` is used).
     #[arg(long)]
@@ -96,23 +85,19 @@ pub struct EvalSegArgs {
     /// `DIR/SSSSSS/IIIIII.png` (scene, image id), the layout `cfpose infer --masks DIR` reads.
     #[arg(long)]
     pub save_labels: Option<PathBuf>,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
 }
 
 /// The run config the flags describe (preset-dependent defaults filled in).
 pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
-    let preset: SegPreset = args.preset.parse()?;
+    let preset = SegPreset::from(args.preset);
     // num_classes is set from the training split when the run starts.
     let model = preset.model_config(0);
     let defaults = preset.train_config();
     let train = SegTrainConfig {
         epochs: args.epochs,
-        budget_minutes: args.budget_minutes,
+        budget_minutes: args.minutes,
         batch_size: args.batch_size.unwrap_or(defaults.batch_size),
         lr: args.lr.unwrap_or(defaults.lr),
         anneal_lr_to: args.anneal_lr_to.or(defaults.anneal_lr_to),
@@ -124,7 +109,7 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
         augment: !args.no_augment,
         val_frames: args.val_frames,
         workers: args.workers,
-        threads: args.threads,
+        threads: args.runtime.threads(),
         seed: args.seed,
         ..defaults
     };
@@ -133,8 +118,8 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
         model,
         train,
         data: SegDataConfig {
-            dataset: args.dataset.clone(),
-            format: args.format,
+            dataset: args.data.dataset.clone(),
+            format: args.data.format,
             train_split: args.train_split.clone(),
             val_split: args.val_split.clone(),
         },
@@ -142,7 +127,7 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
 }
 
 pub fn train(args: &TrainSegArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
+    let device = args.runtime.device.to_device()?;
     let cfg = run_config(args)?;
     let mut trainer = SegTrainer::create(&args.out, cfg, device)
         .with_context(|| format!("starting a segmentation run in {}", args.out.display()))?;
@@ -166,16 +151,16 @@ pub fn train(args: &TrainSegArgs) -> anyhow::Result<()> {
 }
 
 pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
-    cfpose_net::engine::set_threads(args.threads);
+    let device = args.runtime.apply()?;
     let seg = Segmenter::load(&args.weights, device).with_context(|| {
         format!(
             "loading segmentation weights from {}",
             args.weights.display()
         )
     })?;
-    let dataset = Dataset::open(&args.dataset, args.format, &args.split, None)
-        .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
+    let (root, split) = (&args.data.source.dataset, &args.data.split);
+    let dataset = Dataset::open(root, args.data.source.format, split, None)
+        .with_context(|| format!("opening dataset {}", root.display()))?;
     let bar = ProgressBar::new(dataset.frames.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
@@ -197,7 +182,7 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
         Ok(())
     });
     bar.finish_and_clear();
-    let report = report.with_context(|| format!("segmenting split {}", args.split))?;
+    let report = report.with_context(|| format!("segmenting split {split}"))?;
     print_report(&report);
     if let Some(out) = &args.out {
         let paths = report

@@ -12,6 +12,8 @@ use cfpose_geom::Intrinsics;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::args::{DEFAULT_SEED, OVERWRITE_ALIAS};
+
 /// Split folders `synth` writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Split {
@@ -51,7 +53,7 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 10)]
     pub frames: u32,
     /// Random seed; the same seed gives byte-identical output.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
     /// Image size `WIDTHxHEIGHT`.
     #[arg(long, default_value = "640x480", value_parser = parse_size)]
@@ -76,7 +78,7 @@ pub struct SynthArgs {
     #[arg(long, conflicts_with = "overwrite")]
     pub append: bool,
     /// Replace an existing output folder.
-    #[arg(long)]
+    #[arg(long, alias = OVERWRITE_ALIAS)]
     pub overwrite: bool,
 }
 

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
-use cfpose_net::DeviceSpec;
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
 use cfpose_net::train::{
@@ -13,6 +12,8 @@ use cfpose_net::train::{
 };
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+
+use super::args::{BUDGET_ALIASES, PresetArg, RuntimeArgs};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -22,9 +23,9 @@ pub struct TrainArgs {
     /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
     #[arg(long)]
     pub format: Option<DatasetFormat>,
-    /// Model preset: `small`, `paper-ycbv` or `paper-lm`.
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    /// Model preset (architecture and default crop).
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: PresetArg,
     /// Fusion variant: densefusion, intra, inter, v1, v2, v3.
     #[arg(long, default_value = "v2")]
     pub fusion: Fusion,
@@ -35,15 +36,14 @@ pub struct TrainArgs {
     /// run's config.toml holds them).
     #[arg(long)]
     pub resume: bool,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// Most epochs (one epoch = one pass over the training items).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Wall-clock budget in minutes.
-    #[arg(long)]
-    pub budget_minutes: Option<f64>,
+    /// Wall-clock budget in minutes (the run validates, saves and stops when it is spent).
+    #[arg(long, aliases = BUDGET_ALIASES)]
+    pub minutes: Option<f64>,
     /// Mini-batch size.
     #[arg(long)]
     pub batch_size: Option<usize>,
@@ -78,8 +78,8 @@ pub struct TrainArgs {
     /// Validation items per epoch (0 = all).
     #[arg(long)]
     pub val_samples: Option<usize>,
-    /// Crop: `reference` (border-list snapping, §12.2) or `resize:S` (S×S); default
-    /// `resize:80` for `small`, `reference` otherwise.
+    /// Crop: `reference` (border-list snapping, §12.2) or `resize:S` (S×S); default: the
+    /// preset's (`resize:80` for `small`, `reference` otherwise).
     #[arg(long, value_parser = parse_crop)]
     pub crop: Option<CropMode>,
     /// Replace the background of training frames with procedural textures.
@@ -88,9 +88,7 @@ pub struct TrainArgs {
     /// Data worker threads.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// libtorch threads (0 = its default).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    /// Random seed [default: 1, or the --config file's].
     #[arg(long)]
     pub seed: Option<u64>,
     /// A TOML file with `[train]`-table fields (TrainConfig) applied before the flags.
@@ -120,7 +118,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     let Some(dataset) = args.dataset.clone() else {
         bail!("--dataset is required for a new run (or pass --resume)");
     };
-    let preset: Preset = args.preset.parse()?;
+    let preset = Preset::from(args.preset);
     let mut model = preset.model_config().with_fusion(args.fusion);
     if let Some(c) = args.centre_points {
         model.centre_points = c;
@@ -142,8 +140,8 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if let Some(e) = args.epochs {
         train.epochs = e;
     }
-    if args.budget_minutes.is_some() {
-        train.budget_minutes = args.budget_minutes;
+    if args.minutes.is_some() {
+        train.budget_minutes = args.minutes;
     }
     if let Some(b) = args.batch_size {
         train.batch_size = b;
@@ -164,7 +162,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if let Some(w) = args.workers {
         train.workers = w;
     }
-    if let Some(t) = args.threads {
+    if let Some(t) = args.runtime.threads {
         train.threads = t;
     }
     if let Some(s) = args.seed {
@@ -187,7 +185,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
+    let device = args.runtime.device.to_device()?;
     let mut trainer = if args.resume {
         Trainer::resume(&args.out, device)
             .with_context(|| format!("resuming {}", args.out.display()))?

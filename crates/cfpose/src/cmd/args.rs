@@ -1,0 +1,135 @@
+//! Argument groups and values shared by the subcommands, so each flag is spelled, typed
+//! and documented once.
+
+use std::path::PathBuf;
+
+use cfpose_data::DatasetFormat;
+use cfpose_net::DeviceSpec;
+use cfpose_net::preset::Preset;
+use cfpose_net::seg::preset::SegPreset;
+use clap::{Args, ValueEnum};
+
+/// The seed of every subcommand that draws random numbers (training, synthesis), unless
+/// `--seed` says otherwise; the library configs default to it too.
+pub const DEFAULT_SEED: u64 = 1;
+
+/// Hidden old spellings of `--minutes` (the wall-clock budget), kept for one release.
+pub const BUDGET_ALIASES: [&str; 2] = ["budget", "budget-minutes"];
+/// Hidden old spelling of `--overwrite`, kept for one release.
+pub const OVERWRITE_ALIAS: &str = "force";
+
+/// `--dataset` and `--format`.
+#[derive(Debug, Clone, Args)]
+pub struct DatasetArgs {
+    /// Dataset root (BOP, YCB-Video, or DenseFusion's preprocessed LineMOD layout).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Dataset layout (`bop`, `ycbv`, `linemod`); detected from the folder when omitted.
+    #[arg(long)]
+    pub format: Option<DatasetFormat>,
+}
+
+/// [`DatasetArgs`] and the one `--split` a command reads.
+#[derive(Debug, Clone, Args)]
+pub struct DatasetSplitArgs {
+    #[command(flatten)]
+    pub source: DatasetArgs,
+    /// Split to read (BOP split folder, YCB-Video image_sets list or list file, LineMOD
+    /// split).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+}
+
+/// `--device` and `--threads`.
+#[derive(Debug, Clone, Args)]
+pub struct RuntimeArgs {
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long, default_value = "cpu")]
+    pub device: DeviceSpec,
+    /// libtorch threads [default: 0 = libtorch's own choice, or a run config's `threads`].
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl RuntimeArgs {
+    /// The threads to give libtorch (0 = its default).
+    pub fn threads(&self) -> usize {
+        self.threads.unwrap_or(0)
+    }
+
+    /// Sets libtorch's threads and returns the device.
+    pub fn apply(&self) -> anyhow::Result<cfpose_net::Device> {
+        cfpose_net::engine::set_threads(self.threads());
+        Ok(self.device.to_device()?)
+    }
+}
+
+/// `--preset` of the pose network ([`Preset`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
+pub enum PresetArg {
+    /// CPU-sized network, 80x80 crops (minutes of training).
+    #[default]
+    Small,
+    /// DenseFusion's YCB-Video network (N = 1000 points, 21 classes), reference crops.
+    #[value(alias = "ycbv", alias = "paper_ycbv")]
+    PaperYcbv,
+    /// DenseFusion's LineMOD network (N = 500 points, 13 objects), reference crops.
+    #[value(alias = "lm", alias = "linemod", alias = "paper_lm")]
+    PaperLm,
+}
+
+impl From<PresetArg> for Preset {
+    fn from(p: PresetArg) -> Self {
+        match p {
+            PresetArg::Small => Self::Small,
+            PresetArg::PaperYcbv => Self::PaperYcbv,
+            PresetArg::PaperLm => Self::PaperLm,
+        }
+    }
+}
+
+/// `--preset` of the segmentation network ([`SegPreset`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
+pub enum SegPresetArg {
+    /// About 290k parameters at half resolution, for CPUs.
+    #[default]
+    Small,
+    /// §18's VGG-16 SegNet (29M parameters).
+    #[value(alias = "paper")]
+    Reference,
+}
+
+impl From<SegPresetArg> for SegPreset {
+    fn from(p: SegPresetArg) -> Self {
+        match p {
+            SegPresetArg::Small => Self::Small,
+            SegPresetArg::Reference => Self::Reference,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn value_enums_name_the_library_presets() {
+        for p in PresetArg::value_variants() {
+            let name = p.to_possible_value().map(|v| v.get_name().to_string());
+            assert_eq!(name.as_deref(), Some(Preset::from(*p).as_str()));
+        }
+        for p in SegPresetArg::value_variants() {
+            let name = p.to_possible_value().map(|v| v.get_name().to_string());
+            assert_eq!(name.as_deref(), Some(SegPreset::from(*p).as_str()));
+        }
+    }
+
+    #[test]
+    fn the_library_configs_default_to_the_seed() {
+        assert_eq!(cfpose_net::train::TrainConfig::default().seed, DEFAULT_SEED);
+        assert_eq!(
+            cfpose_net::seg::SegTrainConfig::default().seed,
+            DEFAULT_SEED
+        );
+    }
+}
