@@ -3,15 +3,13 @@
 
 use std::path::PathBuf;
 
+use super::args::{DatasetSplitArgs, RuntimeArgs};
 use anyhow::Context;
 use cfpose_data::sample::CropMode;
 use cfpose_net::engine::Precision;
 use cfpose_net::infer::{EstimateOptions, Estimator, infer_dataset};
 use cfpose_net::mask_source::MaskSource;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
-
-use super::args::{DatasetSplitArgs, RuntimeArgs};
 
 /// Refiner iterations at evaluation (the reference's YCB-Video setting).
 pub const DEFAULT_REFINE_ITERATIONS: usize = 2;
@@ -65,12 +63,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
     let (root, split) = (&args.data.source.dataset, &args.data.split);
     let dataset = cfpose_data::Dataset::open(root, args.data.source.format, split, None)
         .with_context(|| format!("opening {} split {split}", root.display()))?;
-    let bar = ProgressBar::new(dataset.frames.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("infer [{bar:30}] {pos}/{len} frames ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    let bar = super::progress::bar(dataset.frames.len() as u64, "infer", "frames");
     let out = infer_dataset(&est, dataset, &masks, crop, args.refine, &mut |k, _| {
         bar.set_position(k as u64);
     })?;

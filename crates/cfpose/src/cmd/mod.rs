@@ -10,6 +10,7 @@ pub mod infer;
 pub mod info;
 pub mod overlays;
 pub mod predict;
+pub mod progress;
 pub mod seg;
 pub mod synth;
 pub mod train;

@@ -4,6 +4,9 @@
 
 use std::path::PathBuf;
 
+use super::args::{
+    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPresetArg,
+};
 use anyhow::Context;
 use cfpose_data::Dataset;
 use cfpose_net::NetError;
@@ -13,11 +16,6 @@ use cfpose_net::seg::{
     SegTrainer, Segmenter, evaluate_frames, preset::SegPreset,
 };
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
-
-use super::args::{
-    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPresetArg,
-};
 
 #[derive(Debug, Args)]
 pub struct TrainSegArgs {
@@ -161,11 +159,7 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
     let (root, split) = (&args.data.source.dataset, &args.data.split);
     let dataset = Dataset::open(root, args.data.source.format, split, None)
         .with_context(|| format!("opening dataset {}", root.display()))?;
-    let bar = ProgressBar::new(dataset.frames.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = super::progress::bar(dataset.frames.len() as u64, "eval-seg", "frames");
     let frames: Vec<usize> = (0..dataset.frames.len()).collect();
     let report = evaluate_frames(&seg, &dataset, &frames, &mut |frame, labels| {
         if let Some(dir) = &args.save_labels {
@@ -236,7 +230,7 @@ fn print_report(r: &SegReport) {
 
 /// A progress bar per epoch and one line per finished epoch.
 #[derive(Default)]
-struct Bars(super::train::EpochBar);
+struct Bars(super::progress::EpochBar);
 
 impl SegObserver for Bars {
     fn event(&mut self, event: SegEvent<'_>) {

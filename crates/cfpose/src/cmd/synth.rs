@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use super::args::{DEFAULT_SEED, OVERWRITE_ALIAS};
 use anyhow::{Context, bail};
 use cfpose_data::mesh::LengthUnit;
 use cfpose_data::synth::{
@@ -10,9 +11,6 @@ use cfpose_data::synth::{
 };
 use cfpose_geom::Intrinsics;
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
-
-use super::args::{DEFAULT_SEED, OVERWRITE_ALIAS};
 
 /// Split folders `synth` writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -168,11 +166,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         _ => OutputMode::Create,
     };
     let total = u64::from(args.scenes) * u64::from(args.frames);
-    let bar = ProgressBar::new(total);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = super::progress::bar(total, "synth", "frames");
     tracing::info!(
         "synth: {} objects, {} scenes x {} frames at {width}x{height} -> {}",
         objects.len(),

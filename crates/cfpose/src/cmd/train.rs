@@ -11,9 +11,9 @@ use cfpose_net::train::{
     DataConfig, EpochRecord, Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer,
 };
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 
 use super::args::{BUDGET_ALIASES, PresetArg, RuntimeArgs};
+use super::progress::EpochBar;
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -222,58 +222,6 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
-}
-
-/// One progress bar per epoch (prefix, position, message, ETA) and a plain line per finished
-/// epoch; shared by the pose and segmentation trainers' observers.
-#[derive(Default)]
-pub struct EpochBar {
-    bar: Option<ProgressBar>,
-}
-
-impl EpochBar {
-    /// Replaces the bar with a new one of `len` steps.
-    pub fn start(&mut self, len: usize, prefix: String) {
-        self.clear();
-        let bar = ProgressBar::new(len as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
-        );
-        bar.set_prefix(prefix);
-        self.bar = Some(bar);
-    }
-
-    /// Moves the bar to `pos` (when `Some`) and shows `msg`.
-    pub fn update(&self, pos: Option<usize>, msg: String) {
-        if let Some(b) = &self.bar {
-            if let Some(p) = pos {
-                b.set_position(p as u64);
-            }
-            b.set_message(msg);
-        }
-    }
-
-    /// Clears the bar and prints the epoch's line.
-    pub fn finish(&mut self, line: &str) {
-        self.clear();
-        eprintln!("{line}");
-    }
-
-    /// Prints a note above the bar.
-    pub fn note(&self, s: &str) {
-        match &self.bar {
-            Some(b) => b.println(s),
-            None => eprintln!("{s}"),
-        }
-    }
-
-    fn clear(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
-        }
-    }
 }
 
 /// Progress bars: one per epoch, with loss, dis, samples/s and ETA.
