@@ -77,6 +77,41 @@ fn run_eval(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// Every overall score of a report at 100 (the ground truth scored against itself).
+fn assert_all_100(r: &serde_json::Value, what: &str) {
+    for key in [
+        "add_auc",
+        "adi_auc",
+        "adi_lt_2cm",
+        "ad_lt_0.1d",
+        "mssd_recall",
+        "mspd_recall",
+    ] {
+        assert_eq!(r["overall"][key], 100.0, "{what} {key}");
+    }
+}
+
+/// `cfpose eval --dataset DS --gt-as-results --out OUT`.
+fn run_eval_gt(ds: &Path, out: &Path) -> (bool, String, String) {
+    let (ds, out) = (ds.to_str().unwrap(), out.to_str().unwrap());
+    run_eval(&["--dataset", ds, "--gt-as-results", "--out", out])
+}
+
+/// `cfpose eval --dataset DS --results CSV EXTRA.. --out OUT`.
+fn run_eval_csv(ds: &Path, csv: &Path, extra: &[&str], out: &Path) -> (bool, String, String) {
+    let (ds, csv, out) = (
+        ds.to_str().unwrap(),
+        csv.to_str().unwrap(),
+        out.to_str().unwrap(),
+    );
+    let args = [
+        &["--dataset", ds, "--results", csv][..],
+        extra,
+        &["--out", out],
+    ];
+    run_eval(&args.concat())
+}
+
 fn report(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
 }
@@ -87,26 +122,11 @@ fn ground_truth_scores_100_and_hand_made_results_score_as_computed() {
     let ds = tmp.path().join("ds");
     tiny_bop(&ds);
     let out = tmp.path().join("gt");
-    let (ok, stdout, stderr) = run_eval(&[
-        "--dataset",
-        ds.to_str().unwrap(),
-        "--gt-as-results",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, stdout, stderr) = run_eval_gt(&ds, &out);
     assert!(ok, "{stderr}");
     assert!(stdout.contains("ADD-S AUC 100.00"), "{stdout}");
     let r = report(&out);
-    for key in [
-        "add_auc",
-        "adi_auc",
-        "adi_lt_2cm",
-        "ad_lt_0.1d",
-        "mssd_recall",
-        "mspd_recall",
-    ] {
-        assert_eq!(r["overall"][key], 100.0, "{key}");
-    }
+    assert_all_100(&r, "tiny");
     assert_eq!(r["overall"]["count"], 3);
     for f in ["report.md", "records.csv", "accuracy_curves.png"] {
         assert!(out.join(f).is_file(), "{f}");
@@ -123,14 +143,7 @@ fn ground_truth_scores_100_and_hand_made_results_score_as_computed() {
     )
     .unwrap();
     let out2 = tmp.path().join("res");
-    let (ok, _, stderr) = run_eval(&[
-        "--dataset",
-        ds.to_str().unwrap(),
-        "--results",
-        csv.to_str().unwrap(),
-        "--out",
-        out2.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = run_eval_csv(&ds, &csv, &[], &out2);
     assert!(ok, "{stderr}");
     let r = report(&out2);
     let o1 = &r["objects"]["1"];
@@ -151,18 +164,12 @@ fn ground_truth_scores_100_and_hand_made_results_score_as_computed() {
 
     // The DenseFusion LineMOD direction is selectable and reported.
     let out3 = tmp.path().join("dir");
-    let (ok, _, _) = run_eval(&[
-        "--dataset",
-        ds.to_str().unwrap(),
-        "--results",
-        csv.to_str().unwrap(),
-        "--adi-direction",
-        "est-to-gt",
-        "--metric",
-        "adi",
-        "--out",
-        out3.to_str().unwrap(),
-    ]);
+    let (ok, _, _) = run_eval_csv(
+        &ds,
+        &csv,
+        &["--adi-direction", "est-to-gt", "--metric", "adi"],
+        &out3,
+    );
     assert!(ok);
     let r = report(&out3);
     assert_eq!(r["adi_direction"], "est_to_gt");
@@ -188,14 +195,7 @@ fn bad_results_are_clear_errors_naming_file_line_and_field() {
         let csv = tmp.path().join(format!("bad{i}.csv"));
         std::fs::write(&csv, row).unwrap();
         let out = tmp.path().join(format!("out{i}"));
-        let (ok, _, stderr) = run_eval(&[
-            "--dataset",
-            ds.to_str().unwrap(),
-            "--results",
-            csv.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let (ok, _, stderr) = run_eval_csv(&ds, &csv, &[], &out);
         assert!(!ok, "case {i} should fail");
         assert!(
             stderr.contains(&format!("bad{i}.csv"))
@@ -224,25 +224,10 @@ fn real_samples_score_100_with_their_own_ground_truth() {
     let tmp = tempfile::tempdir().unwrap();
     for (name, instances) in [("lmo_bop_sample", 38), ("ycbv_sample", 7)] {
         let out = tmp.path().join(name);
-        let (ok, _, stderr) = run_eval(&[
-            "--dataset",
-            data.join(name).to_str().unwrap(),
-            "--gt-as-results",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let (ok, _, stderr) = run_eval_gt(&data.join(name), &out);
         assert!(ok, "{name}: {stderr}");
         let r = report(&out);
         assert_eq!(r["overall"]["count"], instances, "{name}");
-        for key in [
-            "add_auc",
-            "adi_auc",
-            "adi_lt_2cm",
-            "ad_lt_0.1d",
-            "mssd_recall",
-            "mspd_recall",
-        ] {
-            assert_eq!(r["overall"][key], 100.0, "{name} {key}");
-        }
+        assert_all_100(&r, name);
     }
 }

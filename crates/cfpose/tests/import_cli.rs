@@ -31,6 +31,16 @@ fn cfpose(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// `cfpose import-densefusion --estimator EST --preset PRESET EXTRA.. --out OUT`.
+fn import(est: &str, preset: &str, extra: &[&str], out: &str) -> Output {
+    let args = [
+        &["import-densefusion", "--estimator", est, "--preset", preset][..],
+        extra,
+        &["--out", out],
+    ];
+    cfpose(&args.concat())
+}
+
 fn text(o: &Output) -> (String, String) {
     (
         String::from_utf8_lossy(&o.stdout).into_owned(),
@@ -147,17 +157,12 @@ fn imported_densefusion_weights_reproduce_the_reference_also_as_v2() {
 
     let out_dir = tempfile::tempdir().unwrap();
     let df = out_dir.path().join("df");
-    let o = cfpose(&[
-        "import-densefusion",
-        "--estimator",
+    let o = import(
         est_dp.to_str().unwrap(),
-        "--refiner",
-        ref_zip.to_str().unwrap(),
-        "--preset",
         "paper-lm",
-        "--out",
+        &["--refiner", ref_zip.to_str().unwrap()],
         df.to_str().unwrap(),
-    ]);
+    );
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stdout}\n{stderr}");
     assert!(
@@ -186,19 +191,17 @@ fn imported_densefusion_weights_reproduce_the_reference_also_as_v2() {
 
     // The same checkpoints (as make_case wrote them) imported into Fuse_V2.
     let v2 = out_dir.path().join("v2");
-    let o = cfpose(&[
-        "import-densefusion",
-        "--estimator",
+    let o = import(
         case.path().join("estimator.pth").to_str().unwrap(),
-        "--refiner",
-        case.path().join("refiner.pth").to_str().unwrap(),
-        "--preset",
         "paper-lm",
-        "--fusion",
-        "v2",
-        "--out",
+        &[
+            "--refiner",
+            case.path().join("refiner.pth").to_str().unwrap(),
+            "--fusion",
+            "v2",
+        ],
         v2.to_str().unwrap(),
-    ]);
+    );
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stdout}\n{stderr}");
     assert!(
@@ -234,15 +237,7 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
     let out_s = out.to_str().unwrap();
 
     // LineMOD weights (13 objects) into the YCB-Video preset (21): the heads' shapes differ.
-    let o = cfpose(&[
-        "import-densefusion",
-        "--estimator",
-        est,
-        "--preset",
-        "paper-ycbv",
-        "--out",
-        out_s,
-    ]);
+    let o = import(est, "paper-ycbv", &[], out_s);
     let (_, stderr) = text(&o);
     assert!(!o.status.success());
     assert!(
@@ -255,15 +250,7 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
     assert!(!out.exists(), "nothing written on failure");
 
     // Without a refiner: a model with no refiner.
-    let o = cfpose(&[
-        "import-densefusion",
-        "--estimator",
-        est,
-        "--preset",
-        "paper-lm",
-        "--out",
-        out_s,
-    ]);
+    let o = import(est, "paper-lm", &[], out_s);
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("refiner: none given"), "{stdout}");
@@ -273,18 +260,7 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
 
     // An existing model is kept unless --overwrite (or its old spelling --force).
     let card_before = std::fs::read(out.join(MODEL_CARD_FILE)).unwrap();
-    let args = [
-        "import-densefusion",
-        "--estimator",
-        est,
-        "--preset",
-        "paper-lm",
-        "--fusion",
-        "inter",
-        "--out",
-        out_s,
-    ];
-    let o = cfpose(&args);
+    let o = import(est, "paper-lm", &["--fusion", "inter"], out_s);
     let (_, stderr) = text(&o);
     assert!(
         !o.status.success() && stderr.contains("--overwrite"),
@@ -295,7 +271,7 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
         card_before
     );
     // The hidden alias of one release.
-    let o = cfpose(&[&args[..], &["--force"]].concat());
+    let o = import(est, "paper-lm", &["--fusion", "inter", "--force"], out_s);
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stdout}\n{stderr}");
     assert_eq!(
@@ -311,31 +287,23 @@ fn import_refuses_a_wrong_preset_an_existing_model_and_missing_files() {
 
     // A missing checkpoint and a bad fusion name.
     let missing = case.path().join("nope.pth");
-    let o = cfpose(&[
-        "import-densefusion",
-        "--estimator",
+    let o = import(
         missing.to_str().unwrap(),
-        "--preset",
         "paper-lm",
-        "--out",
+        &[],
         out_dir.path().join("x").to_str().unwrap(),
-    ]);
+    );
     let (_, stderr) = text(&o);
     assert!(
         !o.status.success() && stderr.contains("nope.pth"),
         "{stderr}"
     );
-    let o = cfpose(&[
-        "import-densefusion",
-        "--estimator",
+    let o = import(
         est,
-        "--preset",
         "paper-lm",
-        "--fusion",
-        "v9",
-        "--out",
+        &["--fusion", "v9"],
         out_dir.path().join("y").to_str().unwrap(),
-    ]);
+    );
     let (_, stderr) = text(&o);
     assert!(!o.status.success() && stderr.contains("v9"), "{stderr}");
 }

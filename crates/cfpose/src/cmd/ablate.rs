@@ -77,12 +77,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         args.fusions.clone()
     };
     let mut train = match &args.config {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<TrainConfig>(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
-        }
+        Some(p) => super::train::read_train_config(p)?,
         None => TrainConfig::budget(args.minutes, args.seed),
     };
     train.budget_minutes = Some(args.minutes);

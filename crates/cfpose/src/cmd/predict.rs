@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use cfpose_data::frame_io::{self, DEFAULT_DEPTH_SCALE_MM};
+use cfpose_data::frame_io::{self, CameraFile, DEFAULT_DEPTH_SCALE_MM};
 use cfpose_data::overlay::{OverlayObject, OverlayStyle, write_overlay};
 use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
 use cfpose_geom::{Intrinsics, Pose};
@@ -307,20 +307,7 @@ fn jobs(args: &PredictArgs) -> anyhow::Result<Vec<Job>> {
         let Some(cam) = camera else {
             bail!("--camera is needed with --rgb/--depth (a camera.json with fx, fy, cx, cy)");
         };
-        return Ok(vec![Job {
-            name: stem(rgb),
-            scene_id: 0,
-            im_id: 0,
-            rgb: rgb.clone(),
-            depth: depth.clone(),
-            intrinsics: cam.intrinsics,
-            depth_scale_mm: args
-                .depth_scale
-                .or(cam.depth_scale_mm)
-                .unwrap_or(DEFAULT_DEPTH_SCALE_MM),
-            expected_size: cam.size,
-            info: None,
-        }]);
+        return Ok(vec![pair_job(args, &cam, 0, rgb.clone(), depth.clone())]);
     }
     let Some(dir) = &args.frames else {
         bail!("give --rgb/--depth/--camera or --frames");
@@ -379,20 +366,7 @@ fn jobs(args: &PredictArgs) -> anyhow::Result<Vec<Job>> {
             tracing::warn!(rgb = %rgb.display(), "no {name}_depth.png beside it; skipped");
             continue;
         }
-        out.push(Job {
-            name,
-            scene_id: 0,
-            im_id: i as u32,
-            rgb,
-            depth,
-            intrinsics: cam.intrinsics,
-            depth_scale_mm: args
-                .depth_scale
-                .or(cam.depth_scale_mm)
-                .unwrap_or(DEFAULT_DEPTH_SCALE_MM),
-            expected_size: cam.size,
-            info: None,
-        });
+        out.push(pair_job(args, &cam, i as u32, rgb, depth));
     }
     if out.is_empty() {
         bail!(
@@ -401,6 +375,25 @@ fn jobs(args: &PredictArgs) -> anyhow::Result<Vec<Job>> {
         );
     }
     Ok(out)
+}
+
+/// A frame outside a dataset (scene 0, image `im_id`): its camera file's intrinsics, size and
+/// depth scale (`--depth-scale` first, BOP's 1.0 last).
+fn pair_job(args: &PredictArgs, cam: &CameraFile, im_id: u32, rgb: PathBuf, depth: PathBuf) -> Job {
+    Job {
+        name: stem(&rgb),
+        scene_id: 0,
+        im_id,
+        rgb,
+        depth,
+        intrinsics: cam.intrinsics,
+        depth_scale_mm: args
+            .depth_scale
+            .or(cam.depth_scale_mm)
+            .unwrap_or(DEFAULT_DEPTH_SCALE_MM),
+        expected_size: cam.size,
+        info: None,
+    }
 }
 
 fn stem(p: &Path) -> String {

@@ -1,6 +1,6 @@
 //! `cfpose train`: trains the estimator, then the refiner, on a dataset (issue 5).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cfpose_data::DatasetFormat;
@@ -113,6 +113,14 @@ pub fn parse_crop(s: &str) -> Result<CropMode, String> {
     }
 }
 
+/// A TOML file of `[train]`-table fields (`--config`); the error names the file.
+pub fn read_train_config(path: &Path) -> anyhow::Result<TrainConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str::<TrainConfig>(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim()))
+}
+
 /// The run config the flags describe.
 pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     let Some(dataset) = args.dataset.clone() else {
@@ -124,12 +132,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
         model.centre_points = c;
     }
     let mut train = match &args.config {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<TrainConfig>(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
-        }
+        Some(p) => read_train_config(p)?,
         None => TrainConfig::default(),
     };
     let set = |dst: &mut f64, v: Option<f64>| {
