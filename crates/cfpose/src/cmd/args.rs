@@ -46,7 +46,8 @@ pub struct RuntimeArgs {
     /// `cpu`, `cuda` or `cuda:N`.
     #[arg(long, default_value = "cpu")]
     pub device: DeviceSpec,
-    /// libtorch threads [default: 0 = libtorch's own choice, or a run config's `threads`].
+    /// libtorch threads, 0 = libtorch's own choice [default: 0; for training, the
+    /// `--config` file's `threads` when it sets them].
     #[arg(long)]
     pub threads: Option<usize>,
 }
