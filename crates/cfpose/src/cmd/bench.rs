@@ -14,14 +14,17 @@ use cfpose_data::masks::InstanceMask;
 use cfpose_data::sample::CropMode;
 use cfpose_data::{RgbdFrame, frame_io};
 use cfpose_geom::Intrinsics;
-use cfpose_net::DeviceSpec;
 use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
 use cfpose_net::infer::{DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FrameTimings};
+use cfpose_net::mask_source::{FrameRef, MaskSource};
+use cfpose_net::model::Fusion;
 use cfpose_net::model::segnet::SegNetConfig;
-use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::preset::Preset;
 use cfpose_net::seg::{SegCard, Segmenter};
 use clap::Args;
 use serde::Serialize;
+
+use super::args::{PresetArg, RuntimeArgs};
 
 /// The paper's per-stage times on a 2080 Ti (Section IV-D), ms per image.
 pub const PAPER_MS: [(&str, f64); 3] = [
@@ -35,10 +38,9 @@ pub struct BenchArgs {
     /// Trained weights; without them, fresh weights of --preset (timing only).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Preset of fresh weights: `small` (320x240 frames, 80x80 crops) or `paper-ycbv` /
-    /// `paper-lm` (640x480, reference crops).
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    /// Preset of fresh weights: `small` times 320x240 frames, the paper presets 640x480.
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: PresetArg,
     #[arg(long, default_value = "v2")]
     pub fusion: Fusion,
     /// A dataset folder whose split's frames and GT masks are timed; default: generated
@@ -47,6 +49,10 @@ pub struct BenchArgs {
     pub frames: Option<PathBuf>,
     #[arg(long, default_value = "test")]
     pub split: String,
+    /// Masks the poses use: `gt` (the dataset's, or the generated frames' own), or with
+    /// --frames a folder of label PNGs `SSSSSS/IIIIII.png` or one label PNG.
+    #[arg(long, default_value = "gt", value_parser = super::parse_masks)]
+    pub masks: MaskSource,
     /// Objects per generated frame.
     #[arg(long, default_value_t = 5)]
     pub objects: usize,
@@ -61,11 +67,8 @@ pub struct BenchArgs {
     /// how well the segmenter is trained).
     #[arg(long)]
     pub seg: Option<PathBuf>,
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -118,37 +121,40 @@ struct Case {
 }
 
 fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Result<Estimator> {
-    let card = if args.preset == "small" {
+    let preset = Preset::from(args.preset);
+    let card = if preset == Preset::Small {
         let objects = ObjectEntry::builtin();
         ModelCard::new(
-            ModelConfig::small()
+            preset
+                .model_config()
                 .with_fusion(args.fusion)
                 .with_objects(objects.len()),
             objects,
             "bench".into(),
         )?
     } else {
-        paper_card(&args.preset, args.fusion, "bench".into())?
+        paper_card(preset.as_str(), args.fusion, "bench".into())?
     };
     Ok(Estimator {
         bundle: Bundle::new(card, device)?,
         device,
         precision: cfpose_net::engine::Precision::F32,
-        trained_crop: if args.preset == "small" {
-            CropMode::Resize {
-                size: super::train::SMALL_CROP_PX,
-            }
-        } else {
-            CropMode::Reference
-        },
+        trained_crop: preset.default_crop(),
         object_points: None,
         options: EstimateOptions::default(),
         segmenter: None,
     })
 }
 
-fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
+fn cases(args: &BenchArgs, est: &Estimator, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
     let n = args.reps + 1;
+    if args.masks.needs_segmenter() {
+        bail!(
+            "--masks {}: bench times the segmentation stage on its own; the poses take gt or \
+             label masks",
+            args.masks
+        );
+    }
     if let Some(dir) = &args.frames {
         let ds = cfpose_data::Dataset::open(dir, None, &args.split, None)
             .with_context(|| format!("opening {} split {}", dir.display(), args.split))?;
@@ -156,12 +162,18 @@ fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
         for f in ds.frames.iter().filter(|f| f.depth_path.is_some()).take(n) {
             let Some(depth) = &f.depth_path else { continue };
             let frame = frame_io::load_rgbd(&f.rgb_path, depth, f.depth_scale_mm, None)?;
-            let mut masks = Vec::new();
-            for inst in &f.instances {
-                if let Some(p) = inst.mask_visib_path.as_ref().or(inst.mask_path.as_ref()) {
-                    masks.push(InstanceMask::read_png(p, inst.obj_id, None)?);
-                }
-            }
+            let name = format!("{:06}_{:06}", f.scene_id, f.im_id);
+            let at = FrameRef {
+                scene_id: f.scene_id,
+                im_id: f.im_id,
+                name: &name,
+                info: Some(f),
+            };
+            let masks = args
+                .masks
+                .instances(est, &frame, at, DEFAULT_MIN_MASK_PIXELS)
+                .with_context(|| format!("--masks of {}", f.rgb_path.display()))?
+                .unwrap_or_default();
             out.push(Case {
                 frame,
                 k: f.intrinsics,
@@ -176,6 +188,12 @@ fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
             );
         }
         return Ok(out);
+    }
+    if args.masks != MaskSource::Gt {
+        bail!(
+            "--masks {}: generated frames carry their own masks only (gt); give --frames",
+            args.masks
+        );
     }
     // Generated frames with at least `--objects` objects in view (a scene places that many,
     // but some may fall outside the image or be hidden).
@@ -215,8 +233,7 @@ fn cases(args: &BenchArgs, image: (u32, u32)) -> anyhow::Result<Vec<Case>> {
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
-    cfpose_net::engine::set_threads(args.threads);
-    let device = args.device.to_device()?;
+    let device = args.runtime.apply()?;
     let mut est = match &args.weights {
         Some(w) => Estimator::load(w, device)
             .with_context(|| format!("loading weights from {}", w.display()))?,
@@ -247,7 +264,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
             Segmenter::new(card, device)?
         }
     };
-    let cases = cases(args, image)?;
+    let cases = cases(args, &est, image)?;
     let (mut seg_s, mut sampling, mut estimator, mut refiner, mut total) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut batched, mut single) = (Vec::new(), Vec::new());
@@ -280,9 +297,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let report = Report {
         preset: match &args.weights {
             Some(w) => w.display().to_string(),
-            None => format!("fresh {}/{}", args.preset, args.fusion),
+            None => format!("fresh {}/{}", Preset::from(args.preset), args.fusion),
         },
-        device: args.device.to_string(),
+        device: args.runtime.device.to_string(),
         threads: cfpose_net::engine::engine_info().threads,
         frames,
         image: (cases[0].frame.width(), cases[0].frame.height()),

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod ablate;
+pub mod args;
 pub mod bench;
 pub mod demo;
 pub mod eval;
@@ -9,6 +10,12 @@ pub mod infer;
 pub mod info;
 pub mod overlays;
 pub mod predict;
+pub mod progress;
 pub mod seg;
 pub mod synth;
 pub mod train;
+
+/// `--masks`: [`cfpose_net::mask_source::MaskSource`]'s parser, for clap.
+pub fn parse_masks(s: &str) -> Result<cfpose_net::mask_source::MaskSource, String> {
+    s.parse().map_err(|e: cfpose_net::NetError| e.to_string())
+}

@@ -4,50 +4,38 @@
 
 use std::path::PathBuf;
 
+use super::args::{
+    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPresetArg,
+};
 use anyhow::Context;
-use cfpose_data::{Dataset, DatasetFormat};
-use cfpose_net::model::SegNetConfig;
+use cfpose_data::Dataset;
+use cfpose_net::NetError;
+use cfpose_net::mask_source::label_path;
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
-    SegTrainer, Segmenter, evaluate_frames,
-    train::{REFERENCE_SEG_BATCH, REFERENCE_SEG_LR},
+    SegTrainer, Segmenter, evaluate_frames, preset::SegPreset,
 };
-use cfpose_net::{DeviceSpec, NetError};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
-
-/// Adam's lr for the `small` preset: ten times the reference's, for a run of minutes.
-pub const SMALL_SEG_LR: f64 = 3e-3;
-/// Frames per batch for the `small` preset.
-pub const SMALL_SEG_BATCH: usize = 8;
-/// The `small` preset anneals lr to this fraction of it (so the BatchNorm running statistics
-/// settle on the final weights).
-pub const SMALL_SEG_ANNEAL_TO: f64 = 0.05;
 
 #[derive(Debug, Args)]
 pub struct TrainSegArgs {
-    /// Dataset root (BOP, YCB-Video or LineMOD layout).
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
+    #[command(flatten)]
+    pub data: DatasetArgs,
     /// Training split.
     #[arg(long, default_value = "train")]
     pub train_split: String,
     /// Held-out split whose mIoU is measured after each epoch (picks `best/`).
     #[arg(long, default_value = "test")]
     pub val_split: String,
-    /// Network preset: `small` (about 290k parameters, half resolution, for CPUs) or
-    /// `reference` (§18's VGG-16 SegNet, 29M parameters).
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    /// Network preset (architecture and schedule).
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: SegPresetArg,
     /// Most epochs (one epoch = one pass over the training frames).
     #[arg(long, default_value_t = 100)]
     pub epochs: usize,
     /// Wall-clock budget in minutes (the run validates, saves and stops when it is spent).
-    #[arg(long)]
-    pub budget_minutes: Option<f64>,
+    #[arg(long, aliases = BUDGET_ALIASES)]
+    pub minutes: Option<f64>,
     /// Adam learning rate [default: 3e-3 for small, 1e-4 (the reference's) otherwise].
     #[arg(long)]
     pub lr: Option<f64>,
@@ -70,14 +58,11 @@ pub struct TrainSegArgs {
     /// Frame loading threads per batch.
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    #[arg(long, default_value_t = 1)]
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
+    /// Random seed (initial weights, batch order, augmentation).
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
     /// Run directory (created): latest weights, `best/`, `log.jsonl`, `seg_train.toml`.
     #[arg(long)]
     pub out: PathBuf,
@@ -85,15 +70,8 @@ pub struct TrainSegArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalSegArgs {
-    /// Dataset root.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// Dataset layout; detected when omitted.
-    #[arg(long)]
-    pub format: Option<DatasetFormat>,
-    /// Split to score.
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    #[command(flatten)]
+    pub data: DatasetSplitArgs,
     /// Weights folder (`seg.toml` + `segnet.safetensors`), or a `train-seg` run (its
     /// `best/` is used).
     #[arg(long)]
@@ -105,33 +83,22 @@ pub struct EvalSegArgs {
     /// `DIR/SSSSSS/IIIIII.png` (scene, image id), the layout `cfpose infer --masks DIR` reads.
     #[arg(long)]
     pub save_labels: Option<PathBuf>,
-    /// libtorch threads (0 = its default).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
 }
 
 /// The run config the flags describe (preset-dependent defaults filled in).
 pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
+    let preset = SegPreset::from(args.preset);
     // num_classes is set from the training split when the run starts.
-    let model = SegNetConfig::preset(&args.preset, 0)?;
-    let small = model.preset_name() == Some("small");
+    let model = preset.model_config(0);
+    let defaults = preset.train_config();
     let train = SegTrainConfig {
         epochs: args.epochs,
-        budget_minutes: args.budget_minutes,
-        batch_size: args.batch_size.unwrap_or(if small {
-            SMALL_SEG_BATCH
-        } else {
-            REFERENCE_SEG_BATCH
-        }),
-        lr: args.lr.unwrap_or(if small {
-            SMALL_SEG_LR
-        } else {
-            REFERENCE_SEG_LR
-        }),
-        anneal_lr_to: args.anneal_lr_to.or(small.then_some(SMALL_SEG_ANNEAL_TO)),
+        budget_minutes: args.minutes,
+        batch_size: args.batch_size.unwrap_or(defaults.batch_size),
+        lr: args.lr.unwrap_or(defaults.lr),
+        anneal_lr_to: args.anneal_lr_to.or(defaults.anneal_lr_to),
         class_weighting: if args.plain_loss {
             cfpose_net::seg::ClassWeighting::Plain
         } else {
@@ -140,17 +107,17 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
         augment: !args.no_augment,
         val_frames: args.val_frames,
         workers: args.workers,
-        threads: args.threads,
+        threads: args.runtime.threads(),
         seed: args.seed,
-        ..SegTrainConfig::default()
+        ..defaults
     };
     Ok(SegRunConfig {
-        preset: args.preset.clone(),
+        preset: preset.as_str().into(),
         model,
         train,
         data: SegDataConfig {
-            dataset: args.dataset.clone(),
-            format: args.format,
+            dataset: args.data.dataset.clone(),
+            format: args.data.format,
             train_split: args.train_split.clone(),
             val_split: args.val_split.clone(),
         },
@@ -158,7 +125,7 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
 }
 
 pub fn train(args: &TrainSegArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
+    let device = args.runtime.device.to_device()?;
     let cfg = run_config(args)?;
     let mut trainer = SegTrainer::create(&args.out, cfg, device)
         .with_context(|| format!("starting a segmentation run in {}", args.out.display()))?;
@@ -182,36 +149,34 @@ pub fn train(args: &TrainSegArgs) -> anyhow::Result<()> {
 }
 
 pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
-    cfpose_net::engine::set_threads(args.threads);
+    let device = args.runtime.apply()?;
     let seg = Segmenter::load(&args.weights, device).with_context(|| {
         format!(
             "loading segmentation weights from {}",
             args.weights.display()
         )
     })?;
-    let dataset = Dataset::open(&args.dataset, args.format, &args.split, None)
-        .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
-    let bar = ProgressBar::new(dataset.frames.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let (root, split) = (&args.data.source.dataset, &args.data.split);
+    let dataset = Dataset::open(root, args.data.source.format, split, None)
+        .with_context(|| format!("opening dataset {}", root.display()))?;
+    let bar = super::progress::bar(dataset.frames.len() as u64, "eval-seg", "frames");
     let frames: Vec<usize> = (0..dataset.frames.len()).collect();
     let report = evaluate_frames(&seg, &dataset, &frames, &mut |frame, labels| {
         if let Some(dir) = &args.save_labels {
-            let scene = dir.join(format!("{:06}", frame.scene_id));
-            std::fs::create_dir_all(&scene).map_err(|source| NetError::CheckpointIo {
-                path: scene.clone(),
-                source,
-            })?;
-            labels.write_png(&scene.join(format!("{:06}.png", frame.im_id)))?;
+            let path = label_path(dir, frame.scene_id, frame.im_id);
+            if let Some(scene) = path.parent() {
+                std::fs::create_dir_all(scene).map_err(|source| NetError::CheckpointIo {
+                    path: scene.to_path_buf(),
+                    source,
+                })?;
+            }
+            labels.write_png(&path)?;
         }
         bar.inc(1);
         Ok(())
     });
     bar.finish_and_clear();
-    let report = report.with_context(|| format!("segmenting split {}", args.split))?;
+    let report = report.with_context(|| format!("segmenting split {split}"))?;
     print_report(&report);
     if let Some(out) = &args.out {
         let paths = report
@@ -265,7 +230,7 @@ fn print_report(r: &SegReport) {
 
 /// A progress bar per epoch and one line per finished epoch.
 #[derive(Default)]
-struct Bars(super::train::EpochBar);
+struct Bars(super::progress::EpochBar);
 
 impl SegObserver for Bars {
     fn event(&mut self, event: SegEvent<'_>) {

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use super::args::{DEFAULT_SEED, OVERWRITE_ALIAS};
 use anyhow::{Context, bail};
 use cfpose_data::mesh::LengthUnit;
 use cfpose_data::synth::{
@@ -10,7 +11,6 @@ use cfpose_data::synth::{
 };
 use cfpose_geom::Intrinsics;
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 
 /// Split folders `synth` writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -51,7 +51,7 @@ pub struct SynthArgs {
     #[arg(long, default_value_t = 10)]
     pub frames: u32,
     /// Random seed; the same seed gives byte-identical output.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
     /// Image size `WIDTHxHEIGHT`.
     #[arg(long, default_value = "640x480", value_parser = parse_size)]
@@ -76,7 +76,7 @@ pub struct SynthArgs {
     #[arg(long, conflicts_with = "overwrite")]
     pub append: bool,
     /// Replace an existing output folder.
-    #[arg(long)]
+    #[arg(long, alias = OVERWRITE_ALIAS)]
     pub overwrite: bool,
 }
 
@@ -166,11 +166,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         _ => OutputMode::Create,
     };
     let total = u64::from(args.scenes) * u64::from(args.frames);
-    let bar = ProgressBar::new(total);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = super::progress::bar(total, "synth", "frames");
     tracing::info!(
         "synth: {} objects, {} scenes x {} frames at {width}x{height} -> {}",
         objects.len(),

@@ -1,39 +1,19 @@
 //! `cfpose train`: trains the estimator, then the refiner, on a dataset (issue 5).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
-use cfpose_net::DeviceSpec;
-use cfpose_net::model::{Fusion, ModelConfig};
+use cfpose_net::model::Fusion;
+use cfpose_net::preset::Preset;
 use cfpose_net::train::{
     DataConfig, EpochRecord, Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer,
 };
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 
-/// Crop side of the `small` preset (resized square crops, so every batch stacks).
-/// The schedule of the short CPU runs (`demo`, `ablate`): the reference's margins, but
-/// lr 2e-3 annealed to 5 % within each phase, the refiner from 60 % of the budget at the
-/// latest, M = 200 (the nearest-neighbour matching of symmetric objects dominates a CPU step
-/// at M = 500) and 200 validation items.
-pub fn budget_train_config(budget_minutes: f64, seed: u64) -> TrainConfig {
-    TrainConfig {
-        budget_minutes: Some(budget_minutes),
-        batch_size: 8,
-        lr: 2e-3,
-        anneal_lr_to: Some(0.05),
-        refine_at_fraction: Some(0.6),
-        val_samples: 200,
-        num_model_points: 200,
-        refine_num_model_points: 200,
-        seed,
-        ..TrainConfig::default()
-    }
-}
-
-pub const SMALL_CROP_PX: u32 = 80;
+use super::args::{BUDGET_ALIASES, PresetArg, RuntimeArgs};
+use super::progress::EpochBar;
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -43,9 +23,9 @@ pub struct TrainArgs {
     /// Dataset layout (`bop`, `ycbv`, `linemod`); detected when omitted.
     #[arg(long)]
     pub format: Option<DatasetFormat>,
-    /// Model preset: `small`, `paper-ycbv` or `paper-lm`.
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    /// Model preset (architecture and default crop).
+    #[arg(long, value_enum, default_value = "small")]
+    pub preset: PresetArg,
     /// Fusion variant: densefusion, intra, inter, v1, v2, v3.
     #[arg(long, default_value = "v2")]
     pub fusion: Fusion,
@@ -56,15 +36,14 @@ pub struct TrainArgs {
     /// run's config.toml holds them).
     #[arg(long)]
     pub resume: bool,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long, default_value = "cpu")]
-    pub device: DeviceSpec,
+    #[command(flatten)]
+    pub runtime: RuntimeArgs,
     /// Most epochs (one epoch = one pass over the training items).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Wall-clock budget in minutes.
-    #[arg(long)]
-    pub budget_minutes: Option<f64>,
+    /// Wall-clock budget in minutes (the run validates, saves and stops when it is spent).
+    #[arg(long, aliases = BUDGET_ALIASES)]
+    pub minutes: Option<f64>,
     /// Mini-batch size.
     #[arg(long)]
     pub batch_size: Option<usize>,
@@ -99,8 +78,8 @@ pub struct TrainArgs {
     /// Validation items per epoch (0 = all).
     #[arg(long)]
     pub val_samples: Option<usize>,
-    /// Crop: `reference` (border-list snapping, §12.2) or `resize:S` (S×S); default
-    /// `resize:80` for `small`, `reference` otherwise.
+    /// Crop: `reference` (border-list snapping, §12.2) or `resize:S` (S×S); default: the
+    /// preset's (`resize:80` for `small`, `reference` otherwise).
     #[arg(long, value_parser = parse_crop)]
     pub crop: Option<CropMode>,
     /// Replace the background of training frames with procedural textures.
@@ -109,9 +88,7 @@ pub struct TrainArgs {
     /// Data worker threads.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// libtorch threads (0 = its default).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    /// Random seed [default: 1, or the --config file's].
     #[arg(long)]
     pub seed: Option<u64>,
     /// A TOML file with `[train]`-table fields (TrainConfig) applied before the flags.
@@ -136,22 +113,26 @@ pub fn parse_crop(s: &str) -> Result<CropMode, String> {
     }
 }
 
+/// A TOML file of `[train]`-table fields (`--config`); the error names the file.
+pub fn read_train_config(path: &Path) -> anyhow::Result<TrainConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str::<TrainConfig>(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim()))
+}
+
 /// The run config the flags describe.
 pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     let Some(dataset) = args.dataset.clone() else {
         bail!("--dataset is required for a new run (or pass --resume)");
     };
-    let mut model = ModelConfig::preset(&args.preset)?.with_fusion(args.fusion);
+    let preset = Preset::from(args.preset);
+    let mut model = preset.model_config().with_fusion(args.fusion);
     if let Some(c) = args.centre_points {
         model.centre_points = c;
     }
     let mut train = match &args.config {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<TrainConfig>(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.to_string().trim()))?
-        }
+        Some(p) => read_train_config(p)?,
         None => TrainConfig::default(),
     };
     let set = |dst: &mut f64, v: Option<f64>| {
@@ -162,8 +143,8 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if let Some(e) = args.epochs {
         train.epochs = e;
     }
-    if args.budget_minutes.is_some() {
-        train.budget_minutes = args.budget_minutes;
+    if args.minutes.is_some() {
+        train.budget_minutes = args.minutes;
     }
     if let Some(b) = args.batch_size {
         train.batch_size = b;
@@ -184,21 +165,15 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if let Some(w) = args.workers {
         train.workers = w;
     }
-    if let Some(t) = args.threads {
+    if let Some(t) = args.runtime.threads {
         train.threads = t;
     }
     if let Some(s) = args.seed {
         train.seed = s;
     }
-    let crop = args.crop.unwrap_or(if args.preset == "small" {
-        CropMode::Resize {
-            size: SMALL_CROP_PX,
-        }
-    } else {
-        CropMode::Reference
-    });
+    let crop = args.crop.unwrap_or(preset.default_crop());
     Ok(RunConfig {
-        preset: args.preset.clone(),
+        preset: preset.as_str().into(),
         model,
         train,
         data: DataConfig {
@@ -213,7 +188,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let device = args.device.to_device()?;
+    let device = args.runtime.device.to_device()?;
     let mut trainer = if args.resume {
         Trainer::resume(&args.out, device)
             .with_context(|| format!("resuming {}", args.out.display()))?
@@ -250,58 +225,6 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
-}
-
-/// One progress bar per epoch (prefix, position, message, ETA) and a plain line per finished
-/// epoch; shared by the pose and segmentation trainers' observers.
-#[derive(Default)]
-pub struct EpochBar {
-    bar: Option<ProgressBar>,
-}
-
-impl EpochBar {
-    /// Replaces the bar with a new one of `len` steps.
-    pub fn start(&mut self, len: usize, prefix: String) {
-        self.clear();
-        let bar = ProgressBar::new(len as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
-        );
-        bar.set_prefix(prefix);
-        self.bar = Some(bar);
-    }
-
-    /// Moves the bar to `pos` (when `Some`) and shows `msg`.
-    pub fn update(&self, pos: Option<usize>, msg: String) {
-        if let Some(b) = &self.bar {
-            if let Some(p) = pos {
-                b.set_position(p as u64);
-            }
-            b.set_message(msg);
-        }
-    }
-
-    /// Clears the bar and prints the epoch's line.
-    pub fn finish(&mut self, line: &str) {
-        self.clear();
-        eprintln!("{line}");
-    }
-
-    /// Prints a note above the bar.
-    pub fn note(&self, s: &str) {
-        match &self.bar {
-            Some(b) => b.println(s),
-            None => eprintln!("{s}"),
-        }
-    }
-
-    fn clear(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
-        }
-    }
 }
 
 /// Progress bars: one per epoch, with loss, dis, samples/s and ETA.
