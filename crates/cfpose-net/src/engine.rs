@@ -1,5 +1,6 @@
-//! The thin layer over libtorch (tch): device selection, threads, seeding and what the linked
-//! libtorch can do. Models and trainers call this, not tch's global functions.
+//! What is global to the process in libtorch (tch): device selection, threads, seeding, the
+//! inference precision and what the linked libtorch can do. The models use tch's tensors and
+//! layers directly; the process-wide settings are made here, once, by the binary and trainers.
 
 use std::fmt;
 use std::str::FromStr;

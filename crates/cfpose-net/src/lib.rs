@@ -1,7 +1,9 @@
 //! The Correlation Fusion network in tch/libtorch (paper Section III, `reference_spec.md`).
 //!
-//! Tensor, device and optimiser calls go through [`engine`], so the models do not depend on
-//! the engine's API directly (DESIGN.md engine notes).
+//! The models, losses and trainers use tch (`Tensor`, `nn` layers, `no_grad`) directly;
+//! [`engine`] holds what is global to the process: device selection, the thread count,
+//! seeding, the inference precision and facts about the linked libtorch (DESIGN.md engine
+//! notes).
 //!
 //! From a camera frame to poses: load weights with [`infer::Estimator::load`], then call
 //! [`infer::Estimator::estimate`] with the RGB-D frame, its intrinsics and the objects' masks
