@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use cfpose_net::loss::{EstimatorLossConfig, NnSearch, estimator_loss_with, nearest_neighbours};
 use cfpose_net::model::PoseNetOutput;
-use cfpose_net::model::refiner::quaternion_to_matrix;
+use cfpose_net::model::quaternion_to_matrix;
 use tch::{Device, Kind, Tensor};
 
 /// (N hypotheses, M model points).

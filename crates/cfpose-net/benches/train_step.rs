@@ -33,7 +33,7 @@ use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::Instant;
 
 use cfpose_net::loss::estimator_loss;
-use cfpose_net::model::refiner::quaternion_to_matrix;
+use cfpose_net::model::quaternion_to_matrix;
 use cfpose_net::model::{Fusion, ModelConfig, PoseNet, count_parameters};
 use cfpose_net::optim::Adam;
 use tch::{Device, Kind, Tensor, nn::VarStore};

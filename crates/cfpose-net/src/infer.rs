@@ -34,6 +34,10 @@ use crate::seg::Segmenter;
 use crate::train::{BEST_DIR, CONFIG_FILE, RunConfig, batch};
 use crate::{NetError, Result};
 
+mod batching;
+
+pub use batching::{INFERENCE_MICRO_BATCH, micro_batches};
+
 /// Model points are not needed at inference.
 const NO_MODEL_POINTS: usize = 0;
 

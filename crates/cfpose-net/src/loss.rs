@@ -16,8 +16,7 @@
 
 use tch::{Device, Kind, Tensor};
 
-use crate::model::posenet::{POINT_DIM, QUAT_DIM, TRANS_DIM};
-use crate::model::refiner::quaternion_to_matrix;
+use crate::model::pose::{POINT_DIM, QUAT_DIM, TRANS_DIM, quaternion_to_matrix};
 use crate::model::{BatchPose, PoseNetOutput, RefineDelta};
 use crate::{NetError, Result};
 

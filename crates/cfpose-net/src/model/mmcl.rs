@@ -19,7 +19,7 @@
 use tch::{Tensor, nn};
 
 use super::config::Fusion;
-use super::conv1x1;
+use super::layers::conv1x1;
 
 /// Initial value of every λ (identity at start).
 pub const LAMBDA_INIT: f64 = 0.0;

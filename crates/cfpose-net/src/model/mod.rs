@@ -5,6 +5,9 @@
 //! * [`posenet`]: `PoseNetFeat`, the estimator heads and [`PoseNet`] (§3–§5);
 //! * [`mmcl`]: IntraMCM, InterMCM and the fusion variants (paper III-B/C, §16);
 //! * [`refiner`]: `PoseRefineNetFeat`, [`PoseRefineNet`] and one refinement step (§8);
+//! * [`pose`]: [`BatchPose`], [`RefineDelta`] and [`quaternion_to_matrix`] (§6–§8);
+//! * `layers`: the layers the estimator and the refiner share (1×1 conv, linear, the first
+//!   per-point levels, the per-object slice);
 //! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18).
 //!
 //! Build one from a [`ModelConfig`] preset:
@@ -23,7 +26,9 @@
 //! and the refiner each live at the root of their own `VarStore`.
 
 pub mod config;
+mod layers;
 pub mod mmcl;
+pub mod pose;
 pub mod posenet;
 pub mod pspnet;
 pub mod refiner;
@@ -33,44 +38,11 @@ pub use config::{Fusion, MmclLevel, ModelConfig, Widths};
 pub use mmcl::Mmcl;
 pub use posenet::{Estimation, PoseNet, PoseNetFeat, PoseNetOutput, StageTimes};
 pub use pspnet::PspNet;
-pub use refiner::{BatchPose, PoseRefineNet, PoseRefineNetFeat, RefineDelta};
+pub use pose::{BatchPose, RefineDelta, quaternion_to_matrix};
+pub use refiner::{PoseRefineNet, PoseRefineNetFeat};
 pub use segnet::{SegNet, SegNetConfig};
 
 use tch::nn;
-
-/// PyTorch's default initialisation of Conv and Linear layers: weights and biases uniform in
-/// ±1/sqrt(fan_in) (kaiming_uniform with a = sqrt(5) gives the same bound for the weights).
-/// tch's own default (Kaiming with the ReLU gain) would be sqrt(6) times wider.
-fn torch_default_init(fan_in: i64) -> nn::Init {
-    let bound = 1.0 / (fan_in as f64).sqrt();
-    nn::Init::Uniform {
-        lo: -bound,
-        up: bound,
-    }
-}
-
-/// A kernel-1 Conv1d with bias (a per-point linear map), PyTorch-initialised.
-/// Weight (out, in, 1), bias (out).
-fn conv1x1(vs: &nn::Path, in_dim: i64, out_dim: i64) -> nn::Conv1D {
-    let init = torch_default_init(in_dim);
-    let cfg = nn::ConvConfig {
-        ws_init: init,
-        bs_init: init,
-        ..Default::default()
-    };
-    nn::conv1d(vs, in_dim, out_dim, 1, cfg)
-}
-
-/// A Linear layer with bias, PyTorch-initialised. Weight (out, in), bias (out).
-fn linear(vs: &nn::Path, in_dim: i64, out_dim: i64) -> nn::Linear {
-    let init = torch_default_init(in_dim);
-    let cfg = nn::LinearConfig {
-        ws_init: init,
-        bs_init: Some(init),
-        bias: true,
-    };
-    nn::linear(vs, in_dim, out_dim, cfg)
-}
 
 /// Sum of the element counts of a `VarStore`'s trainable variables.
 pub fn count_parameters(vs: &nn::VarStore) -> i64 {

@@ -13,69 +13,10 @@
 use tch::{Kind, Tensor, nn};
 
 use super::config::ModelConfig;
-use super::conv1x1;
-use super::mmcl::Mmcl;
+use super::layers::{PointColorConvs, conv1x1, select_object};
+use super::pose::{BatchPose, POINT_DIM, QUAT_DIM, TRANS_DIM, quaternion_to_matrix};
 use super::pspnet::PspNet;
-use super::refiner::{BatchPose, quaternion_to_matrix};
 use crate::{NetError, Result};
-
-/// Quaternion components per point (w, x, y, z).
-pub const QUAT_DIM: i64 = 4;
-/// Translation components per point.
-pub const TRANS_DIM: i64 = 3;
-/// Point coordinates.
-pub const POINT_DIM: i64 = 3;
-
-/// The first two per-point levels shared by `PoseNetFeat` and `PoseRefineNetFeat`: geometry
-/// convs conv1/conv2 and colour convs e_conv1/e_conv2 (1×1, ReLU), with the MMCL block(s) of
-/// the config's level on their outputs.
-#[derive(Debug)]
-pub(crate) struct PointColorConvs {
-    conv1: nn::Conv1D,
-    conv2: nn::Conv1D,
-    e_conv1: nn::Conv1D,
-    e_conv2: nn::Conv1D,
-    mmcl1: Option<Mmcl>,
-    mmcl2: Option<Mmcl>,
-}
-
-impl PointColorConvs {
-    pub(crate) fn new(vs: &nn::Path, cfg: &ModelConfig, with_mmcl: bool) -> Self {
-        let w = &cfg.widths;
-        let [p1, p2] = w.point;
-        let mmcl = |name: &str, ch: i64, here: bool| {
-            (with_mmcl && here)
-                .then(|| Mmcl::new(&(vs / name), cfg.fusion, ch, ch, cfg.attn_dim))
-                .flatten()
-        };
-        Self {
-            conv1: conv1x1(&(vs / "conv1"), POINT_DIM, p1),
-            conv2: conv1x1(&(vs / "conv2"), p1, p2),
-            e_conv1: conv1x1(&(vs / "e_conv1"), w.emb, p1),
-            e_conv2: conv1x1(&(vs / "e_conv2"), p1, p2),
-            mmcl1: mmcl("mmcl1", p1, cfg.mmcl_level.at_conv1()),
-            mmcl2: mmcl("mmcl2", p2, cfg.mmcl_level.at_conv2()),
-        }
-    }
-
-    /// Points x [B, 3, N], colour emb [B, emb, N] → (pointfeat_1 [B, 2·p1, N],
-    /// pointfeat_2 [B, 2·p2, N]), geometry first in each concatenation.
-    pub(crate) fn forward(&self, x: &Tensor, emb: &Tensor) -> (Tensor, Tensor) {
-        let mut g = x.apply(&self.conv1).relu(); // [B, p1, N]
-        let mut c = emb.apply(&self.e_conv1).relu(); // [B, p1, N]
-        if let Some(m) = &self.mmcl1 {
-            (c, g) = m.forward(&c, &g);
-        }
-        let pointfeat_1 = Tensor::cat(&[&g, &c], 1); // [B, 2·p1, N]
-        let mut g = g.apply(&self.conv2).relu(); // [B, p2, N]
-        let mut c = c.apply(&self.e_conv2).relu(); // [B, p2, N]
-        if let Some(m) = &self.mmcl2 {
-            (c, g) = m.forward(&c, &g);
-        }
-        let pointfeat_2 = Tensor::cat(&[&g, &c], 1); // [B, 2·p2, N]
-        (pointfeat_1, pointfeat_2)
-    }
-}
 
 /// Dense fusion feature (§4): per-point features at two depths plus a global average feature.
 #[derive(Debug)]
@@ -177,14 +118,6 @@ impl Head {
     }
 }
 
-/// Picks each batch element's object slice: [B, num_obj·k, N] → [B, N, k].
-fn select_object(x: &Tensor, obj: &Tensor, num_obj: i64, k: i64) -> Tensor {
-    let (b, n) = (x.size()[0], x.size()[2]);
-    let x = x.view([b, num_obj, k, n]); // [B, num_obj, k, N]
-    let index = obj.view([b, 1, 1, 1]).expand([b, 1, k, n], false); // [B, 1, k, N]
-    x.gather(1, &index, false).squeeze_dim(1).transpose(1, 2) // [B, N, k]
-}
-
 /// Per-point predictions of the estimator for each batch element's object.
 #[derive(Debug)]
 pub struct PoseNetOutput {
@@ -215,19 +148,6 @@ impl PoseNetOutput {
             trans,
         }
     }
-}
-
-/// Inference runs batches in slices of at most this many samples. Measured on a 2-core
-/// machine at paper widths (160×160 crops, N = 1000): per-sample time falls from B = 1 to
-/// B = 4 and rises again at B = 8, where the activations no longer fit the caches
-/// (BENCHMARKS.md), so a batch of 8 runs as two of 4. Results are the same either way.
-pub const INFERENCE_MICRO_BATCH: i64 = 4;
-
-/// (start, length) of the slices a batch of `b` runs in.
-pub fn micro_batches(b: i64) -> impl Iterator<Item = (i64, i64)> {
-    (0..b)
-        .step_by(INFERENCE_MICRO_BATCH as usize)
-        .map(move |s| (s, INFERENCE_MICRO_BATCH.min(b - s)))
 }
 
 /// Wall time per stage of [`PoseNet::estimate_timed`]: colour branch with the gather,
@@ -342,9 +262,9 @@ impl PoseNet {
         let tx = self.head_t.forward_split(&local, &global); // [B, num_obj·3, N]
         let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
         Ok(PoseNetOutput {
-            pred_r: select_object(&rx, obj, self.num_obj, QUAT_DIM),
-            pred_t: select_object(&tx, obj, self.num_obj, TRANS_DIM),
-            pred_c: select_object(&cx, obj, self.num_obj, 1),
+            pred_r: select_object(&rx, obj, self.num_obj, QUAT_DIM).transpose(1, 2),
+            pred_t: select_object(&tx, obj, self.num_obj, TRANS_DIM).transpose(1, 2),
+            pred_c: select_object(&cx, obj, self.num_obj, 1).transpose(1, 2),
             emb: emb.detach(),
         })
     }
@@ -389,8 +309,8 @@ impl PoseNet {
                 reason: format!("must be at least 1, got {votes}"),
             });
         }
-        if b > INFERENCE_MICRO_BATCH {
-            let parts = micro_batches(b)
+        if b > crate::infer::INFERENCE_MICRO_BATCH {
+            let parts = crate::infer::micro_batches(b)
                 .map(|(start, len)| {
                     let cut = |t: &Tensor| t.narrow(0, start, len);
                     let (i, p, c, o) = (cut(img), cut(points_cam), cut(choose), cut(obj));
@@ -408,7 +328,7 @@ impl PoseNet {
         times.colour += t1 - t0;
         times.geometry += t2 - t1;
         let cx = self.head_c.forward_split(&local, &global).sigmoid(); // [B, num_obj, N]
-        let conf = select_object(&cx, obj, self.num_obj, 1).squeeze_dim(2); // [B, N]
+        let conf = select_object(&cx, obj, self.num_obj, 1).transpose(1, 2).squeeze_dim(2); // [B, N]
         let k = votes.min(n);
         let (top_c, top_i) = conf.topk(k, 1, true, true); // [B, k], most confident first
         let best = top_i.select(1, 0); // [B]

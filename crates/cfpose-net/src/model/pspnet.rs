@@ -10,7 +10,7 @@
 use tch::{Tensor, nn};
 
 use super::config::{ModelConfig, Widths};
-use super::torch_default_init;
+use super::layers::torch_default_init;
 
 /// Pyramid pooling bins (`sizes=(1, 2, 3, 6)`).
 pub const PSP_BINS: [i64; 4] = [1, 2, 3, 6];
@@ -269,8 +269,8 @@ impl PspNet {
         let [d1, d2, d3] = w.decoder;
         if cfg.aux_classifier {
             let c = vs / "classifier";
-            let _hidden = super::linear(&(&c / 0), AUX_FEATURES, AUX_FEATURES);
-            let _logits = super::linear(&(&c / 2), AUX_FEATURES, AUX_CLASSES);
+            let _hidden = super::layers::linear(&(&c / 0), AUX_FEATURES, AUX_FEATURES);
+            let _logits = super::layers::linear(&(&c / 2), AUX_FEATURES, AUX_CLASSES);
         }
         Self {
             feats: ResNetFeats::new(&(vs / "feats"), w),

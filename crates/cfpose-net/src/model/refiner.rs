@@ -9,78 +9,14 @@
 use tch::{Kind, Tensor, nn};
 
 use super::config::ModelConfig;
-use super::posenet::{POINT_DIM, PointColorConvs, QUAT_DIM, TRANS_DIM};
-use super::{conv1x1, linear};
+use super::layers::{PointColorConvs, conv1x1, linear, select_object};
+use super::pose::{BatchPose, POINT_DIM, QUAT_DIM, RefineDelta, TRANS_DIM};
 use crate::{NetError, Result};
 
 /// Refinement iterations in training and YCB evaluation (§8.3).
 pub const TRAIN_ITERATIONS: usize = 2;
 /// Refinement iterations in LineMOD evaluation.
 pub const LM_EVAL_ITERATIONS: usize = 4;
-
-/// A batch of poses x_cam = R x_obj + t: `rot` [B, 3, 3], `trans` [B, 3] (metres).
-#[derive(Debug)]
-pub struct BatchPose {
-    pub rot: Tensor,
-    pub trans: Tensor,
-}
-
-impl BatchPose {
-    /// The identity pose for B elements.
-    pub fn identity(b: i64, device: tch::Device) -> Self {
-        Self {
-            rot: Tensor::eye(3, (Kind::Float, device))
-                .unsqueeze(0)
-                .repeat([b, 1, 1]),
-            trans: Tensor::zeros([b, 3], (Kind::Float, device)),
-        }
-    }
-
-    /// The same tensors, shared (no copy).
-    pub fn shallow_clone(&self) -> Self {
-        Self {
-            rot: self.rot.shallow_clone(),
-            trans: self.trans.shallow_clone(),
-        }
-    }
-
-    /// Observed points [B, N, 3] expressed in this pose's frame: p' = Rᵀ (p − t).
-    pub fn to_local(&self, points_cam: &Tensor) -> Tensor {
-        // Row vectors: (p − t)ᵀ R = (Rᵀ (p − t))ᵀ.
-        (points_cam - self.trans.unsqueeze(1)).bmm(&self.rot) // [B, N, 3]
-    }
-
-    /// This pose right-multiplied by a delta in its own frame: R·ΔR, R·Δt + t (§8.3).
-    pub fn compose(&self, delta: &RefineDelta) -> Self {
-        let d_rot = quaternion_to_matrix(&delta.dq); // [B, 3, 3]
-        Self {
-            rot: self.rot.bmm(&d_rot),
-            trans: self.rot.bmm(&delta.dt.unsqueeze(2)).squeeze_dim(2) + &self.trans, // [B, 3]
-        }
-    }
-}
-
-/// Rotation matrices of quaternions (w, x, y, z) [B, 4], normalised first (§6) → [B, 3, 3].
-pub fn quaternion_to_matrix(q: &Tensor) -> Tensor {
-    let norm = q.norm_scalaropt_dim(2, [1i64].as_slice(), true);
-    let q = q / norm; // [B, 4]
-    let c = |i: i64| q.select(1, i);
-    let (q0, q1, q2, q3) = (c(0), c(1), c(2), c(3));
-    let two = |a: &Tensor, b: &Tensor| a * b * 2.0;
-    let rows = [
-        1.0 - (two(&q2, &q2) + two(&q3, &q3)),
-        two(&q1, &q2) - two(&q0, &q3),
-        two(&q0, &q2) + two(&q1, &q3),
-        two(&q1, &q2) + two(&q0, &q3),
-        1.0 - (two(&q1, &q1) + two(&q3, &q3)),
-        two(&q2, &q3) - two(&q0, &q1),
-        two(&q1, &q3) - two(&q0, &q2),
-        two(&q0, &q1) + two(&q2, &q3),
-        1.0 - (two(&q1, &q1) + two(&q2, &q2)),
-    ];
-    let b = q.size()[0];
-    Tensor::stack(&rows, 1).view([b, 3, 3]) // [B, 3, 3]
-}
 
 /// The refiner's feature net (§8.1): the estimator's first levels (own weights), then
 /// conv5/conv6 on [pointfeat_1, pointfeat_2] and an average pool to one global vector.
@@ -114,14 +50,6 @@ impl PoseRefineNetFeat {
     }
 }
 
-/// One predicted correction: Δq (w, x, y, z; unnormalised) [B, 4] and Δt [B, 3], an absolute
-/// translation in the current estimate's frame (not a per-point offset).
-#[derive(Debug)]
-pub struct RefineDelta {
-    pub dq: Tensor,
-    pub dt: Tensor,
-}
-
 /// One fully connected head: two Linear+ReLU layers and a linear output of num_obj·k.
 #[derive(Debug)]
 struct FcHead {
@@ -142,15 +70,6 @@ impl FcHead {
         let [l1, l2, l3] = &self.layers;
         x.apply(l1).relu().apply(l2).relu().apply(l3)
     }
-}
-
-/// Picks each element's object slice: [B, num_obj·k] → [B, k].
-fn select_object(x: &Tensor, obj: &Tensor, num_obj: i64, k: i64) -> Tensor {
-    let b = x.size()[0];
-    let index = obj.view([b, 1, 1]).expand([b, 1, k], false); // [B, 1, k]
-    x.view([b, num_obj, k])
-        .gather(1, &index, false)
-        .squeeze_dim(1) // [B, k]
 }
 
 /// The refiner network (`PoseRefineNet(num_points, num_obj)` of the reference, plus MMCL).
@@ -225,9 +144,9 @@ impl PoseRefineNet {
         obj: &Tensor,
     ) -> Result<BatchPose> {
         let b = points_cam.size()[0];
-        if b > super::posenet::INFERENCE_MICRO_BATCH {
+        if b > crate::infer::INFERENCE_MICRO_BATCH {
             // Slices of a cache-friendly size (see `INFERENCE_MICRO_BATCH`); exact either way.
-            let parts = super::posenet::micro_batches(b)
+            let parts = crate::infer::micro_batches(b)
                 .map(|(start, len)| {
                     let cut = |t: &Tensor| t.narrow(0, start, len);
                     let p = BatchPose {
@@ -265,6 +184,7 @@ impl PoseRefineNet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::pose::quaternion_to_matrix;
     use crate::model::{Fusion, count_parameters};
     use tch::Device;
 
@@ -279,21 +199,6 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let _net = PoseRefineNet::new(&vs.root(), &ModelConfig::paper_lm()).unwrap();
         assert_eq!(count_parameters(&vs), 1_934_107);
-    }
-
-    #[test]
-    fn quaternion_matrix_matches_hand_values() {
-        // 90° about z: q = (cos 45°, 0, 0, sin 45°), scaled by 3 to test the normalisation.
-        let h = std::f32::consts::FRAC_1_SQRT_2 * 3.0;
-        let q = Tensor::from_slice(&[h, 0.0, 0.0, h, 2.0, 0.0, 0.0, 0.0]).view([2, 4]);
-        let r = quaternion_to_matrix(&q);
-        let want =
-            Tensor::from_slice(&[0.0f32, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]).view([1, 3, 3]);
-        assert!(r.narrow(0, 0, 1).allclose(&want, 1e-6, 1e-6, false));
-        assert!(
-            r.narrow(0, 1, 1)
-                .allclose(&Tensor::eye(3, OPTS).unsqueeze(0), 1e-6, 1e-6, false)
-        );
     }
 
     #[test]
@@ -323,29 +228,6 @@ mod tests {
             tch::no_grad(|| net.refine(pose.shallow_clone(), &points, &emb, &obj, 2)).unwrap();
         assert!(out.rot.allclose(&pose.rot, 1e-6, 1e-6, false));
         assert!(out.trans.allclose(&pose.trans, 1e-6, 1e-6, false));
-    }
-
-    #[test]
-    fn step_composes_on_the_right_and_local_points_invert() {
-        let (b, n) = (1, 5);
-        let pose = BatchPose {
-            rot: quaternion_to_matrix(&Tensor::randn([b, 4], OPTS)),
-            trans: Tensor::randn([b, 3], OPTS),
-        };
-        let p_obj = Tensor::randn([b, n, 3], OPTS);
-        let p_cam = p_obj.bmm(&pose.rot.transpose(1, 2)) + pose.trans.unsqueeze(1);
-        assert!(pose.to_local(&p_cam).allclose(&p_obj, 1e-5, 1e-5, false));
-        let delta = RefineDelta {
-            dq: Tensor::randn([b, 4], OPTS),
-            dt: Tensor::randn([b, 3], OPTS),
-        };
-        let new = pose.compose(&delta);
-        // T_new · x = T · (ΔT · x).
-        let d_rot = quaternion_to_matrix(&delta.dq);
-        let via_delta = p_obj.bmm(&d_rot.transpose(1, 2)) + delta.dt.unsqueeze(1);
-        let lhs = p_obj.bmm(&new.rot.transpose(1, 2)) + new.trans.unsqueeze(1);
-        let rhs = via_delta.bmm(&pose.rot.transpose(1, 2)) + pose.trans.unsqueeze(1);
-        assert!(lhs.allclose(&rhs, 1e-5, 1e-5, false));
     }
 
     #[test]

@@ -27,7 +27,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
 
-use super::torch_default_init;
+use super::layers::torch_default_init;
 use crate::{NetError, Result};
 
 /// BatchNorm momentum of the reference (`batchNorm_momentum = 0.1`).
