@@ -4,7 +4,7 @@
 //! on the same threads, when the project virtualenv has torch.
 //!
 //! `cargo bench -p cfpose-net --bench forward [-- --threads T --reps R]`
-//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator (`PoseNet::estimate`), each refiner step,
+//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator (`infer::estimate_poses`), each refiner step,
 //! total, at B = 1 and B = 8.
 
 // A benchmark may stop at the first broken fixture.
@@ -14,7 +14,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet, StageTimes};
+use cfpose_net::infer::{StageTimes, estimate_poses, refine_poses};
+use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet};
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
 const CROP: i64 = 160;
@@ -79,14 +80,12 @@ fn main() {
             for rep in 0..reps + 2 {
                 let mut st = StageTimes::default();
                 let t1 = Instant::now();
-                let out = est
-                    .estimate_timed(&img, &pts, &choose, &obj, 1, &mut st)
-                    .unwrap();
+                let out = estimate_poses(&est, &img, &pts, &choose, &obj, 1, &mut st).unwrap();
                 let pose = out.pose;
                 let t2 = Instant::now();
-                let p1 = refiner.step(&pose, &pts, &out.emb, &obj).unwrap();
+                let p1 = refine_poses(&refiner, pose, &pts, &out.emb, &obj, 1).unwrap();
                 let t3 = Instant::now();
-                let _p2 = refiner.step(&p1, &pts, &out.emb, &obj).unwrap();
+                let _p2 = refine_poses(&refiner, p1, &pts, &out.emb, &obj, 1).unwrap();
                 let t4 = Instant::now();
                 if rep >= 2 {
                     let per = |d: std::time::Duration| d.as_secs_f64() * 1e3 / b as f64;

@@ -9,6 +9,10 @@
 //! and [`infer_dataset`] runs a whole split and returns BOP19 result rows with the time per
 //! image.
 //!
+//! Below the estimator, on stacked tensors: [`estimate_poses`] and [`refine_poses`] run the
+//! networks in micro-batches ([`INFERENCE_MICRO_BATCH`]) with stage times and hypothesis
+//! pooling; the networks themselves are in [`crate::model`].
+//!
 //! The crate docs hold a runnable example of [`Estimator::estimate`].
 
 use std::collections::BTreeMap;
@@ -29,14 +33,16 @@ use tch::Device;
 
 use crate::checkpoint::{self, Bundle, MODEL_CARD_FILE};
 use crate::engine::Precision;
-use crate::model::{BatchPose, StageTimes};
+use crate::model::BatchPose;
 use crate::seg::Segmenter;
 use crate::train::{BEST_DIR, CONFIG_FILE, RunConfig, batch};
 use crate::{NetError, Result};
 
 mod batching;
+mod estimation;
 
 pub use batching::{INFERENCE_MICRO_BATCH, micro_batches};
+pub use estimation::{Estimation, StageTimes, estimate_poses, refine_poses};
 
 /// Model points are not needed at inference.
 const NO_MODEL_POINTS: usize = 0;
@@ -111,7 +117,7 @@ pub struct EstimateOptions {
     /// Seed of the pixel choice (the same frame gives the same poses).
     pub seed: u64,
     /// How many of the most confident per-pixel hypotheses the estimator's pose averages
-    /// (1 = the reference's single best; see [`crate::model::PoseNet::estimate_timed`]).
+    /// (1 = the reference's single best; see [`estimate_poses`]).
     pub votes: usize,
 }
 
@@ -452,7 +458,8 @@ impl Estimator {
         self.precision.run(|| {
             tch::no_grad(|| {
                 let t0 = Instant::now();
-                let est = self.bundle.estimator.net.estimate_timed(
+                let est = estimate_poses(
+                    &self.bundle.estimator.net,
                     &t.img,
                     &t.points,
                     &t.choose,
@@ -464,7 +471,7 @@ impl Estimator {
                 let t1 = Instant::now();
                 let mut pose = est.pose.shallow_clone();
                 if let Some(r) = &self.bundle.refiner {
-                    pose = r.net.refine(pose, &t.points, &est.emb, &t.obj, refine)?;
+                    pose = refine_poses(&r.net, pose, &t.points, &est.emb, &t.obj, refine)?;
                 }
                 let refined = to_poses(&pose)?;
                 let t2 = Instant::now();

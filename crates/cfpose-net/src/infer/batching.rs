@@ -12,3 +12,15 @@ pub fn micro_batches(b: i64) -> impl Iterator<Item = (i64, i64)> {
         .step_by(INFERENCE_MICRO_BATCH as usize)
         .map(move |s| (s, INFERENCE_MICRO_BATCH.min(b - s)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn micro_batches_cover_the_batch_in_order() {
+        assert_eq!(micro_batches(0).count(), 0);
+        assert_eq!(micro_batches(3).collect::<Vec<_>>(), [(0, 3)]);
+        assert_eq!(micro_batches(9).collect::<Vec<_>>(), [(0, 4), (4, 4), (8, 1)]);
+    }
+}

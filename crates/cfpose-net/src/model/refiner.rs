@@ -1,6 +1,16 @@
-//! The iterative refiner (`reference_spec.md` §8): `PoseRefineNetFeat` with its own weights and
-//! optional MMCL (§16.2), fully connected Δq/Δt heads, and one refinement step that moves the
-//! cloud into the current estimate's frame and right-multiplies the predicted delta.
+//! The iterative refiner (`reference_spec.md` §8; paper Section III-D): `PoseRefineNetFeat`
+//! with its own weights and optional MMCL (§16.2), fully connected Δq/Δt heads, and one
+//! refinement step that moves the cloud into the current estimate's frame and right-multiplies
+//! the predicted delta.
+//!
+//! Run it through inference ([`crate::infer::Estimator`], or [`crate::infer::refine_poses`] on
+//! stacked tensors, which runs large batches in micro-batches) or training (`crate::train`);
+//! `cargo test -p cfpose-net --lib model::refiner` checks it and `cargo bench -p cfpose-net
+//! --bench forward` times its steps.
+//!
+//! Shapes: B batch, N points, E = `cfg.widths.emb`, [P1, P2] = `cfg.widths.point`,
+//! [G1, G2] = `cfg.widths.global`, L = 2·(P1 + P2), [R1, R2] = `cfg.widths.refine_head`,
+//! O = `cfg.num_objects`. At paper widths E = 32, L = 384 and G2 = 1024.
 //!
 //! Variables sit at the root of the refiner's `VarStore`: `feat.{conv1,conv2,e_conv1,e_conv2,
 //! conv5,conv6}.*`, `feat.mmcl{1,2}.*` (with `refiner_mmcl` and a fusion other than DenseFusion)
@@ -38,34 +48,40 @@ impl PoseRefineNetFeat {
         }
     }
 
-    /// Points x [B, 3, N] (estimate frame), emb [B, 32, N] → global feature [B, 1024].
+    /// Points x [B, 3, N] (estimate frame), emb [B, E, N] → global feature [B, G2].
     pub fn forward(&self, x: &Tensor, emb: &Tensor) -> Tensor {
         let (pointfeat_1, pointfeat_2) = self.convs.forward(x, emb);
-        Tensor::cat(&[pointfeat_1, pointfeat_2], 1) // [B, 384, N]
+        Tensor::cat(&[pointfeat_1, pointfeat_2], 1) // [B, L, N]
             .apply(&self.conv5)
             .relu()
             .apply(&self.conv6)
-            .relu() // [B, 1024, N]
-            .mean_dim([2i64].as_slice(), false, Kind::Float) // [B, 1024]
+            .relu() // [B, G2, N]
+            .mean_dim([2i64].as_slice(), false, Kind::Float) // [B, G2]
     }
 }
 
-/// One fully connected head: two Linear+ReLU layers and a linear output of num_obj·k.
+/// One fully connected head: two Linear+ReLU layers and a linear output of O·k
+/// (`conv{1-3}_{suffix}`).
 #[derive(Debug)]
 struct FcHead {
     layers: [nn::Linear; 3],
 }
 
 impl FcHead {
-    fn new(vs: &nn::Path, suffix: &str, in_dim: i64, widths: [i64; 2], out_dim: i64) -> Self {
-        let [h1, h2] = widths;
+    /// The head `conv{1-3}_{suffix}` with k outputs per object.
+    fn new(vs: &nn::Path, cfg: &ModelConfig, suffix: &str, k: i64) -> Self {
+        let [h1, h2] = cfg.widths.refine_head;
         let fc = |i: usize, a: i64, b: i64| linear(&(vs / format!("conv{i}_{suffix}")), a, b);
         Self {
-            layers: [fc(1, in_dim, h1), fc(2, h1, h2), fc(3, h2, out_dim)],
+            layers: [
+                fc(1, cfg.widths.global[1], h1),
+                fc(2, h1, h2),
+                fc(3, h2, cfg.num_objects * k),
+            ],
         }
     }
 
-    /// [B, 1024] → [B, num_obj·k].
+    /// [B, G2] → [B, O·k].
     fn forward(&self, x: &Tensor) -> Tensor {
         let [l1, l2, l3] = &self.layers;
         x.apply(l1).relu().apply(l2).relu().apply(l3)
@@ -86,19 +102,18 @@ impl PoseRefineNet {
     /// Builds at `vs` (the root of the refiner's `VarStore`).
     pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Result<Self> {
         cfg.validate()?;
-        let in_dim = cfg.widths.global[1];
-        let (h, k) = (cfg.widths.refine_head, cfg.num_objects);
         Ok(Self {
             feat: PoseRefineNetFeat::new(&(vs / "feat"), cfg),
-            head_r: FcHead::new(vs, "r", in_dim, h, k * QUAT_DIM),
-            head_t: FcHead::new(vs, "t", in_dim, h, k * TRANS_DIM),
-            num_obj: k,
+            head_r: FcHead::new(vs, cfg, "r", QUAT_DIM),
+            head_t: FcHead::new(vs, cfg, "t", TRANS_DIM),
+            num_obj: cfg.num_objects,
             geometry_scale: cfg.geometry_scale,
         })
     }
 
     /// Points in the estimate's frame `points_local` [B, N, 3], the estimator's detached
-    /// `emb` [B, 32, N], `obj` [B] (int64) → the delta of each element's object.
+    /// `emb` [B, E, N], `obj` [B] (int64) → the delta of each element's object: Δq [B, 4]
+    /// and Δt [B, 3].
     pub fn forward(
         &self,
         points_local: &Tensor,
@@ -127,15 +142,16 @@ impl PoseRefineNet {
         }
         // The same input scale as the estimator's geometry branch (1 = metres).
         let x = (points_local * self.geometry_scale).transpose(1, 2); // [B, 3, N]
-        let ap_x = self.feat.forward(&x, emb); // [B, 1024]
+        let ap_x = self.feat.forward(&x, emb); // [B, G2]
         Ok(RefineDelta {
             dq: select_object(&self.head_r.forward(&ap_x), obj, self.num_obj, QUAT_DIM),
             dt: select_object(&self.head_t.forward(&ap_x), obj, self.num_obj, TRANS_DIM),
         })
     }
 
-    /// One refinement step (§8.3): the cloud `points_cam` [B, N, 3] into `pose`'s frame, the
-    /// refiner on it and the fixed `emb`, and the delta right-multiplied onto `pose`.
+    /// One refinement step (§8.3): the cloud `points_cam` [B, N, 3] into `pose`'s frame
+    /// ([B, 3, 3], [B, 3]), the refiner on it and the fixed `emb` [B, E, N], and the delta
+    /// right-multiplied onto `pose` → the new pose, [B, 3, 3] and [B, 3].
     pub fn step(
         &self,
         pose: &BatchPose,
@@ -143,27 +159,6 @@ impl PoseRefineNet {
         emb: &Tensor,
         obj: &Tensor,
     ) -> Result<BatchPose> {
-        let b = points_cam.size()[0];
-        if b > crate::infer::INFERENCE_MICRO_BATCH {
-            // Slices of a cache-friendly size (see `INFERENCE_MICRO_BATCH`); exact either way.
-            let parts = crate::infer::micro_batches(b)
-                .map(|(start, len)| {
-                    let cut = |t: &Tensor| t.narrow(0, start, len);
-                    let p = BatchPose {
-                        rot: cut(&pose.rot),
-                        trans: cut(&pose.trans),
-                    };
-                    self.step(&p, &cut(points_cam), &cut(emb), &cut(obj))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            let cat = |f: &dyn Fn(&BatchPose) -> &Tensor| {
-                Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0)
-            };
-            return Ok(BatchPose {
-                rot: cat(&|p| &p.rot),
-                trans: cat(&|p| &p.trans),
-            });
-        }
         let delta = self.forward(&pose.to_local(points_cam), emb, obj)?;
         Ok(pose.compose(&delta))
     }
@@ -222,7 +217,7 @@ mod tests {
             trans: Tensor::randn([b, 3], OPTS),
         };
         let points = Tensor::randn([b, n, 3], OPTS);
-        let emb = Tensor::randn([b, 32, n], OPTS).log_softmax(1, None);
+        let emb = Tensor::randn([b, ModelConfig::small().widths.emb, n], OPTS).log_softmax(1, None);
         let obj = Tensor::from_slice(&[0i64, 7]);
         let out =
             tch::no_grad(|| net.refine(pose.shallow_clone(), &points, &emb, &obj, 2)).unwrap();
@@ -236,7 +231,7 @@ mod tests {
         cfg.mmcl_level = crate::model::MmclLevel::Both;
         let (b, n) = (2, 40);
         let points = Tensor::randn([b, n, 3], OPTS);
-        let emb = Tensor::randn([b, 32, n], OPTS).log_softmax(1, None);
+        let emb = Tensor::randn([b, ModelConfig::small().widths.emb, n], OPTS).log_softmax(1, None);
         let obj = Tensor::from_slice(&[3i64, 1]);
         let mut df_vs = nn::VarStore::new(Device::Cpu);
         let df = PoseRefineNet::new(&df_vs.root(), &cfg).unwrap();
