@@ -96,8 +96,7 @@ struct Case {
 fn case(seed: u64, b: i64, n: i64, m: i64) -> Case {
     let model = uniform(seed, &[b, m, 3], -0.1, 0.1);
     let trans = uniform(seed + 1, &[b, 1, 3], -0.1, 0.1) + t64(&[0.0, 0.0, 0.8], &[1, 1, 3]);
-    let rot =
-        cfpose_net::model::quaternion_to_matrix(&uniform(seed + 2, &[b, 4], -1.0, 1.0));
+    let rot = cfpose_net::model::quaternion_to_matrix(&uniform(seed + 2, &[b, 4], -1.0, 1.0));
     let target = model.bmm(&rot.transpose(1, 2)) + &trans;
     let points = target
         .narrow(1, 0, n.min(m))

@@ -21,6 +21,9 @@ mod tests {
     fn micro_batches_cover_the_batch_in_order() {
         assert_eq!(micro_batches(0).count(), 0);
         assert_eq!(micro_batches(3).collect::<Vec<_>>(), [(0, 3)]);
-        assert_eq!(micro_batches(9).collect::<Vec<_>>(), [(0, 4), (4, 4), (8, 1)]);
+        assert_eq!(
+            micro_batches(9).collect::<Vec<_>>(),
+            [(0, 4), (4, 4), (8, 1)]
+        );
     }
 }

@@ -195,7 +195,19 @@ mod tests {
         let obj = obj.remainder(cfg.num_objects);
         let (full, fast) = tch::no_grad(|| {
             let full = net.forward(&img, &points, &choose, &obj, false).unwrap();
-            (full, estimate_poses(&net, &img, &points, &choose, &obj, 1, &mut StageTimes::default()).unwrap())
+            (
+                full,
+                estimate_poses(
+                    &net,
+                    &img,
+                    &points,
+                    &choose,
+                    &obj,
+                    1,
+                    &mut StageTimes::default(),
+                )
+                .unwrap(),
+            )
         });
         let want = full.best_pose(&points);
         assert!(fast.pose.rot.allclose(&want.rot, 1e-5, 1e-6, false));
@@ -211,9 +223,15 @@ mod tests {
         let rvs = nn::VarStore::new(Device::Cpu);
         let refiner = PoseRefineNet::new(&rvs.root(), &cfg).unwrap();
         tch::no_grad(|| {
-            let stepped =
-                refine_poses(&refiner, fast.pose.shallow_clone(), &points, &fast.emb, &obj, 1)
-                    .unwrap();
+            let stepped = refine_poses(
+                &refiner,
+                fast.pose.shallow_clone(),
+                &points,
+                &fast.emb,
+                &obj,
+                1,
+            )
+            .unwrap();
             let delta = refiner
                 .forward(&fast.pose.to_local(&points), &fast.emb, &obj)
                 .unwrap();
@@ -234,8 +252,16 @@ mod tests {
         let (full, one, pooled) = tch::no_grad(|| {
             let full = net.forward(&img, &points, &choose, &obj, false).unwrap();
             let e = |k| {
-                estimate_poses(&net, &img, &points, &choose, &obj, k, &mut StageTimes::default())
-                    .unwrap()
+                estimate_poses(
+                    &net,
+                    &img,
+                    &points,
+                    &choose,
+                    &obj,
+                    k,
+                    &mut StageTimes::default(),
+                )
+                .unwrap()
             };
             (full, e(1), e(7))
         });
@@ -289,8 +315,15 @@ mod tests {
             // The pooled estimate keeps the best hypothesis's index and confidence.
             assert_eq!(host(&pooled.best.to_kind(Kind::Float))[bi] as usize, top[0]);
         }
-        let zero = estimate_poses(&net, &img, &points, &choose, &obj, 0, &mut StageTimes::default());
+        let zero = estimate_poses(
+            &net,
+            &img,
+            &points,
+            &choose,
+            &obj,
+            0,
+            &mut StageTimes::default(),
+        );
         assert!(zero.unwrap_err().to_string().contains("votes"));
     }
-
 }

@@ -98,9 +98,11 @@ impl FromStr for Fusion {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MmclLevel {
-    /// On the outputs of `conv1`/`e_conv1` (64 channels at paper widths), before `pointfeat_1`.
+    /// On the outputs of `conv1`/`e_conv1` (P1 channels, 64 at paper widths), before
+    /// `pointfeat_1`.
     Conv1,
-    /// On the outputs of `conv2`/`e_conv2` (128 channels), before `pointfeat_2`: the suggested
+    /// On the outputs of `conv2`/`e_conv2` (P2 channels, 128 at paper widths), before
+    /// `pointfeat_2`: the suggested
     /// default, which leaves every DenseFusion width unchanged.
     #[default]
     Conv2,
@@ -120,24 +122,26 @@ impl MmclLevel {
     }
 }
 
-/// Layer widths. The paper presets hold the reference numbers; `small` shrinks them.
+/// Layer widths. The paper presets hold the reference numbers (in parentheses below); `small`
+/// shrinks them. The models' shape comments name them by the symbols given here.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Widths {
-    /// Output channels of ResNet-18's conv1/layer1, layer2, layer3, layer4 (64, 128, 256, 512).
+    /// [W1, W2, W3, W4]: output channels of ResNet-18's conv1/layer1, layer2, layer3, layer4
+    /// (64, 128, 256, 512).
     pub backbone: [i64; 4],
-    /// Output channels of the pyramid-pooling bottleneck (1024).
+    /// Q: output channels of the pyramid-pooling bottleneck (1024).
     pub psp_bottleneck: i64,
-    /// Output channels of up_1, up_2, up_3 (256, 64, 64).
+    /// [D1, D2, D3]: output channels of up_1, up_2, up_3 (256, 64, 64).
     pub decoder: [i64; 3],
-    /// Channels of the per-pixel colour embedding (32).
+    /// E: channels of the per-pixel colour embedding (32).
     pub emb: i64,
-    /// Per-point convs conv1/e_conv1 and conv2/e_conv2 (64, 128).
+    /// [P1, P2]: per-point convs conv1/e_conv1 and conv2/e_conv2 (64, 128).
     pub point: [i64; 2],
-    /// conv5 and conv6 before the global average pool (512, 1024).
+    /// [G1, G2]: conv5 and conv6 before the global average pool (512, 1024).
     pub global: [i64; 2],
-    /// Estimator head layers 1–3 (640, 256, 128).
+    /// [H1, H2, H3]: estimator head layers 1–3 (640, 256, 128).
     pub head: [i64; 3],
-    /// Refiner fully connected layers 1–2 (512, 128).
+    /// [R1, R2]: refiner fully connected layers 1–2 (512, 128).
     pub refine_head: [i64; 2],
 }
 
@@ -187,9 +191,9 @@ impl Widths {
 /// Everything that fixes the networks' shapes. Written beside every checkpoint.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
-    /// Points sampled per object instance (N).
+    /// N: points sampled per object instance.
     pub num_points: i64,
-    /// Object classes, i.e. output sets of each head.
+    /// O: object classes, i.e. output sets of each head.
     pub num_objects: i64,
     /// The correlation fusion variant.
     pub fusion: Fusion,

@@ -53,8 +53,13 @@ pub(crate) fn select_object(x: &Tensor, obj: &Tensor, num_obj: i64, k: i64) -> T
     let size = x.size();
     let (b, rest) = (size[0], &size[2..]);
     let shape = |dims: [i64; 3]| dims.iter().chain(rest).copied().collect::<Vec<_>>();
-    let index_shape: Vec<i64> = [b, 1, 1].into_iter().chain(rest.iter().map(|_| 1)).collect();
-    let index = obj.view(index_shape.as_slice()).expand(shape([b, 1, k]), false); // [B, 1, k, *]
+    let index_shape: Vec<i64> = [b, 1, 1]
+        .into_iter()
+        .chain(rest.iter().map(|_| 1))
+        .collect();
+    let index = obj
+        .view(index_shape.as_slice())
+        .expand(shape([b, 1, k]), false); // [B, 1, k, *]
     x.view(shape([b, num_obj, k]).as_slice()) // [B, O, k, *]
         .gather(1, &index, false)
         .squeeze_dim(1) // [B, k, *]
@@ -120,12 +125,21 @@ mod tests {
     #[test]
     fn select_object_picks_each_elements_rows_with_or_without_points() {
         let (b, num_obj, k, n) = (2, 3, 2, 4);
-        let x = Tensor::arange(b * num_obj * k * n, (Kind::Float, Device::Cpu))
-            .view([b, num_obj * k, n]);
+        let x = Tensor::arange(b * num_obj * k * n, (Kind::Float, Device::Cpu)).view([
+            b,
+            num_obj * k,
+            n,
+        ]);
         let obj = Tensor::from_slice(&[2i64, 0]);
         let got = select_object(&x, &obj, num_obj, k);
         assert_eq!(got.size(), [b, k, n]);
-        let want = Tensor::cat(&[x.narrow(0, 0, 1).narrow(1, 4, 2), x.narrow(0, 1, 1).narrow(1, 0, 2)], 0);
+        let want = Tensor::cat(
+            &[
+                x.narrow(0, 0, 1).narrow(1, 4, 2),
+                x.narrow(0, 1, 1).narrow(1, 0, 2),
+            ],
+            0,
+        );
         assert!(got.equal(&want));
         let flat = x.select(2, 1); // [B, O·k]
         let got = select_object(&flat, &obj, num_obj, k);

@@ -3,7 +3,9 @@
 //! Colour features C and geometry features P, both channel-first [B, ch, N] over the N chosen
 //! points, are correlated with SAGAN-style attention. For each modality X ∈ {C, P}:
 //! X_Q = g(X), X_K = f(X) ([B, d, N]), X_V = h(X) ([B, ch, N]) by 1×1 convs with that module's
-//! own weights, and A_X = softmax_rows(X_Qᵀ X_K) ([B, N, N], no scaling, §16.2).
+//! own weights, and A_X = softmax_rows(X_Qᵀ X_K) ([B, N, N], no scaling, §16.2). Here
+//! d = `cfg.attn_dim` and ch (cc, pc for colour and geometry) is the width of the level the
+//! block sits at: P1 or P2 of `cfg.widths.point` (`cfg.mmcl_level`).
 //!
 //! * IntraMCM: C' = C + λ_CC · A_C C_V, P' = P + λ_PP · A_P P_V.
 //! * InterMCM: C* = C + λ_PC · A_P C_V, P* = P + λ_CP · A_C P_V.
@@ -48,13 +50,13 @@ impl ModalityAttention {
         let q = x.apply(&self.query); // [B, d, N]
         let k = x.apply(&self.key); // [B, d, N]
         let energy = q.transpose(1, 2).bmm(&k); // [B, N, N]
-        (energy.softmax(-1, None), x.apply(&self.value))
+        (energy.softmax(-1, None), x.apply(&self.value)) // [B, N, N], [B, ch, N]
     }
 }
 
 /// update_i = Σ_j A[i, j] v_j: V [B, ch, N], A [B, N, N] → [B, ch, N].
 fn attend(value: &Tensor, attn: &Tensor) -> Tensor {
-    value.bmm(&attn.transpose(1, 2))
+    value.bmm(&attn.transpose(1, 2)) // [B, ch, N]
 }
 
 fn lambda(vs: &nn::Path, name: &str) -> Tensor {

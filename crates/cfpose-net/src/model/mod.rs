@@ -36,9 +36,9 @@ pub mod segnet;
 
 pub use config::{Fusion, MmclLevel, ModelConfig, Widths};
 pub use mmcl::Mmcl;
+pub use pose::{BatchPose, RefineDelta, quaternion_to_matrix};
 pub use posenet::{InputDims, PoseNet, PoseNetFeat, PoseNetOutput};
 pub use pspnet::PspNet;
-pub use pose::{BatchPose, RefineDelta, quaternion_to_matrix};
 pub use refiner::{PoseRefineNet, PoseRefineNetFeat};
 pub use segnet::{SegNet, SegNetConfig};
 

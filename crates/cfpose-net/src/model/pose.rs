@@ -25,7 +25,7 @@ impl BatchPose {
         Self {
             rot: Tensor::eye(3, (Kind::Float, device))
                 .unsqueeze(0)
-                .repeat([b, 1, 1]),
+                .repeat([b, 1, 1]), // [B, 3, 3]
             trans: Tensor::zeros([b, 3], (Kind::Float, device)),
         }
     }

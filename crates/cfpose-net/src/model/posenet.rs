@@ -155,8 +155,8 @@ impl PoseNetOutput {
         let b = self.pred_c.size()[0];
         let best = self.pred_c.squeeze_dim(2).argmax(1, false); // [B]
         let pick = |t: &Tensor, k: i64| {
-            t.gather(1, &best.view([b, 1, 1]).expand([b, 1, k], false), false)
-                .squeeze_dim(1) // [B, k]
+            let index = best.view([b, 1, 1]).expand([b, 1, k], false); // [B, 1, k]
+            t.gather(1, &index, false).squeeze_dim(1) // [B, k]
         };
         let q = pick(&self.pred_r, QUAT_DIM);
         let trans = pick(points_cam, POINT_DIM) + pick(&self.pred_t, TRANS_DIM);
@@ -296,13 +296,10 @@ impl PoseNet {
             reason,
         };
         let is = img.size();
-        if is.len() != 4 || is[1] != 3 || is[2] % CROP_MULTIPLE != 0 || is[3] % CROP_MULTIPLE != 0
-        {
+        if is.len() != 4 || is[1] != 3 || is[2] % CROP_MULTIPLE != 0 || is[3] % CROP_MULTIPLE != 0 {
             return Err(bad(
                 "img",
-                format!(
-                    "expected [B, 3, H, W] with H, W multiples of {CROP_MULTIPLE}, got {is:?}"
-                ),
+                format!("expected [B, 3, H, W] with H, W multiples of {CROP_MULTIPLE}, got {is:?}"),
             ));
         }
         let b = is[0];

@@ -1,9 +1,16 @@
 //! The colour branch: PSPNet on DenseFusion's modified ResNet-18 (`reference_spec.md` §2).
 //!
-//! Crop [B, 3, H, W] (normalised, §12.4) → per-pixel 32-way log-probabilities [B, 32, H, W].
+//! Crop [B, 3, H, W] (normalised, §12.4) → per-pixel E-way log-probabilities [B, E, H, W].
 //! Deviations from torchvision kept on purpose (§15.2–3): no BatchNorm and no conv biases in the
 //! backbone, output stride 8 where the first block of each dilated stage is undilated, and a
 //! LogSoftmax on the embedding. H and W must be multiples of 8 (the crops are multiples of 40).
+//!
+//! Shapes: B batch, H×W crop, N chosen pixels, [W1, W2, W3, W4] = `cfg.widths.backbone`,
+//! Q = `cfg.widths.psp_bottleneck`, [D1, D2, D3] = `cfg.widths.decoder`, E = `cfg.widths.emb`
+//! (paper widths: 64–512, 1024, 256/64/64 and 32).
+//!
+//! Run it as the estimator's colour branch ([`super::PoseNet::colour_map`]);
+//! `cargo test -p cfpose-net --lib model::pspnet` checks it.
 //!
 //! Variables sit under `cnn.model.module.` (the reference wraps PSPNet in DataParallel, §17.1).
 
@@ -127,16 +134,16 @@ impl ResNetFeats {
         }
     }
 
-    /// [B, 3, H, W] → layer4 output [B, backbone[3], H/8, W/8] (layer3's output is unused).
+    /// [B, 3, H, W] → layer4 output [B, W4, H/8, W/8] (layer3's output is unused).
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let mut x = x
             .apply(&self.conv1)
             .relu()
-            .max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false); // [B, w1, H/4, W/4]
+            .max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false); // [B, W1, H/4, W/4]
         for block in self.layers.iter().flatten() {
             x = block.forward(&x);
         }
-        x
+        x // [B, W4, H/8, W/8]
     }
 }
 
@@ -227,7 +234,7 @@ impl PspUpsample {
         let up = x
             .upsample_bilinear2d([hh, ww], true, None, None)
             .constant_pad_nd([pad, pad, pad, pad]) // [B, C, 2h+2, 2w+2], the conv's zero padding
-            .view([b, c, (hh + 2 * pad) * stride]);
+            .view([b, c, (hh + 2 * pad) * stride]); // [B, C, (2h+2)·(2w+2)]
         // Padded index of pixel (r, c) shifted by (dy, dx) ∈ [0, k)²: (r + dy)·stride + c + dx.
         let base = choose.divide_scalar_mode(ww, "floor") * stride + choose.remainder(ww); // [B, 1, N]
         let offsets: Vec<i64> = (0..k)
@@ -235,17 +242,17 @@ impl PspUpsample {
             .collect();
         let offsets = Tensor::from_slice(&offsets)
             .to_device(x.device())
-            .view([1, k * k, 1]);
+            .view([1, k * k, 1]); // [1, k·k, 1]
         let index = (base + offsets)
-            .view([b, 1, k * k * n])
-            .expand([b, c, k * k * n], false);
+            .view([b, 1, k * k * n]) // [B, 1, k·k·N]
+            .expand([b, c, k * k * n], false); // [B, C, k·k·N]
         let patches = up.gather(2, &index, false).view([b, c * k * k, n]); // [B, C·k·k, N], (c, dy, dx)
         let out = self.conv.ws.size()[0];
         let mut y = self.conv.ws.view([out, c * k * k]).matmul(&patches); // [B, out, N]
         if let Some(bias) = &self.conv.bs {
-            y += bias.view([1, out, 1]);
+            y += bias.view([1, out, 1]); // [1, out, 1]
         }
-        y.prelu(&self.prelu)
+        y.prelu(&self.prelu) // [B, out, N]
     }
 }
 
@@ -282,34 +289,34 @@ impl PspNet {
         }
     }
 
-    /// Crop [B, 3, H, W] → log-probabilities [B, emb, H, W] (H, W multiples of 8).
+    /// Crop [B, 3, H, W] → log-probabilities [B, E, H, W] (H, W multiples of 8).
     /// `train` enables the two Dropout2d layers.
     pub fn forward(&self, img: &Tensor, train: bool) -> Tensor {
-        let f = self.feats.forward(img); // [B, 512, H/8, W/8]
-        let p = self.psp.forward(&f).feature_dropout(DROP_1_P, train); // [B, 1024, H/8, W/8]
-        let p = self.up_1.forward(&p).feature_dropout(DROP_2_P, train); // [B, 256, H/4, W/4]
-        let p = self.up_2.forward(&p).feature_dropout(DROP_2_P, train); // [B, 64, H/2, W/2]
-        let p = self.up_3.forward(&p); // [B, 64, H, W]
-        p.apply(&self.final_conv).log_softmax(1, None) // [B, 32, H, W]
+        let f = self.feats.forward(img); // [B, W4, H/8, W/8]
+        let p = self.psp.forward(&f).feature_dropout(DROP_1_P, train); // [B, Q, H/8, W/8]
+        let p = self.up_1.forward(&p).feature_dropout(DROP_2_P, train); // [B, D1, H/4, W/4]
+        let p = self.up_2.forward(&p).feature_dropout(DROP_2_P, train); // [B, D2, H/2, W/2]
+        let p = self.up_3.forward(&p); // [B, D3, H, W]
+        p.apply(&self.final_conv).log_softmax(1, None) // [B, E, H, W]
     }
 
     /// The colour embedding at the chosen pixels: crop [B, 3, H, W], `choose` [B, 1, N]
-    /// (row-major indices into H×W) → [B, 32, N], equal to [`Self::forward`] gathered at
+    /// (row-major indices into H×W) → [B, E, N], equal to [`Self::forward`] gathered at
     /// `choose`. The full-resolution stage (up_3, the final 1×1 conv and the log-softmax, all
     /// per pixel) is computed at the N chosen pixels only, which skips about 8% of the
     /// colour branch's work at a 160×160 crop with N = 1000, in training as in inference.
     pub fn forward_chosen(&self, img: &Tensor, choose: &Tensor, train: bool) -> Tensor {
-        let f = self.feats.forward(img); // [B, 512, H/8, W/8]
-        let p = self.psp.forward(&f).feature_dropout(DROP_1_P, train); // [B, 1024, H/8, W/8]
-        let p = self.up_1.forward(&p).feature_dropout(DROP_2_P, train); // [B, 256, H/4, W/4]
-        let p = self.up_2.forward(&p).feature_dropout(DROP_2_P, train); // [B, 64, H/2, W/2]
-        let p = self.up_3.forward_at(&p, choose); // [B, 64, N]
+        let f = self.feats.forward(img); // [B, W4, H/8, W/8]
+        let p = self.psp.forward(&f).feature_dropout(DROP_1_P, train); // [B, Q, H/8, W/8]
+        let p = self.up_1.forward(&p).feature_dropout(DROP_2_P, train); // [B, D1, H/4, W/4]
+        let p = self.up_2.forward(&p).feature_dropout(DROP_2_P, train); // [B, D2, H/2, W/2]
+        let p = self.up_3.forward_at(&p, choose); // [B, D3, N]
         let emb = self.final_conv.ws.size()[0];
-        let mut y = self.final_conv.ws.view([emb, -1]).matmul(&p); // [B, 32, N]
+        let mut y = self.final_conv.ws.view([emb, -1]).matmul(&p); // [B, E, N]
         if let Some(bias) = &self.final_conv.bs {
-            y += bias.view([1, emb, 1]);
+            y += bias.view([1, emb, 1]); // [1, E, 1]
         }
-        y.log_softmax(1, None) // [B, 32, N]
+        y.log_softmax(1, None) // [B, E, N]
     }
 }
 
