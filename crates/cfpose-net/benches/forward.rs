@@ -16,14 +16,13 @@ use std::time::Instant;
 
 use cfpose_net::infer::{StageTimes, estimate_poses, refine_poses};
 use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet};
+use common::{arg, median};
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
-const CROP: i64 = 160;
+#[path = "common/mod.rs"]
+mod common;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+const CROP: i64 = 160;
 
 /// The process's peak resident memory so far (`VmHWM`), MiB.
 fn peak_rss_mib() -> Option<f64> {
@@ -33,18 +32,9 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-fn arg(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
-
 fn main() {
-    let threads = arg("--threads", 2);
-    let reps = arg("--reps", 10);
+    let threads: usize = arg("--threads", 2);
+    let reps: usize = arg("--reps", 10);
     tch::set_num_threads(threads as i32);
     tch::manual_seed(0);
     let cfg = ModelConfig::paper_ycbv();

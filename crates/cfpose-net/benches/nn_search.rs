@@ -5,19 +5,24 @@
 //! yardstick; then the whole estimator loss, forward and backward, with each method and with
 //! plain ADD.
 //!
-//! `cargo bench -p cfpose-net --bench nn_search [-- --threads T --reps R --device cpu|cuda]`
-//! Prints the median ms per sample (B = 1) at the small preset's N = 200 with M = 200 and 500,
+//! `cargo bench -p cfpose-net --bench nn_search [-- FILTER]`, libtorch threads from
+//! `CFPOSE_BENCH_THREADS` (default 2), the device from `CFPOSE_BENCH_DEVICE` (`cpu` or
+//! `cuda`). Criterion reports the time per sample (B = 1) of each method, in groups
+//! `nn_search/N{n}_M{m}_{near|far}`, at the small preset's N = 200 with M = 200 and 500,
 //! LineMOD's N = M = 500 and YCB's N = 1000, M = 500, for hypotheses near the ground truth
-//! (a trained estimator) and far from it (early training).
+//! (a trained estimator) and far from it (early training). `geom-kd` is
+//! `cfpose_geom::kdtree::KdTree` (distances only, one thread, tree build included); the `loss`
+//! entries are forward + backward of the summed estimator loss (ADD-S, or ADD).
 
 // A benchmark may stop at the first broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
-use std::time::Instant;
+use std::time::Duration;
 
 use cfpose_net::loss::{EstimatorLossConfig, NnSearch, estimator_loss_with, nearest_neighbours};
 use cfpose_net::model::PoseNetOutput;
 use cfpose_net::model::quaternion_to_matrix;
+use criterion::{Criterion, criterion_group, criterion_main};
 use tch::{Device, Kind, Tensor};
 
 /// (N hypotheses, M model points).
@@ -25,33 +30,23 @@ const SIZES: [(i64, i64); 4] = [(200, 200), (200, 500), (500, 500), (1000, 500)]
 /// Hypothesis spread around the ground truth: (label, quaternion noise, translation noise m).
 const REGIMES: [(&str, f64, f64); 2] = [("near", 0.05, 0.01), ("far", 1.0, 0.05)];
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+/// Repetitions per method: criterion's minimum, the slowest losses take ~0.1 s each.
+const SAMPLES: usize = 10;
+const WARM_UP: Duration = Duration::from_millis(500);
+const MEASUREMENT: Duration = Duration::from_secs(2);
 
-fn arg<T: std::str::FromStr>(name: &str, default: T) -> T {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
 }
 
-fn time_ms(reps: usize, device: Device, mut f: impl FnMut()) -> f64 {
-    f();
-    let v = (0..reps)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            if let Device::Cuda(_) = device {
-                tch::Cuda::synchronize(0);
-            }
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    median(v)
+/// Waits for the device, so that a CUDA kernel's time lands in its own iteration.
+fn sync(device: Device) {
+    if let Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
+    }
 }
 
 struct Case {
@@ -126,33 +121,31 @@ fn queries(c: &Case) -> Tensor {
     })
 }
 
-fn main() {
-    let threads: i32 = arg("--threads", 2);
-    let reps: usize = arg("--reps", 7);
-    let device = match arg("--device", "cpu".to_string()).as_str() {
+fn nn_search(cr: &mut Criterion) {
+    let threads: i32 = env_or("CFPOSE_BENCH_THREADS", 2);
+    let device = match env_or("CFPOSE_BENCH_DEVICE", "cpu".to_string()).as_str() {
         "cuda" => Device::Cuda(0),
         _ => Device::Cpu,
     };
     tch::set_num_threads(threads);
     tch::manual_seed(0);
-    let kd_threads = std::thread::available_parallelism().map_or(1, |t| t.get());
-    println!(
-        "ADD-S matching, B = 1, {device:?}, libtorch {threads} threads, k-d tree up to {kd_threads} threads, median of {reps} (ms)"
-    );
-    println!(
-        "{:>5} {:>4} {:>5} | {:>9} {:>9} {:>9} | {:>11} {:>11} {:>9}",
-        "N", "M", "poses", "kd-tree", "tensor", "geom-kd*", "loss kd", "loss tensor", "loss ADD"
-    );
     for (n, m) in SIZES {
         for (label, q_noise, t_noise) in REGIMES {
             let c = case(n, m, q_noise, t_noise, device);
             let q = queries(&c);
-            let nn = |search| {
-                time_ms(reps, device, || {
-                    let _ = nearest_neighbours(&q, &c.target, search).unwrap();
-                })
-            };
-            let (t_kd, t_tensor) = (nn(NnSearch::KdTree), nn(NnSearch::Tensor));
+            let mut group = cr.benchmark_group(format!("nn_search/N{n}_M{m}_{label}"));
+            group
+                .sample_size(SAMPLES)
+                .warm_up_time(WARM_UP)
+                .measurement_time(MEASUREMENT);
+            for (name, search) in [("kd-tree", NnSearch::KdTree), ("tensor", NnSearch::Tensor)] {
+                group.bench_function(name, |b| {
+                    b.iter(|| {
+                        let _ = nearest_neighbours(&q, &c.target, search).unwrap();
+                        sync(device);
+                    });
+                });
+            }
             // Distances only, single thread: the yardstick for the loss's index tree.
             let host: Vec<f64> =
                 Vec::try_from(&q.to_kind(Kind::Double).to_device(Device::Cpu).view([-1])).unwrap();
@@ -164,40 +157,45 @@ fn main() {
             )
             .unwrap();
             let refs: Vec<[f64; 3]> = refs.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
-            let t_geom = time_ms(reps, device, || {
-                let tree = cfpose_geom::kdtree::KdTree::new(&refs);
-                let s: f64 = host
-                    .chunks_exact(3)
-                    .map(|p| tree.nearest_sq(&[p[0], p[1], p[2]]))
-                    .sum();
-                std::hint::black_box(s);
+            group.bench_function("geom-kd", |b| {
+                b.iter(|| {
+                    let tree = cfpose_geom::kdtree::KdTree::new(&refs);
+                    let s: f64 = host
+                        .chunks_exact(3)
+                        .map(|p| tree.nearest_sq(&[p[0], p[1], p[2]]))
+                        .sum();
+                    std::hint::black_box(s);
+                });
             });
-            let loss = |search, symmetric: bool| {
+            for (name, search, symmetric) in [
+                ("loss kd", NnSearch::KdTree, true),
+                ("loss tensor", NnSearch::Tensor, true),
+                ("loss ADD", NnSearch::Auto, false),
+            ] {
                 let cfg = EstimatorLossConfig {
                     search,
                     ..EstimatorLossConfig::new(0.015, false)
                 };
-                time_ms(reps, device, || {
-                    let l = estimator_loss_with(
-                        &cfg,
-                        &c.out,
-                        &c.points,
-                        &c.model,
-                        &c.target,
-                        &[symmetric],
-                    )
-                    .unwrap();
-                    l.loss.sum(Kind::Float).backward();
-                })
-            };
-            println!(
-                "{n:>5} {m:>4} {label:>5} | {t_kd:>9.2} {t_tensor:>9.2} {t_geom:>9.2} | {:>11.2} {:>11.2} {:>9.2}",
-                loss(NnSearch::KdTree, true),
-                loss(NnSearch::Tensor, true),
-                loss(NnSearch::Auto, false),
-            );
+                group.bench_function(name, |b| {
+                    b.iter(|| {
+                        let l = estimator_loss_with(
+                            &cfg,
+                            &c.out,
+                            &c.points,
+                            &c.model,
+                            &c.target,
+                            &[symmetric],
+                        )
+                        .unwrap();
+                        l.loss.sum(Kind::Float).backward();
+                        sync(device);
+                    });
+                });
+            }
+            group.finish();
         }
     }
-    println!("* cfpose_geom::kdtree::KdTree: distances only, one thread, tree build included");
-    println!("  loss columns: forward + backward of the summed estimator loss (ADD-S, or ADD)");
 }
+
+criterion_group!(benches, nn_search);
+criterion_main!(benches);

@@ -1,40 +1,28 @@
 //! `Segmenter::segment` per frame (normalisation, SegNet forward, argmax, object ids) at
-//! 320x240 and 640x480, on 1 and 2 threads, for the `small` preset (or `--preset reference`)
-//! with the 8 built-in objects. The weights are random: the time does not depend on them.
+//! 320x240 and 640x480, on 1 and 2 threads, for the `small` preset (or
+//! `CFPOSE_BENCH_PRESET=reference`) with the 8 built-in objects. The weights are random: the
+//! time does not depend on them.
 //!
-//! `cargo bench -p cfpose-net --bench segment [-- --preset small --reps R]`
-//! Prints the median ms per frame.
+//! `cargo bench -p cfpose-net --bench segment [-- FILTER]` (criterion: the time per frame of
+//! each frame size and thread count, `segment/PRESET/WxH/T threads`).
 
 // A benchmark may stop at the first broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
-use std::time::Instant;
-
 use cfpose_data::sample::FrameImages;
 use cfpose_net::model::SegNetConfig;
 use cfpose_net::seg::{SegCard, Segmenter};
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use image::RgbImage;
 use tch::Device;
 
 /// The built-in object set of `cfpose synth`.
 const OBJECTS: u32 = 8;
+/// Frames timed per thread count and size.
+const SAMPLES: usize = 20;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-fn arg(name: &str) -> Option<String> {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .cloned()
-}
-
-fn main() {
-    let preset = arg("--preset").unwrap_or_else(|| "small".into());
-    let reps: usize = arg("--reps").and_then(|v| v.parse().ok()).unwrap_or(20);
+fn segment(c: &mut Criterion) {
+    let preset = std::env::var("CFPOSE_BENCH_PRESET").unwrap_or_else(|_| "small".into());
     tch::manual_seed(0);
     let objects: Vec<(u32, String)> = (1..=OBJECTS).map(|i| (i, format!("obj{i}"))).collect();
     let card = SegCard::new(
@@ -44,9 +32,8 @@ fn main() {
     )
     .unwrap();
     let seg = Segmenter::new(card, Device::Cpu).unwrap();
-    println!("Segmenter::segment, preset {preset}, median of {reps} (after 2 warm-up frames)");
-    println!("| frame | 1 thread | 2 threads |");
-    println!("| --- | ---: | ---: |");
+    let mut group = c.benchmark_group(format!("segment/{preset}"));
+    group.sample_size(SAMPLES);
     for (w, h) in [(320u32, 240u32), (640, 480)] {
         let rgb = RgbImage::from_fn(w, h, |x, y| {
             image::Rgb([
@@ -56,22 +43,16 @@ fn main() {
             ])
         });
         let frame = FrameImages::new(rgb, vec![1.0; (w * h) as usize]).unwrap();
-        let mut cells = Vec::new();
         for threads in [1, 2] {
-            tch::set_num_threads(threads);
-            for _ in 0..2 {
-                seg.segment(&frame).unwrap();
-            }
-            let times: Vec<f64> = (0..reps)
-                .map(|_| {
-                    let t0 = Instant::now();
-                    let labels = seg.segment(&frame).unwrap();
-                    std::hint::black_box(labels);
-                    t0.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
-            cells.push(format!("{:.1} ms", median(times)));
+            let id = BenchmarkId::new(format!("{w}x{h}"), format!("{threads} threads"));
+            group.bench_with_input(id, &frame, |b, frame| {
+                tch::set_num_threads(threads);
+                b.iter(|| seg.segment(frame).unwrap());
+            });
         }
-        println!("| {w}x{h} | {} | {} |", cells[0], cells[1]);
     }
+    group.finish();
 }
+
+criterion_group!(benches, segment);
+criterion_main!(benches);

@@ -30,19 +30,18 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
-use std::time::Instant;
 
-use cfpose_net::loss::estimator_loss;
 use cfpose_net::model::quaternion_to_matrix;
 use cfpose_net::model::{Fusion, ModelConfig, PoseNet, count_parameters};
 use cfpose_net::optim::Adam;
+use common::{STEP_PARTS as PARTS, StepInputs, median, train_step as step};
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
-/// Weight of the confidence regulariser (§9, before the decay).
-const W: f64 = 0.015;
+#[path = "common/mod.rs"]
+mod common;
+
 /// The reference's learning rate.
 const LR: f64 = 1e-4;
-const PARTS: [&str; 4] = ["forward", "loss", "backward", "adam"];
 const CPU: (Kind, Device) = (Kind::Float, Device::Cpu);
 
 struct Opts {
@@ -125,23 +124,9 @@ fn loadavg() -> String {
         .unwrap_or_else(|| "?".into())
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-struct Inputs {
-    img: Tensor,
-    points: Tensor,
-    choose: Tensor,
-    obj: Tensor,
-    model_points: Tensor,
-    target: Tensor,
-}
-
 /// The recipe of `bench_train.py::make_inputs`: model points in a 0.2 m box, the target under a
 /// random pose near z = 0.8, the cloud on the target with 1 cm noise.
-fn inputs(cfg: &ModelConfig, b: i64, m: i64, crop: i64) -> Inputs {
+fn inputs(cfg: &ModelConfig, b: i64, m: i64, crop: i64) -> StepInputs {
     let n = cfg.num_points;
     let img = Tensor::randn([b, 3, crop, crop], CPU);
     let model_points = (Tensor::rand([b, m, 3], CPU) - 0.5) * 0.2;
@@ -158,7 +143,7 @@ fn inputs(cfg: &ModelConfig, b: i64, m: i64, crop: i64) -> Inputs {
         .view([1, 1, n])
         .repeat([b, 1, 1]);
     let obj = Tensor::randint(cfg.num_objects, [b], (Kind::Int64, Device::Cpu));
-    Inputs {
+    StepInputs {
         img,
         points,
         choose,
@@ -166,34 +151,6 @@ fn inputs(cfg: &ModelConfig, b: i64, m: i64, crop: i64) -> Inputs {
         model_points,
         target,
     }
-}
-
-/// One training step; seconds of (forward, loss, backward, adam) for the batch.
-fn step(net: &PoseNet, opt: &mut Adam, x: &Inputs, symmetric: &[bool]) -> [f64; 4] {
-    let t0 = Instant::now();
-    let out = net
-        .forward(&x.img, &x.points, &x.choose, &x.obj, true)
-        .unwrap();
-    let t1 = Instant::now();
-    let l = estimator_loss(
-        &out,
-        &x.points,
-        &x.model_points,
-        &x.target,
-        symmetric,
-        W,
-        false,
-    )
-    .unwrap();
-    let total = l.loss.sum(Kind::Float);
-    let t2 = Instant::now();
-    opt.zero_grad();
-    total.backward();
-    let t3 = Instant::now();
-    opt.step();
-    let t4 = Instant::now();
-    let s = |a: Instant, z: Instant| (z - a).as_secs_f64();
-    [s(t0, t1), s(t1, t2), s(t2, t3), s(t3, t4)]
 }
 
 /// The PyTorch peer in `--serve` mode.

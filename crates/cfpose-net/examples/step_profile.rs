@@ -4,12 +4,13 @@
 //! `cargo run --release -p cfpose-net --example step_profile [-- B]`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::time::Instant;
-
-use cfpose_net::loss;
 use cfpose_net::model::{Fusion, ModelConfig, PoseNet};
 use cfpose_net::optim::Adam;
+use common::{StepInputs, train_step};
 use tch::{Device, Kind, Tensor, nn::VarStore};
+
+#[path = "../benches/common/mod.rs"]
+mod common;
 
 fn main() {
     let b: i64 = std::env::args()
@@ -37,25 +38,22 @@ fn main() {
     let obj = Tensor::zeros([b], (Kind::Int64, Device::Cpu));
     let mp = Tensor::randn([b, m, 3], o) * 0.05;
     let target = &mp + Tensor::from_slice(&[0.0f32, 0.0, 0.7]);
+    let x = StepInputs {
+        img,
+        points: pts,
+        choose,
+        obj,
+        model_points: mp,
+        target,
+    };
     for sym in [false, true] {
         let symmetric = vec![sym; b as usize];
         let mut t = [0.0f64; 4];
         for rep in 0..6 {
-            let t0 = Instant::now();
-            let out = net.forward(&img, &pts, &choose, &obj, true).unwrap();
-            let t1 = Instant::now();
-            let l =
-                loss::estimator_loss(&out, &pts, &mp, &target, &symmetric, 0.015, false).unwrap();
-            let total = l.loss.sum(Kind::Float);
-            let t2 = Instant::now();
-            opt.zero_grad();
-            total.backward();
-            let t3 = Instant::now();
-            opt.step();
-            let t4 = Instant::now();
+            let parts = train_step(&net, &mut opt, &x, &symmetric);
             if rep >= 1 {
-                for (acc, (a, z)) in t.iter_mut().zip([(t0, t1), (t1, t2), (t2, t3), (t3, t4)]) {
-                    *acc += (z - a).as_secs_f64() * 1e3 / 5.0;
+                for (acc, s) in t.iter_mut().zip(parts) {
+                    *acc += s * 1e3 / 5.0;
                 }
             }
         }
