@@ -4,8 +4,9 @@
 //! on the same threads, when the project virtualenv has torch.
 //!
 //! `cargo bench -p cfpose-net --bench forward [-- --threads T --reps R]`
-//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator (`infer::estimate_poses`), each refiner step,
-//! total, at B = 1 and B = 8.
+//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator
+//! (`infer::estimate_poses`), each refiner step (`infer::refine_poses`), total, at B = 1 and
+//! B = 8.
 
 // A benchmark may stop at the first broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]

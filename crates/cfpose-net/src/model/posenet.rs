@@ -1,6 +1,6 @@
-//! The estimator (`reference_spec.md` §3–§5, §7; paper Section III-B/C): the colour gather
-//! (§3), dense fusion with optional MMCL (`PoseNetFeat`, §4 and §16), per-point heads with
-//! per-object selection (§5) and the best-confidence hypothesis (§7).
+//! The estimator (`reference_spec.md` §3–§5, §7; paper Section III, MMCL in III-B/C): the
+//! colour gather (§3), dense fusion with optional MMCL (`PoseNetFeat`, §4 and §16), per-point
+//! heads with per-object selection (§5) and the best-confidence hypothesis (§7).
 //!
 //! Run it through inference ([`crate::infer::Estimator`], or [`crate::infer::estimate_poses`]
 //! on stacked tensors, which adds micro-batching, stage timings and hypothesis pooling) or

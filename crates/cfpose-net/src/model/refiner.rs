@@ -1,7 +1,7 @@
-//! The iterative refiner (`reference_spec.md` §8; paper Section III-D): `PoseRefineNetFeat`
-//! with its own weights and optional MMCL (§16.2), fully connected Δq/Δt heads, and one
-//! refinement step that moves the cloud into the current estimate's frame and right-multiplies
-//! the predicted delta.
+//! The iterative refiner (`reference_spec.md` §8, DenseFusion's refiner in the paper's
+//! Section III): `PoseRefineNetFeat` with its own weights and optional MMCL (§16.2), fully
+//! connected Δq/Δt heads, and one refinement step that moves the cloud into the current
+//! estimate's frame and right-multiplies the predicted delta.
 //!
 //! Run it through inference ([`crate::infer::Estimator`], or [`crate::infer::refine_poses`] on
 //! stacked tensors, which runs large batches in micro-batches) or training (`crate::train`);
