@@ -4,8 +4,9 @@
 //! on the same threads, when the project virtualenv has torch.
 //!
 //! `cargo bench -p cfpose-net --bench forward [-- --threads T --reps R]`
-//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator (`PoseNet::estimate`), each refiner step,
-//! total, at B = 1 and B = 8.
+//! Prints the median ms per sample: colour embedding at the N pixels alone, whole estimator
+//! (`infer::estimate_poses`), each refiner step (`infer::refine_poses`), total, at B = 1 and
+//! B = 8.
 
 // A benchmark may stop at the first broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
@@ -14,15 +15,15 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet, StageTimes};
+use cfpose_net::infer::{StageTimes, estimate_poses, refine_poses};
+use cfpose_net::model::{ModelConfig, PoseNet, PoseRefineNet};
+use common::{arg, median};
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
-const CROP: i64 = 160;
+#[path = "common/mod.rs"]
+mod common;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+const CROP: i64 = 160;
 
 /// The process's peak resident memory so far (`VmHWM`), MiB.
 fn peak_rss_mib() -> Option<f64> {
@@ -32,18 +33,9 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-fn arg(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
-
 fn main() {
-    let threads = arg("--threads", 2);
-    let reps = arg("--reps", 10);
+    let threads: usize = arg("--threads", 2);
+    let reps: usize = arg("--reps", 10);
     tch::set_num_threads(threads as i32);
     tch::manual_seed(0);
     let cfg = ModelConfig::paper_ycbv();
@@ -79,14 +71,12 @@ fn main() {
             for rep in 0..reps + 2 {
                 let mut st = StageTimes::default();
                 let t1 = Instant::now();
-                let out = est
-                    .estimate_timed(&img, &pts, &choose, &obj, 1, &mut st)
-                    .unwrap();
+                let out = estimate_poses(&est, &img, &pts, &choose, &obj, 1, &mut st).unwrap();
                 let pose = out.pose;
                 let t2 = Instant::now();
-                let p1 = refiner.step(&pose, &pts, &out.emb, &obj).unwrap();
+                let p1 = refine_poses(&refiner, pose, &pts, &out.emb, &obj, 1).unwrap();
                 let t3 = Instant::now();
-                let _p2 = refiner.step(&p1, &pts, &out.emb, &obj).unwrap();
+                let _p2 = refine_poses(&refiner, p1, &pts, &out.emb, &obj, 1).unwrap();
                 let t4 = Instant::now();
                 if rep >= 2 {
                     let per = |d: std::time::Duration| d.as_secs_f64() * 1e3 / b as f64;
