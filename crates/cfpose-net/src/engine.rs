@@ -89,9 +89,10 @@ impl FromStr for Precision {
         match s.trim().to_ascii_lowercase().as_str() {
             "f32" | "fp32" | "float" => Ok(Self::F32),
             "mixed" | "amp" | "f16" | "fp16" => Ok(Self::Mixed),
-            _ => Err(NetError::Config(format!(
-                "precision {s:?}: expected f32 or mixed"
-            ))),
+            _ => Err(NetError::config(
+                "precision",
+                format!("{s:?}: expected f32 or mixed"),
+            )),
         }
     }
 }
@@ -101,8 +102,9 @@ impl Precision {
     /// autocast would run bf16 kernels that are slower than f32 on most CPUs).
     pub fn check(self, device: tch::Device) -> Result<()> {
         match (self, device) {
-            (Self::Mixed, tch::Device::Cpu) => Err(NetError::Config(
-                "mixed precision needs a CUDA device (--device cuda)".into(),
+            (Self::Mixed, tch::Device::Cpu) => Err(NetError::config(
+                "precision",
+                "mixed precision needs a CUDA device (--device cuda)",
             )),
             _ => Ok(()),
         }

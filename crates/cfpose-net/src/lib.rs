@@ -54,7 +54,6 @@ pub mod optim;
 pub mod pth;
 pub mod seg;
 pub mod train;
-pub mod weights;
 
 pub use engine::{DeviceSpec, EngineInfo};
 pub use error::{NetError, Result};

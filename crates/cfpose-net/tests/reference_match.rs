@@ -18,9 +18,9 @@ use common::{assert_close, python, read_case};
 use std::path::Path;
 use std::process::Command;
 
+use cfpose_net::checkpoint::{LoadRules, load_into};
 use cfpose_net::model::{Fusion, ModelConfig, PoseNet, PoseRefineNet};
 use cfpose_net::pth::load_state_dict;
-use cfpose_net::weights::{LoadRules, load_into};
 use tch::{Tensor, nn::VarStore};
 
 /// Runs `make_case.py` into a fresh temporary folder.

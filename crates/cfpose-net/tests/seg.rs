@@ -83,10 +83,7 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     let mut trainer = SegTrainer::create(&dir, run_config(&data, 30), Device::Cpu).unwrap();
     let untrained = seg::evaluate(trainer.segmenter(), &test).unwrap();
     let summary = trainer.run(&mut LogObserver).unwrap();
-    assert_eq!(
-        (summary.epochs, summary.stopped_by.as_str()),
-        (30, "epochs")
-    );
+    assert_eq!((summary.epochs, summary.stopped_by.name()), (30, "epochs"));
     let weights = trainer.class_weights().unwrap();
     assert!(weights[1..].iter().all(|&w| w > weights[0]), "{weights:?}");
     drop(trainer);

@@ -86,7 +86,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     // Stops in the middle of the first epoch (2 batches of 2 frames per epoch).
     t.max_steps = Some(1);
     let partial = t.run(&mut LogObserver).unwrap();
-    assert_eq!(partial.stopped_by, "steps");
+    assert_eq!(partial.stopped_by, train::StopReason::Steps);
     assert!(partial.steps < sa.steps);
     drop(t);
     // A new run in the same folder is refused; resume continues it.

@@ -86,9 +86,10 @@ impl FromStr for Fusion {
             "v2" | "fusev2" => Self::V2,
             "v3" | "fusev3" => Self::V3,
             _ => {
-                return Err(NetError::Config(format!(
-                    "fusion {s:?}: expected densefusion, intra, inter, v1, v2 or v3"
-                )));
+                return Err(NetError::config(
+                    "fusion",
+                    format!("{s:?}: expected densefusion, intra, inter, v1, v2 or v3"),
+                ));
             }
         })
     }
@@ -287,10 +288,10 @@ impl ModelConfig {
             "paper-ycbv" | "ycbv" => Ok(Self::paper_ycbv()),
             "paper-lm" | "lm" | "linemod" => Ok(Self::paper_lm()),
             "small" => Ok(Self::small()),
-            _ => Err(NetError::Config(format!(
-                "preset {name:?}: expected one of {}",
-                Self::PRESETS.join(", ")
-            ))),
+            _ => Err(NetError::config(
+                "preset",
+                format!("{name:?}: expected one of {}", Self::PRESETS.join(", ")),
+            )),
         }
     }
 
@@ -308,8 +309,7 @@ impl ModelConfig {
 
     /// Checks that every count and width is positive.
     pub fn validate(&self) -> Result<()> {
-        let bad =
-            |what: &str, v: i64| NetError::Config(format!("{what} must be positive, got {v}"));
+        let bad = |what: &str, v: i64| NetError::config(what, format!("must be positive, got {v}"));
         for (what, v) in [
             ("num_points", self.num_points),
             ("num_objects", self.num_objects),
@@ -320,13 +320,13 @@ impl ModelConfig {
             }
         }
         if let Some(v) = self.widths.all().find(|&v| v <= 0) {
-            return Err(bad("every layer width", v));
+            return Err(bad("widths", v));
         }
         if !(self.geometry_scale.is_finite() && self.geometry_scale > 0.0) {
-            return Err(NetError::Config(format!(
-                "geometry_scale must be a positive number, got {}",
-                self.geometry_scale
-            )));
+            return Err(NetError::config(
+                "geometry_scale",
+                format!("must be a positive number, got {}", self.geometry_scale),
+            ));
         }
         Ok(())
     }

@@ -98,10 +98,13 @@ impl SegNetConfig {
         match name.trim().to_ascii_lowercase().as_str() {
             "small" => Ok(Self::small(num_classes)),
             "reference" | "paper" => Ok(Self::reference(num_classes)),
-            _ => Err(NetError::Config(format!(
-                "segmentation preset {name:?}: expected one of {}",
-                SEG_PRESETS.join(", ")
-            ))),
+            _ => Err(NetError::config(
+                "preset",
+                format!(
+                    "segmentation preset {name:?}: expected one of {}",
+                    SEG_PRESETS.join(", ")
+                ),
+            )),
         }
     }
 
@@ -136,7 +139,7 @@ impl SegNetConfig {
 
     /// Checks every field, naming the first bad one.
     pub fn validate(&self) -> Result<()> {
-        let bad = |field: &str, reason: String| Err(NetError::Config(format!("{field}: {reason}")));
+        let bad = |field: &str, reason: String| Err(NetError::config(field, reason));
         if self.num_classes < 2 {
             return bad(
                 "num_classes",

@@ -3,14 +3,15 @@
 //! dataset object id and name, index 0 = background).
 
 use std::collections::HashMap;
-use std::fs;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{describe_toml_error, write_atomic};
+use crate::Result;
+use crate::checkpoint::{
+    CardFile, card_from_toml, card_to_toml, nested_problem, read_card, validate_card, write_card,
+};
 use crate::model::SegNetConfig;
-use crate::{NetError, Result};
 
 /// The card's file name inside a weights folder.
 pub const SEG_CARD_FILE: &str = "seg.toml";
@@ -81,61 +82,7 @@ impl SegCard {
 
     /// Checks the format, the config and the class table.
     pub fn validate(&self) -> Result<()> {
-        self.problem().map_or(Ok(()), |p| Err(NetError::Config(p)))
-    }
-
-    /// The first problem of the card, naming its field.
-    fn problem(&self) -> Option<String> {
-        if self.format_version != SEG_CARD_FORMAT {
-            return Some(format!(
-                "format_version: {} is not supported (this build reads {SEG_CARD_FORMAT})",
-                self.format_version
-            ));
-        }
-        if let Err(e) = self.config.validate() {
-            let msg = match e {
-                NetError::Config(m) => m,
-                other => other.to_string(),
-            };
-            return Some(format!("config.{msg}"));
-        }
-        if usize::try_from(self.config.num_classes).ok() != Some(self.classes.len()) {
-            return Some(format!(
-                "classes: {} entries, but config.num_classes is {}",
-                self.classes.len(),
-                self.config.num_classes
-            ));
-        }
-        let mut seen = HashMap::new();
-        for (i, c) in self.classes.iter().enumerate() {
-            if c.index != i {
-                return Some(format!(
-                    "classes[{i}].index: {} (the table must list the classes in index order)",
-                    c.index
-                ));
-            }
-            match (i, c.obj_id) {
-                (0, cfpose_data::masks::BACKGROUND) => {}
-                (0, id) => {
-                    return Some(format!(
-                        "classes[0].obj_id: class 0 is the background (obj_id 0), got {id}"
-                    ));
-                }
-                (_, cfpose_data::masks::BACKGROUND) => {
-                    return Some(format!(
-                        "classes[{i}].obj_id: 0 is the background's id, not an object's"
-                    ));
-                }
-                _ => {}
-            }
-            if let Some(j) = seen.insert(c.obj_id, i) {
-                return Some(format!(
-                    "classes[{i}].obj_id: {} is also the id of classes[{j}]",
-                    c.obj_id
-                ));
-            }
-        }
-        None
+        validate_card(self)
     }
 
     /// The object id of each class index (0 first, for the background).
@@ -150,50 +97,84 @@ impl SegCard {
 
     /// Parses and validates a card; `path` names it in errors.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
-        let err = |reason: String| NetError::ModelCard {
-            path: path.to_path_buf(),
-            reason,
-        };
-        if let Err(e) = text.parse::<toml::Table>() {
-            return Err(err(describe_toml_error(text, &e, false)));
-        }
-        let card: Self =
-            toml::from_str(text).map_err(|e| err(describe_toml_error(text, &e, true)))?;
-        match card.problem() {
-            Some(p) => Err(err(p)),
-            None => Ok(card),
-        }
+        card_from_toml(text, path)
     }
 
     /// The card as TOML text (validated first).
     pub fn to_toml(&self) -> Result<String> {
-        self.validate()?;
-        toml::to_string(self).map_err(|e| NetError::Config(format!("seg card to TOML: {e}")))
+        card_to_toml(self)
     }
 
     /// Reads `dir/seg.toml`.
     pub fn read(dir: &Path) -> Result<Self> {
-        let path = dir.join(SEG_CARD_FILE);
-        let text = fs::read_to_string(&path).map_err(|source| NetError::CheckpointIo {
-            path: path.clone(),
-            source,
-        })?;
-        Self::from_toml(&text, &path)
+        read_card(dir)
     }
 
     /// Writes `dir/seg.toml` atomically (the folder must exist).
     pub fn write(&self, dir: &Path) -> Result<()> {
-        let path = dir.join(SEG_CARD_FILE);
-        let text = self.to_toml().map_err(|e| NetError::ModelCard {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        write_atomic(&path, |tmp| {
-            fs::write(tmp, &text).map_err(|source| NetError::CheckpointIo {
-                path: path.clone(),
-                source,
-            })
-        })
+        write_card(dir, self)
+    }
+}
+
+impl CardFile for SegCard {
+    const FILE: &'static str = SEG_CARD_FILE;
+
+    fn problem(&self) -> Option<(String, String)> {
+        if self.format_version != SEG_CARD_FORMAT {
+            return Some((
+                "format_version".into(),
+                format!(
+                    "{} is not supported (this build reads {SEG_CARD_FORMAT})",
+                    self.format_version
+                ),
+            ));
+        }
+        if let Err(e) = self.config.validate() {
+            return Some(nested_problem("config", e));
+        }
+        if usize::try_from(self.config.num_classes).ok() != Some(self.classes.len()) {
+            return Some((
+                "classes".into(),
+                format!(
+                    "{} entries, but config.num_classes is {}",
+                    self.classes.len(),
+                    self.config.num_classes
+                ),
+            ));
+        }
+        let mut seen = HashMap::new();
+        for (i, c) in self.classes.iter().enumerate() {
+            let field = format!("classes[{i}].obj_id");
+            if c.index != i {
+                return Some((
+                    format!("classes[{i}].index"),
+                    format!(
+                        "{} (the table must list the classes in index order)",
+                        c.index
+                    ),
+                ));
+            }
+            match (i, c.obj_id) {
+                (0, cfpose_data::masks::BACKGROUND) => {}
+                (0, id) => {
+                    return Some((
+                        field,
+                        format!("class 0 is the background (obj_id 0), got {id}"),
+                    ));
+                }
+                (_, cfpose_data::masks::BACKGROUND) => {
+                    return Some((field, "0 is the background's id, not an object's".into()));
+                }
+                _ => {}
+            }
+            if let Some(j) = seen.insert(c.obj_id, i) {
+                return Some((
+                    field,
+                    format!("{} is also the id of classes[{j}]", c.obj_id),
+                ));
+            }
+        }
+        None
     }
 }
 

@@ -266,8 +266,10 @@ impl SegReport {
             json: dir.join(SEG_REPORT_JSON),
             markdown: dir.join(SEG_REPORT_MD),
         };
-        let json = serde_json::to_string_pretty(self)
-            .map_err(|e| NetError::Config(format!("{SEG_REPORT_JSON}: {e}")))?;
+        let json = serde_json::to_string_pretty(self).map_err(|source| NetError::Json {
+            path: paths.json.clone(),
+            source,
+        })?;
         cfpose_data::io::write_atomic(&paths.json, json.as_bytes())?;
         cfpose_data::io::write_atomic(&paths.markdown, self.to_markdown().as_bytes())?;
         Ok(paths)

@@ -47,13 +47,14 @@ use super::eval::evaluate_frames;
 use super::segmenter::Segmenter;
 use crate::model::SegNetConfig;
 use crate::optim::Adam;
-use crate::train::{BEST_DIR, LOG_FILE, LogObserver, log_record, open_log};
+use crate::train::LogObserver;
+pub use crate::train::run_dir::BEST_RECORD_FILE;
+use crate::train::run_dir::{BEST_DIR, RunLog, io_err, write_json};
+use crate::train::schedule::{Budget, StopReason, check_finite, cosine_anneal, spread};
 use crate::{NetError, Result};
 
 /// The run's config file.
 pub const SEG_RUN_CONFIG_FILE: &str = "seg_train.toml";
-/// The best weights' record inside `best/`.
-pub const BEST_RECORD_FILE: &str = "best.json";
 /// Adam's learning rate of the reference SegNet (§18).
 pub const REFERENCE_SEG_LR: f64 = 1e-4;
 /// Frames per batch of the reference (§18).
@@ -155,7 +156,7 @@ impl SegRunConfig {
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;
         let bad =
-            |field: &str, reason: &str| Err(NetError::Config(format!("train.{field}: {reason}")));
+            |field: &str, reason: &str| Err(NetError::config(format!("train.{field}"), reason));
         if t.epochs == 0 {
             return bad("epochs", "must be at least 1");
         }
@@ -171,21 +172,14 @@ impl SegRunConfig {
         if t.anneal_lr_to.is_some_and(|f| !(0.0..=1.0).contains(&f)) {
             return bad("anneal_lr_to", "must lie in [0, 1]");
         }
-        self.model
-            .validate()
-            .map_err(|e| NetError::Config(format!("model.{}", strip(&e))))
+        self.model.validate().map_err(|e| e.in_field("model"))
     }
 
     pub fn to_toml(&self) -> Result<String> {
-        toml::to_string_pretty(self)
-            .map_err(|e| NetError::Config(format!("{SEG_RUN_CONFIG_FILE}: {e}")))
-    }
-}
-
-fn strip(e: &NetError) -> String {
-    match e {
-        NetError::Config(m) => m.clone(),
-        other => other.to_string(),
+        toml::to_string_pretty(self).map_err(|e| NetError::ConfigFile {
+            path: SEG_RUN_CONFIG_FILE.into(),
+            reason: e.to_string(),
+        })
     }
 }
 
@@ -263,8 +257,8 @@ pub struct SegTrainSummary {
     pub best_miou: Option<f64>,
     pub best_epoch: Option<usize>,
     pub elapsed_s: f64,
-    /// `epochs` or `budget`.
-    pub stopped_by: String,
+    /// [`StopReason::Epochs`] or [`StopReason::Budget`].
+    pub stopped_by: StopReason,
     /// Per-epoch history.
     pub history: Vec<SegEpochRecord>,
 }
@@ -289,22 +283,24 @@ impl SegTrainer {
     /// objects in ascending id order; the training frames must all have one size.
     pub fn create(dir: &Path, mut cfg: SegRunConfig, device: Device) -> Result<Self> {
         if dir.join(SEG_RUN_CONFIG_FILE).exists() || dir.join(SEG_CARD_FILE).exists() {
-            return Err(NetError::Config(format!(
-                "{} already holds a segmentation run or weights; choose another --out",
-                dir.display()
-            )));
+            return Err(NetError::RunDir {
+                path: dir.to_path_buf(),
+                reason: "already holds a segmentation run or weights; choose another --out".into(),
+            });
         }
         let d = &cfg.data;
         let train = Dataset::open(&d.dataset, d.format, &d.train_split, None)?;
         let val = Dataset::open(&d.dataset, d.format, &d.val_split, None)?;
-        if train.frames.is_empty() || val.frames.is_empty() {
-            return Err(NetError::Config(format!(
-                "split {:?} has {} frames and split {:?} {}: both need at least one",
-                d.train_split,
-                train.frames.len(),
-                d.val_split,
-                val.frames.len()
-            )));
+        for (field, split, ds) in [
+            ("data.train_split", &d.train_split, &train),
+            ("data.val_split", &d.val_split, &val),
+        ] {
+            if ds.frames.is_empty() {
+                return Err(NetError::config(
+                    field,
+                    format!("split {split:?} has no frames; training needs at least one"),
+                ));
+            }
         }
         let first = &train.frames[0];
         if let Some(f) = train
@@ -380,8 +376,8 @@ impl SegTrainer {
     pub fn run(&mut self, obs: &mut dyn SegObserver) -> Result<SegTrainSummary> {
         let started = Instant::now();
         let t = self.cfg.train.clone();
-        let budget_s = t.budget_minutes.map(|m| m * 60.0);
-        let mut log = open_log(&self.dir.join(LOG_FILE))?;
+        let budget = Budget::from_minutes(t.budget_minutes);
+        let mut log = RunLog::open(&self.dir)?;
         if let Some(w) = &self.class_weights {
             let listed: Vec<String> = self
                 .seg
@@ -409,7 +405,7 @@ impl SegTrainer {
         let (mut best, mut best_epoch): (Option<f64>, Option<usize>) = (None, None);
         let mut best_score: Option<(f64, f64)> = None;
         let mut history = Vec::new();
-        let mut stopped_by = "epochs".to_string();
+        let mut stopped_by = StopReason::Epochs;
         for epoch in 0..t.epochs {
             let mut order: Vec<usize> = (0..self.train.frames.len()).collect();
             order.shuffle(&mut ChaCha8Rng::seed_from_u64(mix(
@@ -445,13 +441,7 @@ impl SegTrainer {
                     let elapsed = started.elapsed().as_secs_f64();
                     self.opt.lr = annealed_lr(&t, epoch, k, batches.len(), elapsed);
                     let loss = train_step(&mut self.opt, &self.seg, &items, weights.as_ref())?;
-                    if !loss.is_finite() {
-                        return Err(NetError::Config(format!(
-                            "segmentation loss became {loss} at epoch {epoch}, step {step}; \
-                             stopped, the last good weights in {} are kept (try a lower --lr)",
-                            self.dir.display()
-                        )));
-                    }
+                    check_finite(loss, "segmentation", epoch, step, &self.dir)?;
                     step += 1;
                     frames_seen += items.len() as u64;
                     epoch_frames += items.len();
@@ -469,9 +459,9 @@ impl SegTrainer {
                     };
                     obs.event(SegEvent::Step(&rec));
                     if t.log_every > 0 && step.is_multiple_of(t.log_every as u64) {
-                        log_record(&mut log, "step", &rec)?;
+                        log.record("step", &rec)?;
                     }
-                    if budget_s.is_some_and(|b| started.elapsed().as_secs_f64() >= b) {
+                    if budget.spent(started.elapsed().as_secs_f64()) {
                         out_of_time = true;
                         break;
                     }
@@ -495,7 +485,7 @@ impl SegTrainer {
                 frames_per_s: epoch_frames as f64 / wall.max(1e-9),
                 elapsed_s: started.elapsed().as_secs_f64(),
             };
-            log_record(&mut log, "epoch", &record)?;
+            log.record("epoch", &record)?;
             obs.event(SegEvent::Epoch(&record));
             // The latest weights, then (when better) the best: a kill between the two loses
             // at most this epoch's "best" label, never a file.
@@ -510,7 +500,7 @@ impl SegTrainer {
             }
             history.push(record);
             if out_of_time {
-                stopped_by = "budget".into();
+                stopped_by = StopReason::Budget;
                 break;
             }
         }
@@ -529,12 +519,7 @@ impl SegTrainer {
     fn write_best(&self, record: &SegEpochRecord) -> Result<()> {
         let best = self.dir.join(BEST_DIR);
         self.seg.save(&best)?;
-        let text = serde_json::to_string_pretty(record)
-            .map_err(|e| NetError::Config(format!("{BEST_RECORD_FILE}: {e}")))?;
-        Ok(cfpose_data::io::write_atomic(
-            &best.join(BEST_RECORD_FILE),
-            text.as_bytes(),
-        )?)
+        write_json(&best.join(BEST_RECORD_FILE), record)
     }
 }
 
@@ -648,18 +633,16 @@ pub fn weights_from_counts(counts: &[u64]) -> Vec<f64> {
     w.iter().map(|v| v / mean).collect()
 }
 
-/// The lr of step `k` of `batches` in `epoch`: cosine from `lr` to `anneal_lr_to · lr` over
-/// the budget (seconds) or the epochs.
+/// The lr of step `k` of `batches` in `epoch`: [`cosine_anneal`] from `lr` to
+/// `anneal_lr_to · lr` over the budget (seconds) or the epochs.
 fn annealed_lr(t: &SegTrainConfig, epoch: usize, k: usize, batches: usize, elapsed_s: f64) -> f64 {
     let Some(floor) = t.anneal_lr_to else {
         return t.lr;
     };
-    let p = match t.budget_minutes {
-        Some(m) => elapsed_s / (m * 60.0),
-        None => (epoch as f64 + k as f64 / batches.max(1) as f64) / t.epochs as f64,
-    }
-    .clamp(0.0, 1.0);
-    t.lr * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
+    let p = Budget::from_minutes(t.budget_minutes)
+        .fraction(elapsed_s)
+        .unwrap_or((epoch as f64 + k as f64 / batches.max(1) as f64) / t.epochs as f64);
+    cosine_anneal(t.lr, floor, p)
 }
 
 /// A 64-bit seed from (seed, epoch, frame): SplitMix64 over their combination.
@@ -670,21 +653,6 @@ fn mix(seed: u64, epoch: u64, frame: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
-}
-
-/// `want` indices spread evenly over `0..len` (all of them when `want` is 0 or ≥ len).
-fn spread(len: usize, want: usize) -> Vec<usize> {
-    if want == 0 || want >= len {
-        return (0..len).collect();
-    }
-    (0..want).map(|i| i * len / want).collect()
-}
-
-fn io_err(path: &Path, source: std::io::Error) -> NetError {
-    NetError::CheckpointIo {
-        path: path.to_path_buf(),
-        source,
-    }
 }
 
 #[cfg(test)]
@@ -721,7 +689,11 @@ mod tests {
         assert!((annealed_lr(&t, 4, 0, 10, 0.0) - 1e-4).abs() < 1e-15);
         let flat = SegTrainConfig::default();
         assert_eq!(annealed_lr(&flat, 3, 1, 2, 9.0), REFERENCE_SEG_LR);
-        assert_eq!(spread(10, 3), [0, 3, 6]);
-        assert_eq!(spread(2, 0), [0, 1]);
+        // With a budget the progress is the share of its seconds: 30 s of 60 s is halfway.
+        let budget = SegTrainConfig {
+            budget_minutes: Some(1.0),
+            ..t
+        };
+        assert!((annealed_lr(&budget, 0, 0, 10, 30.0) - 0.55e-3).abs() < 1e-12);
     }
 }

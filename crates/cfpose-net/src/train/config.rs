@@ -130,7 +130,7 @@ impl RunConfig {
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;
         let bad =
-            |field: &str, reason: &str| Err(NetError::Config(format!("train.{field}: {reason}")));
+            |field: &str, reason: &str| Err(NetError::config(format!("train.{field}"), reason));
         if t.batch_size == 0 {
             return bad("batch_size", "must be at least 1");
         }
@@ -162,13 +162,17 @@ impl RunConfig {
 
     /// TOML text of the config.
     pub fn to_toml(&self) -> Result<String> {
-        toml::to_string_pretty(self).map_err(|e| NetError::Config(format!("config.toml: {e}")))
+        toml::to_string_pretty(self).map_err(|e| NetError::ConfigFile {
+            path: super::CONFIG_FILE.into(),
+            reason: e.to_string(),
+        })
     }
 
     /// Parses `config.toml` (`path` names the file in errors).
     pub fn from_toml(text: &str, path: &std::path::Path) -> Result<Self> {
-        let cfg: Self = toml::from_str(text).map_err(|e| {
-            NetError::Config(format!("{}: {}", path.display(), e.to_string().trim()))
+        let cfg: Self = toml::from_str(text).map_err(|e| NetError::ConfigFile {
+            path: path.to_path_buf(),
+            reason: e.to_string().trim().to_string(),
         })?;
         cfg.validate()?;
         Ok(cfg)

@@ -20,12 +20,17 @@
 //! derived from the seed, the epoch and the step, so `--resume` after a kill continues with
 //! the same weights, optimiser state, schedule phase and data order as a run that was never
 //! stopped. A non-finite loss stops the run and keeps the last good checkpoint.
+//!
+//! The module by job: [`run_dir`] (the folder's files, the log, the checkpoint swap),
+//! [`schedule`] (the decay, the refiner switch, the annealing and the budget as pure
+//! functions, shared with the segmentation trainer where the rules are the same), [`config`],
+//! [`batch`], and the loop here.
 
 pub mod batch;
 pub mod config;
+pub mod run_dir;
+pub mod schedule;
 
-use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -40,24 +45,18 @@ use tch::{Device, Kind, Tensor};
 
 pub use batch::{BatchTensors, stack};
 pub use config::{DataConfig, RunConfig, TrainConfig};
+pub use run_dir::{
+    BEST_DIR, BEST_RECORD_FILE, CHECKPOINT_DIR, CONFIG_FILE, CURVES_FILE, LOG_FILE, RunLog,
+    read_log,
+};
+pub use schedule::{Budget, StopReason};
 
 use crate::checkpoint::{self, Bundle, ModelCard, ObjectEntry};
 use crate::loss;
 use crate::optim::Adam;
 use crate::{NetError, Result};
-
-/// The run's config file.
-pub const CONFIG_FILE: &str = "config.toml";
-/// The resume state's folder.
-pub const CHECKPOINT_DIR: &str = "checkpoint";
-/// The best-so-far bundle's folder.
-pub const BEST_DIR: &str = "best";
-/// The log file.
-pub const LOG_FILE: &str = "log.jsonl";
-/// The training curves.
-pub const CURVES_FILE: &str = "curves.png";
-const STATE_FILE: &str = "state.json";
-const OPTIMISER_FILE: &str = "optimiser.safetensors";
+use run_dir::{OPTIMISER_FILE, STATE_FILE, checkpoint_dir, io_err, read_json, write_json};
+use schedule::{ScheduleState, spread};
 
 /// Which network is being trained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -65,6 +64,16 @@ const OPTIMISER_FILE: &str = "optimiser.safetensors";
 pub enum Phase {
     Estimator,
     Refiner,
+}
+
+impl Phase {
+    /// The phase's name, as serialised.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Estimator => "estimator",
+            Self::Refiner => "refiner",
+        }
+    }
 }
 
 /// Where the run stands; written with every checkpoint.
@@ -189,8 +198,8 @@ pub struct TrainSummary {
     pub best_epoch: Option<usize>,
     pub phase: Phase,
     pub elapsed_s: f64,
-    /// Why it stopped: `epochs`, `budget`, `steps` (a test's limit).
-    pub stopped_by: String,
+    /// Why it stopped (a test's step limit, `steps`, included).
+    pub stopped_by: StopReason,
 }
 
 /// A training run bound to its directory.
@@ -223,10 +232,12 @@ impl Trainer {
     /// id order, and `num_objects` is set to their count.
     pub fn create(dir: &Path, mut cfg: RunConfig, device: Device) -> Result<Self> {
         if dir.join(CONFIG_FILE).exists() || dir.join(CHECKPOINT_DIR).exists() {
-            return Err(NetError::Config(format!(
-                "{} already holds a run; pass --resume to continue it or choose another --out",
-                dir.display()
-            )));
+            return Err(NetError::RunDir {
+                path: dir.to_path_buf(),
+                reason: "already holds a run; pass --resume to continue it or choose another \
+                         --out"
+                    .into(),
+            });
         }
         let train_ds = open_split(&cfg.data, &cfg.data.train_split)?;
         let objects: Vec<ObjectEntry> = train_ds
@@ -243,8 +254,8 @@ impl Trainer {
         )?;
         crate::engine::manual_seed(cfg.train.seed);
         let bundle = Bundle::new(card, device)?;
-        fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-        write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
+        std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+        cfpose_data::io::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
         let mut points = std::collections::BTreeMap::new();
         for (id, info) in &train_ds.objects {
             let mesh = cfpose_data::mesh::load_mesh(&info.eval_model_path, info.eval_model_unit)?;
@@ -275,20 +286,17 @@ impl Trainer {
     /// Continues the run in `dir` from its last checkpoint.
     pub fn resume(dir: &Path, device: Device) -> Result<Self> {
         let path = dir.join(CONFIG_FILE);
-        let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
         let cfg = RunConfig::from_toml(&text, &path)?;
-        let ck = checkpoint_dir(dir).ok_or_else(|| {
-            NetError::Config(format!(
-                "{} has no checkpoint to resume from (it is written every {} samples and at \
-                 each epoch end)",
-                dir.display(),
+        let ck = checkpoint_dir(dir).ok_or_else(|| NetError::RunDir {
+            path: dir.to_path_buf(),
+            reason: format!(
+                "no checkpoint to resume from (it is written every {} samples and at each \
+                 epoch end)",
                 cfg.train.checkpoint_every
-            ))
+            ),
         })?;
-        let spath = ck.join(STATE_FILE);
-        let text = fs::read_to_string(&spath).map_err(|e| io_err(&spath, e))?;
-        let state: TrainState = serde_json::from_str(&text)
-            .map_err(|e| NetError::Config(format!("{}: {e}", spath.display())))?;
+        let state: TrainState = read_json(&ck.join(STATE_FILE))?;
         let mut bundle = Bundle::load(&ck, device)?;
         let vs = match state.phase {
             Phase::Estimator => &bundle.estimator.vs,
@@ -379,10 +387,10 @@ impl Trainer {
     pub fn run(&mut self, obs: &mut dyn TrainObserver) -> Result<TrainSummary> {
         let session = Instant::now();
         let elapsed_before = self.state.elapsed_s;
-        let budget = self.cfg.train.budget_minutes.map(|m| m * 60.0);
+        let budget = Budget::from_minutes(self.cfg.train.budget_minutes);
         let mut steps_this_session = 0u64;
-        let mut stopped_by = "epochs".to_string();
-        let mut log = open_log(&self.dir.join(LOG_FILE))?;
+        let mut stopped_by = StopReason::Epochs;
+        let mut log = RunLog::open(&self.dir)?;
         'epochs: while self.state.epoch < self.cfg.train.epochs && !self.state.finished {
             let loader = self.loader()?;
             let epoch = self.state.epoch;
@@ -417,15 +425,17 @@ impl Trainer {
                     Phase::Estimator => self.estimator_step(&tensors)?,
                     Phase::Refiner => self.refiner_step(&tensors)?,
                 };
-                if !loss.is_finite() || !dis.is_finite() {
+                // A non-finite dis with a finite loss diverges too (reported as NaN).
+                let bad = if dis.is_finite() { loss } else { f64::NAN };
+                if let Err(e) = schedule::check_finite(
+                    bad,
+                    self.state.phase.name(),
+                    epoch,
+                    self.state.step,
+                    &self.dir.join(CHECKPOINT_DIR),
+                ) {
                     self.state.finished = true;
-                    return Err(NetError::Config(format!(
-                        "training loss became {loss} at epoch {epoch}, step {} (batch {k}); \
-                         stopped, the last good checkpoint in {} is kept. Try a lower lr or \
-                         check the data (depth scale, GT poses)",
-                        self.state.step,
-                        self.dir.join(CHECKPOINT_DIR).display()
-                    )));
+                    return Err(e);
                 }
                 self.state.step += 1;
                 self.state.adam_step = self.opt.step;
@@ -459,7 +469,7 @@ impl Trainer {
                         .step
                         .is_multiple_of(self.cfg.train.log_every as u64)
                 {
-                    log_record(&mut log, "step", &rec)?;
+                    log.record("step", &rec)?;
                 }
                 self.state.elapsed_s = elapsed;
                 if since_ckpt >= self.cfg.train.checkpoint_every {
@@ -468,11 +478,11 @@ impl Trainer {
                 }
                 if self.max_steps.is_some_and(|m| steps_this_session >= m) {
                     self.write_checkpoint()?;
-                    stopped_by = "steps".into();
+                    stopped_by = StopReason::Steps;
                     break 'epochs;
                 }
-                if budget.is_some_and(|b| elapsed >= b) {
-                    stopped_by = "budget".into();
+                if budget.spent(elapsed) {
+                    stopped_by = StopReason::Budget;
                     break;
                 }
             }
@@ -498,7 +508,7 @@ impl Trainer {
                 data_wait_share: wait.as_secs_f64() / wall.max(1e-9),
                 elapsed_s: elapsed_before + session.elapsed().as_secs_f64(),
             };
-            log_record(&mut log, "epoch", &record)?;
+            log.record("epoch", &record)?;
             obs.event(TrainEvent::Epoch(&record));
             self.state.history.push(record);
             if self.state.best_dis.is_none_or(|b| val < b) {
@@ -510,11 +520,11 @@ impl Trainer {
             self.state.batch_in_epoch = 0;
             self.state.elapsed_s = elapsed_before + session.elapsed().as_secs_f64();
             self.schedule(obs, budget)?;
-            let out_of_time = budget.is_some_and(|b| self.state.elapsed_s >= b);
+            let out_of_time = budget.spent(self.state.elapsed_s);
             if out_of_time || self.state.epoch >= self.cfg.train.epochs {
                 self.state.finished = true;
                 if out_of_time {
-                    stopped_by = "budget".into();
+                    stopped_by = StopReason::Budget;
                 }
             }
             self.write_checkpoint()?;
@@ -532,29 +542,30 @@ impl Trainer {
         })
     }
 
-    /// The lr of the next step: the phase's lr, cosine-annealed over the phase's planned
-    /// span when `anneal_lr_to` is set. `elapsed_s` is the run's training time so far and
-    /// `epoch_fraction` the share of the current epoch already trained.
+    /// The lr of the next step ([`schedule::pose_lr`]). `elapsed_s` is the run's training
+    /// time so far and `epoch_fraction` the share of the current epoch already trained.
     fn annealed_lr(&self, elapsed_s: f64, epoch_fraction: f64) -> f64 {
         let t = &self.cfg.train;
-        let Some(floor) = t.anneal_lr_to else {
-            return self.state.lr;
-        };
-        let (now, total) = match t.budget_minutes {
-            Some(m) => (elapsed_s, m * 60.0),
-            None => (self.state.epoch as f64 + epoch_fraction, t.epochs as f64),
-        };
-        let end = match self.state.phase {
-            Phase::Estimator if !t.no_refiner => t.refine_at_fraction.unwrap_or(1.0) * total,
-            _ => total,
-        };
-        let span = end - self.state.phase_start;
-        let p = if span > 0.0 {
-            ((now - self.state.phase_start) / span).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-        self.state.lr * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
+        let epoch_position = self.state.epoch as f64 + epoch_fraction;
+        let (now, _) = schedule::annealing_clock(t, elapsed_s, epoch_position);
+        schedule::pose_lr(
+            t,
+            self.state.lr,
+            self.state.phase,
+            self.state.phase_start,
+            now,
+        )
+    }
+
+    /// The schedule's view of the run.
+    fn schedule_state(&self) -> ScheduleState {
+        ScheduleState {
+            phase: self.state.phase,
+            decayed: self.state.decayed,
+            epoch: self.state.epoch,
+            elapsed_s: self.state.elapsed_s,
+            phase_start: self.state.phase_start,
+        }
     }
 
     /// One estimator update; returns the batch's summed loss and summed dis.
@@ -666,22 +677,25 @@ impl Trainer {
             }
         }
         if n == 0 {
-            return Err(NetError::Config(format!(
-                "validation split {:?} gave no sample (every object lost)",
-                self.cfg.data.val_split
-            )));
+            return Err(NetError::config(
+                "data.val_split",
+                format!(
+                    "{:?} gave no validation sample (every object lost)",
+                    self.cfg.data.val_split
+                ),
+            ));
         }
         let n = n as f64;
         Ok((sum_est / n, refiner.map(|_| sum_ref / n)))
     }
 
     /// The decay and the refiner phase (§11), after an epoch's validation.
-    fn schedule(&mut self, obs: &mut dyn TrainObserver, budget_s: Option<f64>) -> Result<()> {
+    fn schedule(&mut self, obs: &mut dyn TrainObserver, budget: Budget) -> Result<()> {
         let t = &self.cfg.train;
         let Some(best) = self.state.best_dis else {
             return Ok(());
         };
-        if !self.state.decayed && best < t.decay_margin_m {
+        if schedule::decay_due(t, &self.schedule_state(), best) {
             self.state.decayed = true;
             self.state.lr *= t.decay_rate;
             self.state.w *= t.decay_rate;
@@ -696,19 +710,9 @@ impl Trainer {
                 best, t.decay_margin_m, self.state.lr, self.state.w
             )));
         }
-        let fraction_reached = t.refine_at_fraction.is_some_and(|f| match budget_s {
-            Some(b) => self.state.elapsed_s >= f * b,
-            None => self.state.epoch as f64 >= f * t.epochs as f64,
-        });
-        if self.state.phase == Phase::Estimator
-            && !t.no_refiner
-            && (best < t.refine_margin_m || fraction_reached)
-        {
+        if let Some(cause) = schedule::refine_due(t, &self.schedule_state(), best, budget) {
             self.state.phase = Phase::Refiner;
-            self.state.phase_start = match t.budget_minutes {
-                Some(_) => self.state.elapsed_s,
-                None => self.state.epoch as f64,
-            };
+            self.state.phase_start = schedule::phase_start(t, &self.schedule_state());
             self.bundle.estimator.vs.freeze();
             self.opt = Adam::new(&refiner_of(&self.bundle)?.vs, self.state.lr);
             // New model points count for the refiner phase.
@@ -726,48 +730,23 @@ impl Trainer {
             // The estimator's best is the estimator's; the refined dis starts a new race.
             self.state.best_dis = None;
             obs.event(TrainEvent::Note(format!(
-                "refiner phase from epoch {}: {} (estimator frozen, new optimiser)",
+                "refiner phase from epoch {}: {cause} (estimator frozen, new optimiser)",
                 self.state.epoch,
-                if best < t.refine_margin_m {
-                    format!(
-                        "best dis {best:.4} m < refine margin {:.4} m",
-                        t.refine_margin_m
-                    )
-                } else {
-                    "the configured fraction of the run is spent".to_string()
-                }
             )));
         }
         Ok(())
     }
 
     /// Writes the resume state (weights, optimiser, state.json) as one folder swapped in
-    /// atomically, and the latest weights at the run's top level.
+    /// atomically ([`run_dir::swap_in_checkpoint`]), and the latest weights at the run's top
+    /// level.
     fn write_checkpoint(&self) -> Result<()> {
-        let tmp = self.dir.join(format!("{CHECKPOINT_DIR}.tmp"));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
-        }
-        self.bundle.save(&tmp)?;
-        let moments: Vec<(String, Tensor)> = self.opt.state_tensors();
-        let named: Vec<(&str, &Tensor)> = moments.iter().map(|(k, t)| (k.as_str(), t)).collect();
-        let opath = tmp.join(OPTIMISER_FILE);
-        Tensor::write_safetensors(&named, &opath).map_err(NetError::Torch)?;
-        let state = serde_json::to_string_pretty(&self.state)
-            .map_err(|e| NetError::Config(format!("state: {e}")))?;
-        write_atomic(&tmp.join(STATE_FILE), state.as_bytes())?;
-        let ck = self.dir.join(CHECKPOINT_DIR);
-        let old = self.dir.join(format!("{CHECKPOINT_DIR}.old"));
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(|e| io_err(&old, e))?;
-        }
-        if ck.exists() {
-            fs::rename(&ck, &old).map_err(|e| io_err(&ck, e))?;
-        }
-        fs::rename(&tmp, &ck).map_err(|e| io_err(&tmp, e))?;
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(|e| io_err(&old, e))?;
-        }
+        run_dir::swap_in_checkpoint(&self.dir, |tmp| {
+            self.bundle.save(tmp)?;
+            let moments: Vec<(String, Tensor)> = self.opt.state_tensors();
+            checkpoint::write_safetensors(&tmp.join(OPTIMISER_FILE), &moments)?;
+            write_json(&tmp.join(STATE_FILE), &self.state)
+        })?;
         // The latest weights where users (and Bundle::load(run_dir)) look for them.
         self.bundle.save(&self.dir)
     }
@@ -781,12 +760,7 @@ impl Trainer {
             "val_dis_m": dis,
             "step": self.state.step,
         });
-        write_atomic(
-            &best.join("best.json"),
-            serde_json::to_string_pretty(&info)
-                .map_err(|e| NetError::Config(format!("best.json: {e}")))?
-                .as_bytes(),
-        )
+        write_json(&best.join(BEST_RECORD_FILE), &info)
     }
 
     fn write_curves(&self) -> Result<()> {
@@ -842,16 +816,7 @@ fn refiner_of(bundle: &Bundle) -> Result<&checkpoint::Network<crate::model::Pose
     bundle
         .refiner
         .as_ref()
-        .ok_or_else(|| NetError::Config("the run has no refiner".into()))
-}
-
-/// The checkpoint folder to resume from: `checkpoint/`, or `checkpoint.old/` when a kill fell
-/// between the two renames of a swap.
-fn checkpoint_dir(dir: &Path) -> Option<PathBuf> {
-    [CHECKPOINT_DIR.to_string(), format!("{CHECKPOINT_DIR}.old")]
-        .into_iter()
-        .map(|d| dir.join(d))
-        .find(|d| d.join(STATE_FILE).is_file())
+        .ok_or_else(|| NetError::config("train.no_refiner", "the run's bundle has no refiner"))
 }
 
 fn open_split(data: &DataConfig, split: &str) -> Result<Dataset> {
@@ -881,14 +846,6 @@ fn sample_set(
     Ok(SampleSet::new(dataset, sc)?)
 }
 
-/// `want` indices spread evenly over `0..len` (all of them when `want` is 0 or ≥ len).
-fn spread(len: usize, want: usize) -> Vec<usize> {
-    if want == 0 || want >= len {
-        return (0..len).collect();
-    }
-    (0..want).map(|i| i * len / want).collect()
-}
-
 /// The libtorch seed of optimiser step `step` (dropout masks), so a resumed run draws the
 /// same masks as an uninterrupted one.
 fn step_seed(seed: u64, step: u64) -> u64 {
@@ -896,46 +853,4 @@ fn step_seed(seed: u64, step: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
-}
-
-fn io_err(path: &Path, source: std::io::Error) -> NetError {
-    NetError::CheckpointIo {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    cfpose_data::io::write_atomic(path, bytes).map_err(NetError::from)
-}
-
-pub(crate) fn open_log(path: &Path) -> Result<fs::File> {
-    fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(|e| io_err(path, e))
-}
-
-pub(crate) fn log_record<T: Serialize>(log: &mut fs::File, kind: &str, rec: &T) -> Result<()> {
-    let mut v = serde_json::to_value(rec).map_err(|e| NetError::Config(format!("log: {e}")))?;
-    if let serde_json::Value::Object(m) = &mut v {
-        m.insert("kind".into(), kind.into());
-    }
-    writeln!(log, "{v}").map_err(|e| io_err(Path::new(LOG_FILE), e))
-}
-
-/// Reads `log.jsonl` records of one kind (tests and tools).
-pub fn read_log(dir: &Path, kind: &str) -> Result<Vec<serde_json::Value>> {
-    let path = dir.join(LOG_FILE);
-    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let v: serde_json::Value = serde_json::from_str(line)
-            .map_err(|e| NetError::Config(format!("{} line {}: {e}", path.display(), i + 1)))?;
-        if v.get("kind").and_then(|k| k.as_str()) == Some(kind) {
-            out.push(v);
-        }
-    }
-    Ok(out)
 }

@@ -1,0 +1,164 @@
+//! Bundles: a model card with its networks, as a weights folder holds them, and the objects'
+//! model points saved beside them.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::Path;
+
+use tch::{Device, Kind, Tensor, nn::VarStore};
+
+use super::tensors::{load_varstore, read_safetensors, save_varstore, write_safetensors};
+use super::{ESTIMATOR_FILE, ModelCard, POINTS_FILE, POINTS_PER_OBJECT, REFINER_FILE};
+use crate::model::{ModelConfig, PoseNet, PoseRefineNet};
+use crate::{NetError, Result};
+
+/// A network and the `VarStore` holding its variables.
+#[derive(Debug)]
+pub struct Network<M> {
+    /// The variables, under the DenseFusion key names.
+    pub vs: VarStore,
+    /// The network built on `vs.root()`.
+    pub net: M,
+}
+
+impl Network<PoseNet> {
+    /// A freshly initialised estimator (from tch's global generator) on `device`.
+    pub fn estimator(cfg: &ModelConfig, device: Device) -> Result<Self> {
+        let vs = VarStore::new(device);
+        let net = PoseNet::new(&vs.root(), cfg)?;
+        Ok(Self { vs, net })
+    }
+}
+
+impl Network<PoseRefineNet> {
+    /// A freshly initialised refiner (from tch's global generator) on `device`.
+    pub fn refiner(cfg: &ModelConfig, device: Device) -> Result<Self> {
+        let vs = VarStore::new(device);
+        let net = PoseRefineNet::new(&vs.root(), cfg)?;
+        Ok(Self { vs, net })
+    }
+}
+
+/// A model card with its networks: what a weights folder holds, in memory.
+#[derive(Debug)]
+pub struct Bundle {
+    /// The card; `card.config` built both networks.
+    pub card: ModelCard,
+    /// The estimator.
+    pub estimator: Network<PoseNet>,
+    /// The refiner, if the model has one.
+    pub refiner: Option<Network<PoseRefineNet>>,
+}
+
+impl Bundle {
+    /// Freshly initialised estimator and refiner for `card` on `device`.
+    pub fn new(card: ModelCard, device: Device) -> Result<Self> {
+        card.validate()?;
+        let estimator = Network::estimator(&card.config, device)?;
+        let refiner = Some(Network::refiner(&card.config, device)?);
+        Ok(Self {
+            card,
+            estimator,
+            refiner,
+        })
+    }
+
+    /// Reads `dir/model.toml`, builds the networks it describes on `device` and loads their
+    /// weights strictly ([`load_varstore`]); the refiner only when the card has one.
+    pub fn load(dir: &Path, device: Device) -> Result<Self> {
+        let card = ModelCard::read(dir)?;
+        let mut estimator = Network::estimator(&card.config, device)?;
+        load_varstore(&dir.join(ESTIMATOR_FILE), &mut estimator.vs)?;
+        let refiner = if card.has_refiner {
+            let mut r = Network::refiner(&card.config, device)?;
+            load_varstore(&dir.join(REFINER_FILE), &mut r.vs)?;
+            Some(r)
+        } else {
+            None
+        };
+        Ok(Self {
+            card,
+            estimator,
+            refiner,
+        })
+    }
+
+    /// Writes the bundle to `dir` (created if needed): the weights first, then `model.toml`
+    /// with `has_refiner` set from `self.refiner`, each file atomically. Without a refiner an
+    /// existing `refiner.safetensors` is left alone but no longer referenced.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let mut card = self.card.clone();
+        card.has_refiner = self.refiner.is_some();
+        card.validate()?;
+        fs::create_dir_all(dir).map_err(|source| NetError::CheckpointIo {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        save_varstore(&dir.join(ESTIMATOR_FILE), &self.estimator.vs)?;
+        if let Some(r) = &self.refiner {
+            save_varstore(&dir.join(REFINER_FILE), &r.vs)?;
+        }
+        card.write(dir)
+    }
+}
+
+/// Writes the objects' model points to `dir/`[`POINTS_FILE`] (atomically), at most
+/// [`POINTS_PER_OBJECT`] per object, evenly spread over each list.
+pub fn save_object_points(dir: &Path, points: &BTreeMap<u32, Vec<[f64; 3]>>) -> Result<()> {
+    let tensors: Vec<(String, Tensor)> = points
+        .iter()
+        .filter(|(_, p)| !p.is_empty())
+        .map(|(id, p)| {
+            let step = p.len().div_ceil(POINTS_PER_OBJECT).max(1);
+            let flat: Vec<f32> = p
+                .iter()
+                .step_by(step)
+                .flatten()
+                .map(|&c| c as f32)
+                .collect();
+            let n = (flat.len() / 3) as i64;
+            (
+                format!("obj_{id:06}"),
+                Tensor::from_slice(&flat).view([n, 3]),
+            )
+        })
+        .collect();
+    fs::create_dir_all(dir).map_err(|source| NetError::CheckpointIo {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    write_safetensors(&dir.join(POINTS_FILE), &tensors)
+}
+
+/// Reads `dir/`[`POINTS_FILE`]: `None` when the folder has none (imported weights).
+pub fn load_object_points(dir: &Path) -> Result<Option<BTreeMap<u32, Vec<[f64; 3]>>>> {
+    let path = dir.join(POINTS_FILE);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let mut out = BTreeMap::new();
+    for (name, t) in read_safetensors(&path)? {
+        let bad = |reason: String| NetError::Checkpoint {
+            path: path.clone(),
+            reason: format!("{name}: {reason}"),
+        };
+        let id: u32 = name
+            .strip_prefix("obj_")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| bad("expected a tensor named obj_NNNNNN".into()))?;
+        if t.dim() != 2 || t.size()[1] != 3 {
+            return Err(bad(format!("shape {:?}, expected [P, 3]", t.size())));
+        }
+        let flat: Vec<f32> = Vec::try_from(t.to_kind(Kind::Float).contiguous().view([-1]))?;
+        if flat.iter().any(|v| !v.is_finite()) {
+            return Err(bad("holds non-finite coordinates".into()));
+        }
+        out.insert(
+            id,
+            flat.chunks_exact(3)
+                .map(|c| [f64::from(c[0]), f64::from(c[1]), f64::from(c[2])])
+                .collect(),
+        );
+    }
+    Ok(Some(out))
+}
