@@ -130,17 +130,13 @@ impl ModelCard {
 
 impl CardFile for ModelCard {
     const FILE: &'static str = MODEL_CARD_FILE;
+    const FORMAT: u32 = MODEL_CARD_FORMAT;
 
-    fn problem(&self) -> Option<(String, String)> {
-        if self.format_version != MODEL_CARD_FORMAT {
-            return Some((
-                "format_version".into(),
-                format!(
-                    "{} is not supported (this build reads {MODEL_CARD_FORMAT})",
-                    self.format_version
-                ),
-            ));
-        }
+    fn format_version(&self) -> u32 {
+        self.format_version
+    }
+
+    fn content_problem(&self) -> Option<(String, String)> {
         if let Err(e) = self.config.validate() {
             return Some(nested_problem("config", e));
         }
@@ -183,9 +179,26 @@ impl CardFile for ModelCard {
 pub(crate) trait CardFile: Serialize + DeserializeOwned {
     /// The card's file name inside its folder.
     const FILE: &'static str;
+    /// The card format this build writes and reads.
+    const FORMAT: u32;
 
-    /// The first problem of the card, as (dotted field, reason).
-    fn problem(&self) -> Option<(String, String)>;
+    /// The card's `format_version`.
+    fn format_version(&self) -> u32;
+
+    /// The first problem of a card of the current format, as (dotted field, reason).
+    fn content_problem(&self) -> Option<(String, String)>;
+
+    /// The first problem of the card: its format version, then its content.
+    fn problem(&self) -> Option<(String, String)> {
+        let v = self.format_version();
+        if v != Self::FORMAT {
+            return Some((
+                "format_version".into(),
+                format!("{v} is not supported (this build reads {})", Self::FORMAT),
+            ));
+        }
+        self.content_problem()
+    }
 }
 
 /// The card's first problem as a [`NetError::Config`].

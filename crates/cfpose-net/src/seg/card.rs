@@ -118,17 +118,13 @@ impl SegCard {
 
 impl CardFile for SegCard {
     const FILE: &'static str = SEG_CARD_FILE;
+    const FORMAT: u32 = SEG_CARD_FORMAT;
 
-    fn problem(&self) -> Option<(String, String)> {
-        if self.format_version != SEG_CARD_FORMAT {
-            return Some((
-                "format_version".into(),
-                format!(
-                    "{} is not supported (this build reads {SEG_CARD_FORMAT})",
-                    self.format_version
-                ),
-            ));
-        }
+    fn format_version(&self) -> u32 {
+        self.format_version
+    }
+
+    fn content_problem(&self) -> Option<(String, String)> {
         if let Err(e) = self.config.validate() {
             return Some(nested_problem("config", e));
         }

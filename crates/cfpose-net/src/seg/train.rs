@@ -50,7 +50,9 @@ use crate::optim::Adam;
 use crate::train::LogObserver;
 pub use crate::train::run_dir::BEST_RECORD_FILE;
 use crate::train::run_dir::{BEST_DIR, RunLog, io_err, write_json};
-use crate::train::schedule::{Budget, StopReason, check_finite, cosine_anneal, spread};
+use crate::train::schedule::{
+    Budget, StopReason, check_finite, check_schedule, cosine_anneal, spread,
+};
 use crate::{NetError, Result};
 
 /// The run's config file.
@@ -155,23 +157,13 @@ impl SegRunConfig {
     /// Checks the numbers a run cannot start with (the model's after `num_classes` is set).
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;
-        let bad =
-            |field: &str, reason: &str| Err(NetError::config(format!("train.{field}"), reason));
-        if t.epochs == 0 {
-            return bad("epochs", "must be at least 1");
-        }
-        if t.batch_size == 0 {
-            return bad("batch_size", "must be at least 1");
-        }
-        if !(t.lr > 0.0 && t.lr.is_finite()) {
-            return bad("lr", "must be a positive number");
-        }
-        if t.budget_minutes.is_some_and(|m| m.is_nan() || m <= 0.0) {
-            return bad("budget_minutes", "must be positive");
-        }
-        if t.anneal_lr_to.is_some_and(|f| !(0.0..=1.0).contains(&f)) {
-            return bad("anneal_lr_to", "must lie in [0, 1]");
-        }
+        check_schedule(
+            t.epochs,
+            t.batch_size,
+            t.lr,
+            t.budget_minutes,
+            t.anneal_lr_to,
+        )?;
         self.model.validate().map_err(|e| e.in_field("model"))
     }
 

@@ -129,35 +129,27 @@ impl RunConfig {
     /// Checks the numbers a run cannot start with.
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;
+        super::schedule::check_schedule(
+            t.epochs,
+            t.batch_size,
+            t.lr,
+            t.budget_minutes,
+            t.anneal_lr_to,
+        )?;
         let bad =
             |field: &str, reason: &str| Err(NetError::config(format!("train.{field}"), reason));
-        if t.batch_size == 0 {
-            return bad("batch_size", "must be at least 1");
-        }
-        if !(t.lr > 0.0 && t.lr.is_finite()) {
-            return bad("lr", "must be a positive number");
-        }
         if !(t.w >= 0.0 && t.w.is_finite()) {
             return bad("w", "must be a non-negative number");
         }
         if t.num_model_points == 0 || t.refine_num_model_points == 0 {
             return bad("num_model_points", "must be at least 1");
         }
-        if t.epochs == 0 {
-            return bad("epochs", "must be at least 1");
-        }
-        if t.budget_minutes.is_some_and(|m| m.is_nan() || m <= 0.0) {
-            return bad("budget_minutes", "must be positive");
-        }
         if t.refine_at_fraction
             .is_some_and(|f| !(0.0..=1.0).contains(&f))
         {
             return bad("refine_at_fraction", "must lie in [0, 1]");
         }
-        if t.anneal_lr_to.is_some_and(|f| !(0.0..=1.0).contains(&f)) {
-            return bad("anneal_lr_to", "must lie in [0, 1]");
-        }
-        self.model.validate()
+        self.model.validate().map_err(|e| e.in_field("model"))
     }
 
     /// TOML text of the config.

@@ -91,6 +91,35 @@ pub fn check_finite(loss: f64, phase: &str, epoch: usize, step: u64, kept: &Path
     })
 }
 
+/// Checks the schedule numbers both trainers have (fields under `train.`): at least one
+/// epoch and one item per batch, a positive finite lr, a positive budget, an annealing floor
+/// in [0, 1].
+pub fn check_schedule(
+    epochs: usize,
+    batch_size: usize,
+    lr: f64,
+    budget_minutes: Option<f64>,
+    anneal_lr_to: Option<f64>,
+) -> Result<()> {
+    let bad = |field: &str, reason: &str| Err(NetError::config(format!("train.{field}"), reason));
+    if epochs == 0 {
+        return bad("epochs", "must be at least 1");
+    }
+    if batch_size == 0 {
+        return bad("batch_size", "must be at least 1");
+    }
+    if !(lr > 0.0 && lr.is_finite()) {
+        return bad("lr", "must be a positive number");
+    }
+    if budget_minutes.is_some_and(|m| m.is_nan() || m <= 0.0) {
+        return bad("budget_minutes", "must be positive");
+    }
+    if anneal_lr_to.is_some_and(|f| !(0.0..=1.0).contains(&f)) {
+        return bad("anneal_lr_to", "must lie in [0, 1]");
+    }
+    Ok(())
+}
+
 /// `want` indices spread evenly over `0..len` (all of them when `want` is 0 or ≥ len): the
 /// validation items (or frames) of an epoch.
 pub fn spread(len: usize, want: usize) -> Vec<usize> {
@@ -268,6 +297,35 @@ mod tests {
             "{msg}"
         );
         assert!(check_finite(f64::INFINITY, "segmentation", 0, 0, kept).is_err());
+    }
+
+    #[test]
+    fn bad_schedule_numbers_name_their_field() {
+        assert!(check_schedule(1, 1, 1e-4, None, None).is_ok());
+        let field = |r: Result<()>| match r {
+            Err(NetError::Config { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(
+            field(check_schedule(0, 1, 1e-4, None, None)),
+            "train.epochs"
+        );
+        assert_eq!(
+            field(check_schedule(1, 0, 1e-4, None, None)),
+            "train.batch_size"
+        );
+        assert_eq!(
+            field(check_schedule(1, 1, f64::NAN, None, None)),
+            "train.lr"
+        );
+        assert_eq!(
+            field(check_schedule(1, 1, 1e-4, Some(0.0), None)),
+            "train.budget_minutes"
+        );
+        assert_eq!(
+            field(check_schedule(1, 1, 1e-4, None, Some(1.5))),
+            "train.anneal_lr_to"
+        );
     }
 
     #[test]
