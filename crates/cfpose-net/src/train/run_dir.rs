@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::Serialize;
 
+use super::{EpochRecord, Phase};
 use crate::{NetError, Result};
 
 /// The run's config file.
@@ -179,6 +180,55 @@ fn remove_stale_tmp_checkpoints(dir: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Draws `dir/`[`CURVES_FILE`]: the training and validation dis of each epoch in `history`.
+pub(crate) fn write_curves(dir: &Path, history: &[EpochRecord]) -> Result<()> {
+    let h = history;
+    if h.is_empty() {
+        return Ok(());
+    }
+    let pts = |f: &dyn Fn(&EpochRecord) -> f64| -> Vec<(f64, f64)> {
+        h.iter()
+            .map(|r| ((r.epoch + 1) as f64, f(r) * 100.0))
+            .collect()
+    };
+    let series = vec![
+        cfpose_data::plot::Series {
+            name: "train dis (cm)".into(),
+            points: pts(&|r| r.train_dis_m),
+        },
+        cfpose_data::plot::Series {
+            name: "validation dis, estimator (cm)".into(),
+            points: pts(&|r| r.val_dis_estimator_m),
+        },
+        cfpose_data::plot::Series {
+            name: "validation dis, refined (cm)".into(),
+            points: h
+                .iter()
+                .filter(|r| r.phase == Phase::Refiner)
+                .map(|r| ((r.epoch + 1) as f64, r.val_dis_m * 100.0))
+                .collect(),
+        },
+    ];
+    let y_max = series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .fold(0.0f64, f64::max)
+        .max(1e-3);
+    let spec = cfpose_data::plot::ChartSpec {
+        title: "cfpose training".into(),
+        x_label: "epoch".into(),
+        y_label: "mean distance (cm)".into(),
+        x_range: (0.0, (h.len() as f64 + 1.0).max(2.0)),
+        y_range: (0.0, y_max * 1.05),
+    };
+    let series: Vec<_> = series
+        .into_iter()
+        .filter(|s| !s.points.is_empty())
+        .collect();
+    cfpose_data::plot::write_line_chart(&dir.join(CURVES_FILE), &spec, &series)
+        .map_err(NetError::from)
 }
 
 /// A file-system error on a run file.
