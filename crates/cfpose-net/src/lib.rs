@@ -58,7 +58,6 @@ pub mod preset;
 pub mod pth;
 pub mod seg;
 pub mod train;
-pub mod weights;
 
 pub use engine::{DeviceSpec, EngineInfo};
 pub use error::{NetError, Result};
