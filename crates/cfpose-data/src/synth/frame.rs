@@ -9,15 +9,13 @@ use rand::Rng;
 use super::scene::{Scene, View};
 use super::sensor::{GaussTable, degrade_rgb, sensor_depth};
 use super::{SynthConfig, SynthObject};
+use crate::MM_PER_M;
 use crate::dataset::bop::EMPTY_BBOX;
 use crate::imageio::{DepthImage, MASK_ON};
 use crate::render::{
     Camera, Light, RenderObject, RenderOptions, Shading, render, render_silhouette_bbox,
 };
 use crate::types::PxCounts;
-
-/// Millimetres per metre.
-const MM_PER_M: f64 = 1000.0;
 
 /// One annotated instance of a frame.
 #[derive(Debug, Clone)]

@@ -5,15 +5,14 @@
 //! sensor noise and several times faster than Box–Muller per pixel.
 
 use image::RgbImage;
-
-use crate::render::Camera;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::MM_PER_M;
+use crate::render::Camera;
+
 /// Entries of the Gaussian quantile table (a power of two).
 const GAUSS_TABLE_LEN: usize = 4096;
-/// Millimetres per metre.
-const MM_PER_M: f64 = 1000.0;
 
 /// The sensor model; every effect can be switched off by zeroing its field.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
