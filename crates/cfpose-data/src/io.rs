@@ -160,7 +160,11 @@ mod tests {
             }
         });
         let last = fs::read(&p).unwrap();
-        assert!(contents.contains(&last), "final file of {} bytes", last.len());
+        assert!(
+            contents.contains(&last),
+            "final file of {} bytes",
+            last.len()
+        );
         let names: Vec<_> = fs::read_dir(dir.path())
             .unwrap()
             .map(|e| e.unwrap().file_name())

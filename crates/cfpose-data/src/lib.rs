@@ -19,6 +19,7 @@ pub mod plot;
 pub mod render;
 pub mod results;
 pub mod sample;
+pub mod seed;
 pub mod synth;
 pub mod types;
 

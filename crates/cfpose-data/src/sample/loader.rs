@@ -15,9 +15,8 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use super::mix;
 use super::set::{Batch, SampleSet};
-use crate::{DataError, Result};
+use crate::{DataError, Result, seed};
 
 /// How a [`Loader`] batches and schedules.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,9 +78,10 @@ impl Loader {
     pub fn epoch_order(&self, epoch: u64) -> Vec<usize> {
         let mut order: Vec<usize> = (0..self.set.len()).collect();
         if self.cfg.shuffle {
-            order.shuffle(&mut ChaCha8Rng::seed_from_u64(mix(
-                mix(self.cfg.seed) ^ epoch
-            )));
+            order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed::mix(&[
+                self.cfg.seed,
+                epoch,
+            ])));
         }
         order
     }

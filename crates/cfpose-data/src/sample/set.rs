@@ -17,11 +17,10 @@ use super::build::{
 use super::crop::{CropMode, PixelBox};
 use super::{
     LostReason, LostSample, Sample, SampleConfig, SampleId, SampleOutcome, TRAIN_MIN_VALID_PIXELS,
-    mix,
 };
 use crate::mesh::load_mesh;
 use crate::synth::sensor::GaussTable;
-use crate::{DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, Result, imageio};
+use crate::{DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, Result, imageio, seed};
 
 /// Other items tried when a training item has too few valid pixels, before it is lost.
 pub const MAX_REDRAWS: usize = 10;
@@ -513,7 +512,7 @@ impl SampleSet {
 
     /// The generator of item `index` in `epoch`.
     fn rng(&self, index: usize, epoch: u64) -> ChaCha8Rng {
-        ChaCha8Rng::seed_from_u64(mix(mix(mix(self.cfg.seed) ^ epoch) ^ index as u64))
+        ChaCha8Rng::seed_from_u64(seed::mix(&[self.cfg.seed, epoch, index as u64]))
     }
 
     fn sample_id(&self, item: SampleItem) -> (SampleId, u32) {

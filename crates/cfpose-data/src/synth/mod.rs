@@ -413,14 +413,6 @@ impl SynthSummary {
     }
 }
 
-/// SplitMix64 finaliser, to derive independent seeds from (seed, scene, frame).
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// The generator of a scene (`frame = None`) or of one frame.
 /// One annotated object of an [`ExampleFrame`].
 #[derive(Debug, Clone)]
@@ -483,7 +475,7 @@ pub fn example_frame(width: u32, height: u32, objects: usize, seed: u64) -> Resu
 
 pub fn rng_for(seed: u64, scene_id: u32, frame: Option<u32>) -> ChaCha8Rng {
     let f = frame.map_or(u64::MAX, u64::from);
-    ChaCha8Rng::seed_from_u64(mix(mix(mix(seed) ^ u64::from(scene_id)) ^ f))
+    ChaCha8Rng::seed_from_u64(crate::seed::mix(&[seed, u64::from(scene_id), f]))
 }
 
 fn is_dataset(dir: &Path) -> bool {
