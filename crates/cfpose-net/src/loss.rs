@@ -11,9 +11,10 @@
 //!
 //! Every function returns per-sample values [B]; the caller reduces (the reference sums over its
 //! gradient-accumulation group, §11). The symmetric matching is a 1-NN search without a
-//! compiled extension: an exact k-d tree on the CPU or a chunked brute-force search on the
+//! compiled extension: an exact k-d tree ([`cfpose_geom::kdtree::KdTree`]) on the CPU or a chunked brute-force search on the
 //! tensors' device ([`NnSearch`]; `cargo bench -p cfpose-net --bench nn_search` compares them).
 
+use cfpose_geom::kdtree::KdTree;
 use tch::{Device, Kind, Tensor};
 
 use crate::model::posenet::{POINT_DIM, QUAT_DIM, TRANS_DIM};
@@ -25,8 +26,6 @@ use crate::{NetError, Result};
 /// preset's 500,000 queries (N = 1000 hypotheses × M = 500 model points) against 500 targets
 /// run in 60 chunks of this size.
 const NN_CHUNK_DISTANCES: i64 = 1 << 22;
-/// Points per leaf of the loss's k-d tree.
-const KD_LEAF_SIZE: usize = 8;
 /// Queries below which the k-d tree search stays on the calling thread.
 const KD_MIN_QUERIES_PER_THREAD: usize = 16_384;
 
@@ -341,16 +340,16 @@ fn nearest_kdtree(queries: &Tensor, refs: &Tensor) -> Result<Tensor> {
         .max(1);
     let mut out = vec![0i64; q_all.len()];
     for (i, out_b) in out.chunks_mut(nq.max(1)).enumerate() {
-        let tree = IndexKdTree::new(&r_all[i * m..(i + 1) * m]);
+        let tree = KdTree::new(&r_all[i * m..(i + 1) * m]);
         let q_b = &q_all[i * nq..(i + 1) * nq];
         let run = nq.div_ceil(threads).max(1);
         if threads == 1 {
-            tree.nearest_all(q_b, out_b);
+            nearest_into(&tree, q_b, out_b);
         } else {
             std::thread::scope(|s| {
                 for (q, o) in q_b.chunks(run).zip(out_b.chunks_mut(run)) {
                     let tree = &tree;
-                    s.spawn(move || tree.nearest_all(q, o));
+                    s.spawn(move || nearest_into(tree, q, o));
                 }
             });
         }
@@ -358,134 +357,10 @@ fn nearest_kdtree(queries: &Tensor, refs: &Tensor) -> Result<Tensor> {
     Ok(Tensor::from_slice(&out).view([b, nq as i64]))
 }
 
-/// A node of [`IndexKdTree`], in pre-order.
-#[derive(Debug, Clone, Copy)]
-enum KdNode {
-    /// Points `start..end` of the tree's reordered arrays.
-    Leaf { start: u32, end: u32 },
-    /// The left child is the next node, the right one at `right`. Left points have
-    /// `p[dim] <= value`, right points `p[dim] >= value`.
-    Split { dim: u8, value: f64, right: u32 },
-}
-
-/// An exact 3-D 1-NN k-d tree that reports the original index of the nearest point, the lowest
-/// one among equally near points. (`cfpose_geom::kdtree::KdTree` reports distances only; the
-/// loss needs the matched point.)
-#[derive(Debug)]
-struct IndexKdTree {
-    points: Vec<[f64; 3]>,
-    index: Vec<u32>,
-    nodes: Vec<KdNode>,
-}
-
-fn dist_sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
-}
-
-impl IndexKdTree {
-    fn new(points: &[[f64; 3]]) -> Self {
-        let mut items: Vec<([f64; 3], u32)> = points.iter().copied().zip(0u32..).collect();
-        let mut nodes = Vec::with_capacity(2 * points.len() / KD_LEAF_SIZE + 1);
-        build_kd(&mut items, 0, &mut nodes);
-        let (points, index) = items.into_iter().unzip();
-        Self {
-            points,
-            index,
-            nodes,
-        }
-    }
-
-    /// Nearest original index of every query into `out`, each search seeded with the
-    /// previous answer's distance.
-    fn nearest_all(&self, queries: &[[f64; 3]], out: &mut [i64]) {
-        let mut stack = Vec::with_capacity(64);
-        let mut pos = 0;
-        for (q, o) in queries.iter().zip(out.iter_mut()) {
-            pos = self.nearest(q, pos, &mut stack);
-            *o = i64::from(self.index[pos]);
-        }
-    }
-
-    /// The leaf-order position of the point nearest to `q`, starting from the bound given by
-    /// the point at position `seed`. Subtrees are skipped only when strictly farther than the
-    /// best so far, so an equally near point of lower index is never missed.
-    fn nearest(&self, q: &[f64; 3], seed: usize, stack: &mut Vec<(usize, f64)>) -> usize {
-        let mut best = seed;
-        let mut best_d = dist_sq(&self.points[seed], q);
-        stack.clear();
-        stack.push((0, 0.0));
-        while let Some((start, bound)) = stack.pop() {
-            if bound > best_d {
-                continue;
-            }
-            let mut ni = start;
-            loop {
-                match self.nodes[ni] {
-                    KdNode::Leaf { start, end } => {
-                        for pos in start as usize..end as usize {
-                            let d = dist_sq(&self.points[pos], q);
-                            if d < best_d || (d == best_d && self.index[pos] < self.index[best]) {
-                                best = pos;
-                                best_d = d;
-                            }
-                        }
-                        break;
-                    }
-                    KdNode::Split { dim, value, right } => {
-                        let diff = q[dim as usize] - value;
-                        let (near, far) = if diff < 0.0 {
-                            (ni + 1, right as usize)
-                        } else {
-                            (right as usize, ni + 1)
-                        };
-                        let plane = diff * diff;
-                        if plane <= best_d {
-                            stack.push((far, plane));
-                        }
-                        ni = near;
-                    }
-                }
-            }
-        }
-        best
-    }
-}
-
-fn build_kd(items: &mut [([f64; 3], u32)], offset: usize, nodes: &mut Vec<KdNode>) {
-    if items.len() <= KD_LEAF_SIZE {
-        nodes.push(KdNode::Leaf {
-            start: offset as u32,
-            end: (offset + items.len()) as u32,
-        });
-        return;
-    }
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for (p, _) in items.iter() {
-        for d in 0..3 {
-            lo[d] = lo[d].min(p[d]);
-            hi[d] = hi[d].max(p[d]);
-        }
-    }
-    // Split the widest extent at the median.
-    let dim = (0..3)
-        .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
-        .unwrap_or(0);
-    let mid = items.len() / 2;
-    items.select_nth_unstable_by(mid, |a, b| a.0[dim].total_cmp(&b.0[dim]));
-    let value = items[mid].0[dim];
-    let me = nodes.len();
-    nodes.push(KdNode::Split {
-        dim: dim as u8,
-        value,
-        right: 0,
-    });
-    let (left, right) = items.split_at_mut(mid);
-    build_kd(left, offset, nodes);
-    let right_index = nodes.len() as u32;
-    build_kd(right, offset + mid, nodes);
-    if let KdNode::Split { right, .. } = &mut nodes[me] {
-        *right = right_index;
+/// The input index of the nearest tree point of every query into `out` (lowest index on ties).
+fn nearest_into(tree: &KdTree, queries: &[[f64; 3]], out: &mut [i64]) {
+    for (o, (index, _)) in out.iter_mut().zip(tree.nearest_each(queries)) {
+        *o = index as i64;
     }
 }
 
@@ -627,62 +502,6 @@ fn check_refiner_inputs(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn brute(refs: &[[f64; 3]], q: &[f64; 3]) -> usize {
-        let mut best = 0;
-        for (i, r) in refs.iter().enumerate() {
-            if dist_sq(r, q) < dist_sq(&refs[best], q) {
-                best = i;
-            }
-        }
-        best
-    }
-
-    #[test]
-    fn kdtree_is_exact_and_breaks_ties_toward_the_lower_index() {
-        let mut pts: Vec<[f64; 3]> = (0..700)
-            .map(|i| {
-                let f = i as f64;
-                [
-                    (f * 0.731).sin() * 0.1,
-                    (f * 1.37).cos() * 0.05,
-                    (f * 0.19).sin() * 0.08,
-                ]
-            })
-            .collect();
-        // Exact duplicates (ties at distance 0 and elsewhere) and a grid of equidistant points.
-        let dup: Vec<[f64; 3]> = pts[..60].to_vec();
-        pts.extend(dup);
-        pts.extend((0..30).map(|i| [0.3, f64::from(i) * 0.25, 0.0]));
-        let tree = IndexKdTree::new(&pts);
-        let mut queries: Vec<[f64; 3]> = (0..500)
-            .map(|j| {
-                let f = j as f64;
-                let scale = if j % 10 == 0 { 5.0 } else { 0.12 };
-                [
-                    (f * 0.5).cos() * scale,
-                    (f * 0.3).sin() * 0.07,
-                    (f * 0.11).cos() * 0.1,
-                ]
-            })
-            .collect();
-        queries.extend_from_slice(&pts);
-        // Midpoints of the grid: two points at exactly the same distance.
-        queries.extend((0..29).map(|i| [0.3, f64::from(i) * 0.25 + 0.125, 0.0]));
-        let mut got = vec![0i64; queries.len()];
-        tree.nearest_all(&queries, &mut got);
-        for (k, q) in queries.iter().enumerate() {
-            assert_eq!(got[k] as usize, brute(&pts, q), "query {k}");
-        }
-    }
-
-    #[test]
-    fn tiny_trees() {
-        let tree = IndexKdTree::new(&[[1.0, 2.0, 2.0]]);
-        let mut out = [7i64; 2];
-        tree.nearest_all(&[[0.0; 3], [5.0, 5.0, 5.0]], &mut out);
-        assert_eq!(out, [0, 0]);
-    }
 
     #[test]
     fn auto_resolves_per_device() {
