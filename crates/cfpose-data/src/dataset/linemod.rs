@@ -40,8 +40,30 @@ pub const LINEMOD_NAMES: [&str; 15] = [
     "phone",
 ];
 
-/// Objects evaluated with ADD-S by DenseFusion: eggbox and glue.
+/// Objects evaluated with ADD-S by DenseFusion: eggbox and glue. Keyed by object id; the
+/// reference code lists them by 0-based network index (position in [`LINEMOD_OBJ_IDS`]),
+/// `[7, 8]` (`reference_spec.md` §12.1).
 pub const LINEMOD_SYMMETRIC_OBJ_IDS: [u32; 2] = [10, 11];
+
+/// Model diameters in millimetres as `models_info.yml` gives them (`reference_spec.md`
+/// §13.3), in network order: `LINEMOD_DIAMETERS_MM[k]` is the diameter of object
+/// `LINEMOD_OBJ_IDS[k]` (so `LINEMOD_OBJ_IDS.iter().zip(LINEMOD_DIAMETERS_MM)` pairs id and
+/// diameter). For tables built without the dataset at hand (a paper preset's model card).
+pub const LINEMOD_DIAMETERS_MM: [f64; 13] = [
+    102.098_656_63,
+    247.506_242_33,
+    172.492_248_65,
+    201.403_585_97,
+    154.545_518_08,
+    261.471_781_02,
+    108.999_201_02,
+    164.627_588_48,
+    175.889_334_22,
+    145.542_874_71,
+    278.078_117_33,
+    282.601_293_99,
+    212.358_251_48,
+];
 
 /// DenseFusion's hard-coded LineMOD camera `(fx, fy, cx, cy)` (`cam_fx` .. `cam_cy`).
 pub const DENSEFUSION_LINEMOD_K: (f64, f64, f64, f64) =
@@ -350,6 +372,25 @@ mod tests {
     use super::*;
     use crate::{Dataset, DatasetFormat};
     use image::{Rgb, RgbImage};
+
+    #[test]
+    fn tables_in_network_order() {
+        let symmetric: Vec<_> = LINEMOD_SYMMETRIC_OBJ_IDS
+            .iter()
+            .map(|&id| LINEMOD_NAMES[id as usize - 1])
+            .collect();
+        assert_eq!(symmetric, ["eggbox", "glue"]);
+        // The reference's network indices [7, 8].
+        assert_eq!(LINEMOD_OBJ_IDS[7], 10);
+        assert_eq!(LINEMOD_OBJ_IDS[8], 11);
+        assert!(
+            LINEMOD_DIAMETERS_MM
+                .iter()
+                .all(|&d| d > 0.0 && d.is_finite())
+        );
+        // Ape (1) and benchvise (2), as models_info.yml writes them.
+        assert_eq!(LINEMOD_DIAMETERS_MM[..2], [102.09865663, 247.50624233]);
+    }
     use std::fs;
 
     const R_I: &str = "[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]";

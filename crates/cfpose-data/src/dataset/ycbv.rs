@@ -45,6 +45,12 @@ pub const YCBV_CLASSES: [&str; 21] = [
 /// mug, wood block, large marker, both clamps, foam brick).
 pub const YCBV_SYMMETRIC_OBJ_IDS: [u32; 8] = [1, 13, 14, 16, 18, 19, 20, 21];
 
+/// The objects DenseFusion's loss treats as symmetric (ADD-S matching in training), a subset
+/// of [`YCBV_SYMMETRIC_OBJ_IDS`]: bowl, wood block, both clamps, foam brick. Keyed by object
+/// id (1-based); the reference code lists them by 0-based class index, `[12, 15, 18, 19, 20]`
+/// (`reference_spec.md` §12.1), i.e. class index = id - 1.
+pub const YCBV_REFERENCE_SYMMETRIC_OBJ_IDS: [u32; 5] = [13, 16, 19, 20, 21];
+
 /// The image set that split `"test"` maps to (2949 keyframes).
 pub const TEST_IMAGE_SET: &str = "keyframe";
 
@@ -521,6 +527,27 @@ pub(crate) mod tests {
     use super::*;
     use crate::{Dataset, DatasetFormat};
     use image::{GrayImage, Luma, RgbImage};
+
+    #[test]
+    fn reference_symmetric_objects_are_bop_symmetric_ones() {
+        for id in YCBV_REFERENCE_SYMMETRIC_OBJ_IDS {
+            assert!(YCBV_SYMMETRIC_OBJ_IDS.contains(&id), "{id}");
+        }
+        let names: Vec<_> = YCBV_REFERENCE_SYMMETRIC_OBJ_IDS
+            .iter()
+            .map(|&id| YCBV_CLASSES[id as usize - 1])
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "024_bowl",
+                "036_wood_block",
+                "051_large_clamp",
+                "052_extra_large_clamp",
+                "061_foam_brick"
+            ]
+        );
+    }
     use std::fs;
 
     /// Writes an uncompressed MATLAB 5.0 MAT-file of double arrays (column-major data).

@@ -18,6 +18,7 @@ use super::crop::{CropMode, PixelBox};
 use super::{
     LostReason, LostSample, Sample, SampleConfig, SampleId, SampleOutcome, TRAIN_MIN_VALID_PIXELS,
 };
+use crate::dataset::ycbv::YCBV_REFERENCE_SYMMETRIC_OBJ_IDS;
 use crate::mesh::load_mesh;
 use crate::synth::sensor::GaussTable;
 use crate::{DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, Result, imageio, seed};
@@ -26,9 +27,6 @@ use crate::{DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, Result, im
 pub const MAX_REDRAWS: usize = 10;
 /// Synthetic YCB-Video frames live under this folder (`data_syn/000000`, ...).
 pub const YCBV_SYNTHETIC_DIR: &str = "data_syn";
-/// The reference's symmetric YCB-Video objects for the loss: 0-based [12, 15, 18, 19, 20]
-/// (bowl, wood block, both clamps, foam brick) as 1-based class ids.
-pub const YCBV_REFERENCE_SYMMETRIC_OBJ_IDS: [u32; 5] = [13, 16, 19, 20, 21];
 
 /// Where an object's pixel mask comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
