@@ -2,7 +2,7 @@
 //! PNG), per-instance masks (connected components of a label map, BOP `mask_visib` files) and
 //! boxes, which is what `cfpose predict` and `cfpose_net::Estimator::estimate` take.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -10,6 +10,15 @@ use crate::{DataError, Result, imageio};
 
 /// Label 0 is background in every label map.
 pub const BACKGROUND: u32 = 0;
+
+/// The label PNG of one frame in a label folder, `dir/SSSSSS/IIIIII.png` (scene id and image
+/// id, six digits each, as BOP names its folders and images): the layout `cfpose seg
+/// --save-labels DIR` writes and `--masks DIR` reads. [`LabelMap::write_png`] creates the
+/// scene folder.
+pub fn label_png_path(dir: &Path, scene_id: u32, im_id: u32) -> PathBuf {
+    dir.join(format!("{scene_id:06}"))
+        .join(format!("{im_id:06}.png"))
+}
 
 /// Per-pixel object ids of a frame (row-major; [`BACKGROUND`] = no object).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -266,6 +275,18 @@ mod tests {
         // The pixels are the component's.
         let two = &inst[0];
         assert!(two.mask[4] && two.mask[5] && two.mask[10] && !two.mask[0]);
+    }
+
+    #[test]
+    fn label_folder_layout() {
+        assert_eq!(
+            label_png_path(Path::new("out/labels"), 48, 1),
+            Path::new("out/labels/000048/000001.png")
+        );
+        assert_eq!(
+            label_png_path(Path::new("d"), 1_234_567, 0),
+            Path::new("d/1234567/000000.png")
+        );
     }
 
     #[test]
