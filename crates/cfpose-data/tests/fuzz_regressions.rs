@@ -73,6 +73,28 @@ fn ply_regressions_return_without_panicking() {
     assert!(n > 0);
 }
 
+/// Big-endian PLY is read (it once was rejected): the one-vertex file parses to its vertex,
+/// and a truncated big-endian body is an error that says so, not a refusal of the format.
+#[test]
+fn big_endian_ply_reads_and_its_truncation_is_named() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/ply");
+    let path = dir.join("big_endian_one_vertex.ply");
+    let mesh = parse_ply(&fs::read(&path).unwrap(), &path, LengthUnit::Millimetre).unwrap();
+    assert_eq!(mesh.vertices_m, vec![[0.0; 3]]);
+    assert!(mesh.faces.is_empty());
+    let path = dir.join("nasty_big_endian_truncated.ply");
+    let err = parse_ply(&fs::read(&path).unwrap(), &path, LengthUnit::Millimetre)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("nasty_big_endian_truncated.ply")
+            && err.contains("vertex[1].x")
+            && err.contains("truncated"),
+        "{err}"
+    );
+    assert!(!err.contains("not supported"), "{err}");
+}
+
 #[test]
 fn results_csv_regressions_return_without_panicking() {
     let n = replay("results_csv", |bytes, path| {

@@ -1,4 +1,4 @@
-//! Triangle meshes and point models: PLY (ASCII and binary little-endian), OBJ, YCB
+//! Triangle meshes and point models: PLY (ASCII and binary, either byte order), OBJ, YCB
 //! `points.xyz`. The unit of a file is stated by the caller at load and converted to metres.
 
 use std::path::{Path, PathBuf};
