@@ -300,7 +300,10 @@ mod tests {
         .unwrap();
         let (le_bytes, be_bytes) = (std::fs::read(&le).unwrap(), std::fs::read(&be).unwrap());
         // The headers differ in the format word only; the bodies are byte-swapped twins.
-        assert_eq!(le_bytes.len(), be_bytes.len() + "little".len() - "big".len());
+        assert_eq!(
+            le_bytes.len(),
+            be_bytes.len() + "little".len() - "big".len()
+        );
         assert_ne!(le_bytes, be_bytes);
         let a = load_ply(&le, LengthUnit::Millimetre).unwrap();
         let b = load_ply(&be, LengthUnit::Millimetre).unwrap();
