@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 
 use cfpose_geom::pose::ORTHONORMAL_TOLERANCE;
 use cfpose_geom::{ContinuousSymmetry, Intrinsics, Pose, Symmetries, Vec3};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Deserializer};
 use serde_json::{Map, Value, json};
 
 use crate::mesh::LengthUnit;
@@ -44,140 +46,195 @@ pub const EMPTY_BBOX: [i32; 4] = [-1, -1, -1, -1];
 const MM_DECIMALS: i32 = 9;
 
 // ---------------------------------------------------------------------------------------------
-// JSON access with errors naming file and field
+// The JSON files as serde structs; errors name the file and the field path
+// (`scene_gt.json: 12[0].cam_R_m2c: invalid length 8, ...`)
 
-fn load_json(path: &Path) -> Result<Value> {
+/// Reads and deserialises a JSON file. A syntax error names its line; a content error names
+/// the field path, as `serde_path_to_error` spells it (`3[0].cam_t_m2c`, `.` = top level).
+fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = io::read_text(path)?;
-    serde_json::from_str(&text)
-        .map_err(|e| DataError::parse(path, Some(e.line()), "JSON", e.to_string()))
+    let mut de = serde_json::Deserializer::from_str(&text);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let inner = e.inner();
+        if inner.is_syntax() || inner.is_eof() {
+            DataError::parse(path, Some(inner.line()), "JSON", inner.to_string())
+        } else {
+            let field = e.path().to_string();
+            let field = if field == "." {
+                "top level".into()
+            } else {
+                field
+            };
+            DataError::parse(path, None, field, inner.to_string())
+        }
+    })?;
+    de.end()
+        .map_err(|e| DataError::parse(path, Some(e.line()), "JSON", e.to_string()))?;
+    Ok(value)
 }
 
-fn as_object<'v>(v: &'v Value, path: &Path, field: &str) -> Result<&'v Map<String, Value>> {
-    v.as_object().ok_or_else(|| {
-        DataError::parse(
-            path,
-            None,
-            field_or_top(field),
-            format!("expected an object, got {}", kind(v)),
-        )
-    })
-}
+/// A finite JSON number.
+#[derive(Debug, Clone, Copy)]
+struct Finite(f64);
 
-fn as_array<'v>(v: &'v Value, path: &Path, field: &str) -> Result<&'v Vec<Value>> {
-    v.as_array().ok_or_else(|| {
-        DataError::parse(
-            path,
-            None,
-            field_or_top(field),
-            format!("expected a list, got {}", kind(v)),
-        )
-    })
-}
-
-fn field_or_top(field: &str) -> &str {
-    if field.is_empty() { "top level" } else { field }
-}
-
-fn kind(v: &Value) -> &'static str {
-    match v {
-        Value::Null => "null",
-        Value::Bool(_) => "a boolean",
-        Value::Number(_) => "a number",
-        Value::String(_) => "a string",
-        Value::Array(_) => "a list",
-        Value::Object(_) => "an object",
+impl<'de> Deserialize<'de> for Finite {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let v = f64::deserialize(d)?;
+        if v.is_finite() {
+            Ok(Self(v))
+        } else {
+            Err(serde::de::Error::custom(format!(
+                "expected a finite number, got {v}"
+            )))
+        }
     }
 }
 
-fn get<'v>(m: &'v Map<String, Value>, path: &Path, ctx: &str, key: &str) -> Result<&'v Value> {
-    m.get(key)
-        .ok_or_else(|| DataError::parse(path, None, join(ctx, key), "missing field"))
-}
+/// A list of exactly `N` finite numbers (a rotation, a translation, a camera matrix).
+#[derive(Debug, Clone, Copy)]
+struct Numbers<const N: usize>([f64; N]);
 
-fn join(ctx: &str, key: &str) -> String {
-    if ctx.is_empty() {
-        key.to_string()
-    } else {
-        format!("{ctx}.{key}")
+impl<'de, const N: usize> Deserialize<'de> for Numbers<N> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let list = Vec::<Finite>::deserialize(d)?;
+        let len = list.len();
+        let list: [Finite; N] = list
+            .try_into()
+            .map_err(|_| serde::de::Error::custom(format!("expected {N} numbers, got {len}")))?;
+        Ok(Self(list.map(|x| x.0)))
     }
 }
 
-fn number(v: &Value, path: &Path, field: &str) -> Result<f64> {
-    match v.as_f64() {
-        Some(x) if x.is_finite() => Ok(x),
-        _ => Err(DataError::parse(
-            path,
-            None,
-            field,
-            format!("expected a finite number, got {v}"),
-        )),
+/// A list of exactly `N` 32-bit integers (a pixel box).
+#[derive(Debug, Clone, Copy)]
+struct Ints<const N: usize>([i32; N]);
+
+impl<'de, const N: usize> Deserialize<'de> for Ints<N> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let list = Vec::<i32>::deserialize(d)?;
+        let len = list.len();
+        let list: [i32; N] = list
+            .try_into()
+            .map_err(|_| serde::de::Error::custom(format!("expected {N} integers, got {len}")))?;
+        Ok(Self(list))
     }
 }
 
-fn uint(v: &Value, path: &Path, field: &str) -> Result<u64> {
-    v.as_u64().ok_or_else(|| {
-        DataError::parse(
-            path,
-            None,
-            field,
-            format!("expected a non-negative integer, got {v}"),
-        )
-    })
+/// An optional field that, when present, must hold a value (`null` is an error, as a missing
+/// number would be anywhere else).
+fn present<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+    d: D,
+) -> std::result::Result<Option<T>, D::Error> {
+    T::deserialize(d).map(Some)
 }
 
-fn u32_field(v: &Value, path: &Path, field: &str) -> Result<u32> {
-    let n = uint(v, path, field)?;
-    u32::try_from(n).map_err(|_| DataError::parse(path, None, field, format!("{n} is too large")))
+/// One object of `models_info.json` (mm); the box fields are read by [`ModelBoxJson`].
+#[derive(Debug, Deserialize)]
+struct ModelInfoJson {
+    diameter: Finite,
+    /// Row-major 4x4 transforms, translation in mm.
+    #[serde(default)]
+    symmetries_discrete: Vec<Numbers<16>>,
+    #[serde(default)]
+    symmetries_continuous: Vec<ContinuousSymmetryJson>,
 }
 
-fn numbers<const N: usize>(v: &Value, path: &Path, field: &str) -> Result<[f64; N]> {
-    let list = as_array(v, path, field)?;
-    if list.len() != N {
-        return Err(DataError::parse(
-            path,
-            None,
-            field,
-            format!("expected {N} numbers, got {}", list.len()),
-        ));
-    }
-    let mut out = [0.0; N];
-    for (i, x) in list.iter().enumerate() {
-        out[i] = number(x, path, &format!("{field}[{i}]"))?;
-    }
-    Ok(out)
+#[derive(Debug, Deserialize)]
+struct ContinuousSymmetryJson {
+    axis: Numbers<3>,
+    /// Millimetres.
+    offset: Numbers<3>,
 }
 
-fn int_box(v: &Value, path: &Path, field: &str) -> Result<[i32; 4]> {
-    let list = as_array(v, path, field)?;
-    if list.len() != 4 {
-        return Err(DataError::parse(
-            path,
-            None,
-            field,
-            format!("expected 4 integers, got {}", list.len()),
-        ));
-    }
-    let mut out = [0; 4];
-    for (i, x) in list.iter().enumerate() {
-        out[i] = x
-            .as_i64()
-            .and_then(|n| i32::try_from(n).ok())
-            .ok_or_else(|| {
-                DataError::parse(
-                    path,
-                    None,
-                    format!("{field}[{i}]"),
-                    format!("expected an integer, got {x}"),
-                )
-            })?;
-    }
-    Ok(out)
+/// The 3D box of one object of `models_info.json` (mm).
+#[derive(Debug, Deserialize)]
+struct ModelBoxJson {
+    min_x: Finite,
+    min_y: Finite,
+    min_z: Finite,
+    size_x: Finite,
+    size_y: Finite,
+    size_z: Finite,
+}
+
+/// The root's `camera.json` (only the image size is read).
+#[derive(Debug, Deserialize)]
+struct CameraJson {
+    width: u32,
+    height: u32,
+}
+
+/// One image of `scene_camera.json`.
+#[derive(Debug, Deserialize)]
+struct SceneCameraJson {
+    #[serde(rename = "cam_K")]
+    cam_k: Numbers<9>,
+    #[serde(default, deserialize_with = "present")]
+    depth_scale: Option<Finite>,
+}
+
+/// One instance of `scene_gt.json` (R row-major, t in mm).
+#[derive(Debug, Deserialize)]
+struct SceneGtJson {
+    #[serde(rename = "cam_R_m2c")]
+    cam_r_m2c: Numbers<9>,
+    cam_t_m2c: Numbers<3>,
+    obj_id: u32,
+}
+
+/// One instance of `scene_gt_info.json`; each field is optional.
+#[derive(Debug, Deserialize)]
+struct SceneGtInfoJson {
+    #[serde(default, deserialize_with = "present")]
+    bbox_obj: Option<Ints<4>>,
+    #[serde(default, deserialize_with = "present")]
+    bbox_visib: Option<Ints<4>>,
+    #[serde(default, deserialize_with = "present")]
+    visib_fract: Option<Finite>,
+    #[serde(default, deserialize_with = "present")]
+    px_count_all: Option<u64>,
+    #[serde(default, deserialize_with = "present")]
+    px_count_valid: Option<u64>,
+    #[serde(default, deserialize_with = "present")]
+    px_count_visib: Option<u64>,
+}
+
+/// One entry of a BOP19 targets file.
+#[derive(Debug, Deserialize)]
+struct TargetJson {
+    scene_id: u32,
+    im_id: u32,
+    obj_id: u32,
+    inst_count: u32,
 }
 
 /// Parses a top-level key that must be an image or object id.
 fn id_key(key: &str, path: &Path) -> Result<u32> {
     super::numeric_name(key)
         .ok_or_else(|| DataError::parse(path, None, format!("{key:?}"), "key is not a decimal id"))
+}
+
+/// A file keyed by image or object id, in numeric order, each value with its key as written
+/// (the head of its field paths). Two keys naming one id (`"3"`, `"03"`) are an error.
+fn by_id<T>(
+    entries: BTreeMap<String, T>,
+    path: &Path,
+    what: &str,
+) -> Result<BTreeMap<u32, (String, T)>> {
+    let mut out = BTreeMap::new();
+    for (key, val) in entries {
+        let id = id_key(&key, path)?;
+        if out.contains_key(&id) {
+            return Err(DataError::parse(
+                path,
+                None,
+                key,
+                format!("duplicate {what} id"),
+            ));
+        }
+        out.insert(id, (key, val));
+    }
+    Ok(out)
 }
 
 fn geometry(path: &Path, field: String) -> impl FnOnce(cfpose_geom::GeomError) -> DataError {
@@ -296,25 +353,17 @@ pub fn read_objects(root: &Path) -> Result<BTreeMap<u32, ObjectInfo>> {
             root.join(MODELS_DIR),
         )
     };
-    let v = load_json(&info_path)?;
+    let entries: BTreeMap<String, ModelInfoJson> = load_json(&info_path)?;
     let mut objects = BTreeMap::new();
-    for (key, entry) in as_object(&v, &info_path, "")? {
-        let obj_id = id_key(key, &info_path)?;
-        let ctx = format!("{key:?}");
-        let m = as_object(entry, &info_path, &ctx)?;
-        let diameter_mm = number(
-            get(m, &info_path, &ctx, "diameter")?,
-            &info_path,
-            &join(&ctx, "diameter"),
-        )?;
-        let symmetries = read_symmetries(m, &info_path, &ctx)?;
+    for (obj_id, (key, entry)) in by_id(entries, &info_path, "object")? {
+        let symmetries = read_symmetries(&entry, &info_path, &key)?;
         let file = format!("obj_{obj_id:06}.ply");
         objects.insert(
             obj_id,
             ObjectInfo {
                 obj_id,
                 name: format!("obj_{obj_id:06}"),
-                diameter_m: diameter_mm / MM_PER_M,
+                diameter_m: entry.diameter.0 / MM_PER_M,
                 symmetric: symmetries.is_symmetric(),
                 symmetries,
                 eval_model_path: eval_dir.join(&file),
@@ -326,33 +375,23 @@ pub fn read_objects(root: &Path) -> Result<BTreeMap<u32, ObjectInfo>> {
     Ok(objects)
 }
 
-fn read_symmetries(m: &Map<String, Value>, path: &Path, ctx: &str) -> Result<Symmetries> {
+/// The symmetries of one `models_info.json` entry, mm -> m; `key` heads the field paths.
+fn read_symmetries(entry: &ModelInfoJson, path: &Path, key: &str) -> Result<Symmetries> {
     let mut syms = Symmetries::default();
-    if let Some(list) = m.get("symmetries_discrete") {
-        let field = join(ctx, "symmetries_discrete");
-        for (i, s) in as_array(list, path, &field)?.iter().enumerate() {
-            let f = format!("{field}[{i}]");
-            let a: [f64; 16] = numbers(s, path, &f)?;
-            let r = [a[0], a[1], a[2], a[4], a[5], a[6], a[8], a[9], a[10]];
-            let t = mm_to_m([a[3], a[7], a[11]]);
-            syms.discrete.push(
-                Pose::from_row_major(&r, t, ORTHONORMAL_TOLERANCE).map_err(geometry(path, f))?,
-            );
-        }
+    for (i, s) in entry.symmetries_discrete.iter().enumerate() {
+        let a = s.0;
+        let r = [a[0], a[1], a[2], a[4], a[5], a[6], a[8], a[9], a[10]];
+        let t = mm_to_m([a[3], a[7], a[11]]);
+        let field = format!("{key}.symmetries_discrete[{i}]");
+        syms.discrete.push(
+            Pose::from_row_major(&r, t, ORTHONORMAL_TOLERANCE).map_err(geometry(path, field))?,
+        );
     }
-    if let Some(list) = m.get("symmetries_continuous") {
-        let field = join(ctx, "symmetries_continuous");
-        for (i, s) in as_array(list, path, &field)?.iter().enumerate() {
-            let f = format!("{field}[{i}]");
-            let sm = as_object(s, path, &f)?;
-            let axis: [f64; 3] = numbers(get(sm, path, &f, "axis")?, path, &join(&f, "axis"))?;
-            let offset: [f64; 3] =
-                numbers(get(sm, path, &f, "offset")?, path, &join(&f, "offset"))?;
-            syms.continuous.push(ContinuousSymmetry {
-                axis,
-                offset_m: mm_to_m(offset),
-            });
-        }
+    for s in &entry.symmetries_continuous {
+        syms.continuous.push(ContinuousSymmetry {
+            axis: s.axis.0,
+            offset_m: mm_to_m(s.offset.0),
+        });
     }
     Ok(syms)
 }
@@ -360,29 +399,18 @@ fn read_symmetries(m: &Map<String, Value>, path: &Path, ctx: &str) -> Result<Sym
 /// Reads the 3D boxes (`min_*`, `size_*`, mm -> m) of a `models_info.json`, e.g. to write
 /// them back with [`write_models_info`].
 pub fn read_model_boxes(path: &Path) -> Result<BTreeMap<u32, ModelBox>> {
-    let v = load_json(path)?;
-    let mut out = BTreeMap::new();
-    for (key, entry) in as_object(&v, path, "")? {
-        let obj_id = id_key(key, path)?;
-        let ctx = format!("{key:?}");
-        let m = as_object(entry, path, &ctx)?;
-        let mut min = [0.0; 3];
-        let mut size = [0.0; 3];
-        for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-            for (dst, prefix) in [(&mut min, "min"), (&mut size, "size")] {
-                let key = format!("{prefix}_{axis}");
-                dst[k] = number(get(m, path, &ctx, &key)?, path, &join(&ctx, &key))? / MM_PER_M;
-            }
-        }
-        out.insert(
-            obj_id,
-            ModelBox {
-                min_m: min,
-                size_m: size,
-            },
-        );
-    }
-    Ok(out)
+    let entries: BTreeMap<String, ModelBoxJson> = load_json(path)?;
+    Ok(by_id(entries, path, "object")?
+        .into_iter()
+        .map(|(obj_id, (_, b))| {
+            let m = |v: Finite| v.0 / MM_PER_M;
+            let model_box = ModelBox {
+                min_m: [m(b.min_x), m(b.min_y), m(b.min_z)],
+                size_m: [m(b.size_x), m(b.size_y), m(b.size_z)],
+            };
+            (obj_id, model_box)
+        })
+        .collect())
 }
 
 /// `(width, height)` from the root's `camera.json`, when the file exists.
@@ -391,30 +419,8 @@ fn read_camera_size(root: &Path) -> Result<Option<(u32, u32)>> {
     if !path.is_file() {
         return Ok(None);
     }
-    let v = load_json(&path)?;
-    let m = as_object(&v, &path, "")?;
-    let w = u32_field(get(m, &path, "", "width")?, &path, "width")?;
-    let h = u32_field(get(m, &path, "", "height")?, &path, "height")?;
-    Ok(Some((w, h)))
-}
-
-/// The image-id keys of a scene file in numeric order, with their values.
-fn by_image_id<'v>(v: &'v Value, path: &Path) -> Result<BTreeMap<u32, (&'v str, &'v Value)>> {
-    let mut out = BTreeMap::new();
-    for (key, val) in as_object(v, path, "")? {
-        if out
-            .insert(id_key(key, path)?, (key.as_str(), val))
-            .is_some()
-        {
-            return Err(DataError::parse(
-                path,
-                None,
-                format!("{key:?}"),
-                "duplicate image id",
-            ));
-        }
-    }
-    Ok(out)
+    let cam: CameraJson = load_json(&path)?;
+    Ok(Some((cam.width, cam.height)))
 }
 
 /// The first existing file among `candidates`, else the first candidate.
@@ -430,6 +436,15 @@ fn existing(p: PathBuf) -> Option<PathBuf> {
     p.is_file().then_some(p)
 }
 
+/// A per-image scene file, when it exists (`None` for a missing file).
+fn load_scene_file<T: DeserializeOwned>(path: &Path) -> Result<Option<BTreeMap<u32, (String, T)>>> {
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let entries: BTreeMap<String, T> = load_json(path)?;
+    by_id(entries, path, "image").map(Some)
+}
+
 /// Reads one scene folder.
 fn read_scene(
     dir: &Path,
@@ -440,50 +455,28 @@ fn read_scene(
     let cam_path = dir.join(SCENE_CAMERA);
     let gt_path = dir.join(SCENE_GT);
     let info_path = dir.join(SCENE_GT_INFO);
-    let cam_json = load_json(&cam_path)?;
-    let cams = by_image_id(&cam_json, &cam_path)?;
-    let gt_json = if gt_path.is_file() {
-        Some(load_json(&gt_path)?)
-    } else {
-        None
-    };
-    let gts = gt_json
-        .as_ref()
-        .map(|v| by_image_id(v, &gt_path))
-        .transpose()?
-        .unwrap_or_default();
-    let info_json = if info_path.is_file() {
-        Some(load_json(&info_path)?)
-    } else {
-        None
-    };
-    let infos = info_json
-        .as_ref()
-        .map(|v| by_image_id(v, &info_path))
-        .transpose()?
-        .unwrap_or_default();
+    let cams: BTreeMap<String, SceneCameraJson> = load_json(&cam_path)?;
+    let cams = by_id(cams, &cam_path, "image")?;
+    let gts = load_scene_file::<Vec<SceneGtJson>>(&gt_path)?;
+    if gts.is_none() {
+        tracing::debug!(scene = %dir.display(), "no scene_gt.json: frames without GT");
+    }
+    let gts = gts.unwrap_or_default();
+    let infos = load_scene_file::<Vec<SceneGtInfoJson>>(&info_path)?.unwrap_or_default();
     if let Some((im_id, (key, _))) = gts.iter().find(|(id, _)| !cams.contains_key(id)) {
         return Err(DataError::invalid(
             &gt_path,
-            format!("{key:?}"),
+            key.as_str(),
             format!("image {im_id} has GT but no entry in {SCENE_CAMERA}"),
         ));
     }
-    if gt_json.is_none() {
-        tracing::debug!(scene = %dir.display(), "no scene_gt.json: frames without GT");
-    }
 
     let mut frames = Vec::with_capacity(cams.len());
-    for (&im_id, &(key, cam)) in &cams {
-        let ctx = format!("{key:?}");
-        let cm = as_object(cam, &cam_path, &ctx)?;
-        let k_field = join(&ctx, "cam_K");
-        let k: [f64; 9] = numbers(get(cm, &cam_path, &ctx, "cam_K")?, &cam_path, &k_field)?;
-        let intrinsics = Intrinsics::from_k_row_major(&k).map_err(geometry(&cam_path, k_field))?;
-        let depth_scale_mm = match cm.get("depth_scale") {
-            Some(v) => number(v, &cam_path, &join(&ctx, "depth_scale"))?,
-            None => 1.0,
-        };
+    for (&im_id, (key, cam)) in &cams {
+        let k_field = format!("{key}.cam_K");
+        let intrinsics =
+            Intrinsics::from_k_row_major(&cam.cam_k.0).map_err(geometry(&cam_path, k_field))?;
+        let depth_scale_mm = cam.depth_scale.map_or(1.0, |v| v.0);
         let rgb_path = first_existing(vec![
             dir.join("rgb").join(format!("{im_id:06}.png")),
             dir.join("rgb").join(format!("{im_id:06}.jpg")),
@@ -496,15 +489,13 @@ fn read_scene(
         let depth_path = existing(dir.join("depth").join(format!("{im_id:06}.png")));
 
         let mut instances = Vec::new();
-        if let Some(&(_, list)) = gts.get(&im_id) {
-            let list = as_array(list, &gt_path, &ctx)?;
+        if let Some((_, list)) = gts.get(&im_id) {
             let info_list = match infos.get(&im_id) {
-                Some(&(_, v)) => {
-                    let l = as_array(v, &info_path, &ctx)?;
+                Some((_, l)) => {
                     if l.len() != list.len() {
                         return Err(DataError::invalid(
                             &info_path,
-                            &ctx,
+                            key.as_str(),
                             format!("{} entries, but {SCENE_GT} has {}", l.len(), list.len()),
                         ));
                     }
@@ -513,10 +504,10 @@ fn read_scene(
                 None => None,
             };
             for (gt_index, entry) in list.iter().enumerate() {
-                let ictx = format!("{ctx}[{gt_index}]");
+                let ictx = format!("{key}[{gt_index}]");
                 let mut inst = read_gt_entry(entry, &gt_path, &ictx, gt_index, objects)?;
                 if let Some(l) = info_list {
-                    read_gt_info_entry(&l[gt_index], &info_path, &ictx, &mut inst)?;
+                    apply_gt_info(&l[gt_index], &mut inst);
                 }
                 let mask_name = format!("{im_id:06}_{gt_index:06}.png");
                 inst.mask_path = existing(dir.join("mask").join(&mask_name));
@@ -547,15 +538,15 @@ fn read_scene(
     Ok(frames)
 }
 
+/// The instance of a `scene_gt` entry (mm -> m); `ctx` (`3[0]`) heads its field paths.
 fn read_gt_entry(
-    entry: &Value,
+    entry: &SceneGtJson,
     path: &Path,
     ctx: &str,
     gt_index: usize,
     objects: &BTreeMap<u32, ObjectInfo>,
 ) -> Result<GtInstance> {
-    let m = as_object(entry, path, ctx)?;
-    let obj_id = u32_field(get(m, path, ctx, "obj_id")?, path, &join(ctx, "obj_id"))?;
+    let obj_id = entry.obj_id;
     if !objects.contains_key(&obj_id) {
         return Err(DataError::UnknownObject {
             path: path.to_path_buf(),
@@ -563,58 +554,46 @@ fn read_gt_entry(
             obj_id,
         });
     }
-    let r_field = join(ctx, "cam_R_m2c");
-    let r: [f64; 9] = numbers(get(m, path, ctx, "cam_R_m2c")?, path, &r_field)?;
-    let t: [f64; 3] = numbers(
-        get(m, path, ctx, "cam_t_m2c")?,
-        path,
-        &join(ctx, "cam_t_m2c"),
-    )?;
-    let pose = Pose::from_row_major(&r, mm_to_m(t), ORTHONORMAL_TOLERANCE)
-        .map_err(geometry(path, r_field))?;
+    let r = entry.cam_r_m2c.0;
+    let t = mm_to_m(entry.cam_t_m2c.0);
+    let pose = Pose::from_row_major(&r, t, ORTHONORMAL_TOLERANCE)
+        .map_err(geometry(path, format!("{ctx}.cam_R_m2c")))?;
     Ok(GtInstance::new(obj_id, gt_index, pose))
 }
 
 /// Fills boxes, visible fraction and pixel counts from a `scene_gt_info` entry; each field is
 /// optional (the pixel counts only as a complete triple).
-fn read_gt_info_entry(entry: &Value, path: &Path, ctx: &str, inst: &mut GtInstance) -> Result<()> {
-    let m = as_object(entry, path, ctx)?;
-    if let Some(v) = m.get("bbox_obj") {
-        inst.bbox_obj = Some(int_box(v, path, &join(ctx, "bbox_obj"))?);
+fn apply_gt_info(entry: &SceneGtInfoJson, inst: &mut GtInstance) {
+    if let Some(b) = entry.bbox_obj {
+        inst.bbox_obj = Some(b.0);
     }
-    if let Some(v) = m.get("bbox_visib") {
-        inst.bbox_visib = Some(int_box(v, path, &join(ctx, "bbox_visib"))?);
+    if let Some(b) = entry.bbox_visib {
+        inst.bbox_visib = Some(b.0);
     }
-    if let Some(v) = m.get("visib_fract") {
-        inst.visib_fract = Some(number(v, path, &join(ctx, "visib_fract"))?);
+    if let Some(v) = entry.visib_fract {
+        inst.visib_fract = Some(v.0);
     }
-    let counts: Vec<Option<u64>> = ["px_count_all", "px_count_valid", "px_count_visib"]
-        .iter()
-        .map(|k| m.get(*k).map(|v| uint(v, path, &join(ctx, k))).transpose())
-        .collect::<Result<_>>()?;
-    if let [Some(all), Some(valid), Some(visib)] = counts[..] {
+    if let (Some(all), Some(valid), Some(visib)) = (
+        entry.px_count_all,
+        entry.px_count_valid,
+        entry.px_count_visib,
+    ) {
         inst.px_counts = Some(PxCounts { all, valid, visib });
     }
-    Ok(())
 }
 
 /// Reads a BOP19 targets file: a list of `{im_id, obj_id, inst_count, scene_id}`.
 pub fn read_targets(path: &Path) -> Result<Vec<Target>> {
-    let v = load_json(path)?;
-    let mut out = Vec::new();
-    for (i, entry) in as_array(&v, path, "")?.iter().enumerate() {
-        let ctx = format!("[{i}]");
-        let m = as_object(entry, path, &ctx)?;
-        let field =
-            |k: &str| -> Result<u32> { u32_field(get(m, path, &ctx, k)?, path, &join(&ctx, k)) };
-        out.push(Target {
-            scene_id: field("scene_id")?,
-            im_id: field("im_id")?,
-            obj_id: field("obj_id")?,
-            inst_count: field("inst_count")?,
-        });
-    }
-    Ok(out)
+    let entries: Vec<TargetJson> = load_json(path)?;
+    Ok(entries
+        .into_iter()
+        .map(|t| Target {
+            scene_id: t.scene_id,
+            im_id: t.im_id,
+            obj_id: t.obj_id,
+            inst_count: t.inst_count,
+        })
+        .collect())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1103,7 +1082,7 @@ mod tests {
                 "[1.0, 2.0]",
                 &[
                     "scene_gt.json",
-                    "\"3\"[0].cam_t_m2c",
+                    "3[0].cam_t_m2c",
                     "expected 3 numbers, got 2",
                 ],
             ),
@@ -1113,7 +1092,7 @@ mod tests {
                 "\"3\": [{\"cam_R_m2c\": [1.0,",
                 &[
                     "scene_gt.json",
-                    "\"3\"[0].cam_R_m2c",
+                    "3[0].cam_R_m2c",
                     "expected 9 numbers, got 8",
                 ],
             ),
@@ -1121,7 +1100,7 @@ mod tests {
                 SCENE_GT,
                 "\"3\": [{\"cam_R_m2c\": [1.0,",
                 "\"3\": [{\"cam_R_m2c\": [1.5,",
-                &["scene_gt.json", "\"3\"[0].cam_R_m2c", "not orthonormal"],
+                &["scene_gt.json", "3[0].cam_R_m2c", "not orthonormal"],
             ),
             (
                 SCENE_GT,
@@ -1133,7 +1112,7 @@ mod tests {
                 SCENE_GT,
                 ", \"obj_id\": 1}],",
                 "}],",
-                &["scene_gt.json", "\"3\"[0].obj_id", "missing field"],
+                &["scene_gt.json", "3[0]: missing field `obj_id`"],
             ),
             (
                 SCENE_GT,
@@ -1145,7 +1124,7 @@ mod tests {
                 SCENE_CAMERA,
                 "\"cam_K\"",
                 "\"K\"",
-                &["scene_camera.json", "\"17\".cam_K", "missing field"],
+                &["scene_camera.json", "17: missing field `cam_K`"],
             ),
             (
                 SCENE_GT_INFO,
@@ -1153,7 +1132,7 @@ mod tests {
                 "\"bbox_obj\": [-1, -1, -1]",
                 &[
                     "scene_gt_info.json",
-                    "\"17\"[2].bbox_obj",
+                    "17[2].bbox_obj",
                     "expected 4 integers",
                 ],
             ),
@@ -1177,7 +1156,7 @@ mod tests {
         let e = open(d.path()).unwrap_err().to_string();
         assert!(
             e.contains("models_info.json")
-                && e.contains("\"10\".symmetries_discrete[0]")
+                && e.contains("10.symmetries_discrete[0]")
                 && e.contains("expected 16"),
             "{e}"
         );
