@@ -103,6 +103,14 @@ fn temp_sibling(path: &Path) -> Result<(PathBuf, PathBuf)> {
 mod tests {
     use super::*;
 
+    /// The names in `dir`.
+    fn entries(dir: &Path) -> Vec<std::ffi::OsString> {
+        fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect()
+    }
+
     #[test]
     fn atomic_write_replaces_and_leaves_no_temporary() {
         let dir = tempfile::tempdir().unwrap();
@@ -110,10 +118,7 @@ mod tests {
         write_atomic(&p, b"one").unwrap();
         write_atomic(&p, b"two").unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"two");
-        let names: Vec<_> = fs::read_dir(p.parent().unwrap())
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
+        let names = entries(p.parent().unwrap());
         assert_eq!(names.len(), 1, "{names:?}");
     }
 
@@ -165,10 +170,7 @@ mod tests {
             "final file of {} bytes",
             last.len()
         );
-        let names: Vec<_> = fs::read_dir(dir.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
+        let names = entries(dir.path());
         assert_eq!(names.len(), 1, "temporaries left behind: {names:?}");
     }
 
@@ -190,7 +192,7 @@ mod tests {
         .unwrap_err();
         assert_eq!(err.to_string(), "f: nope");
         assert_eq!(fs::read(&p).unwrap(), b"by path");
-        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+        assert_eq!(entries(dir.path()).len(), 1);
     }
 
     #[test]

@@ -90,18 +90,25 @@ impl<'de> Deserialize<'de> for Finite {
     }
 }
 
+/// A JSON list of exactly `N` items; `what` names them in the error (`expected 3 numbers,
+/// got 2`).
+fn exactly<'de, D: Deserializer<'de>, T: Deserialize<'de>, const N: usize>(
+    d: D,
+    what: &str,
+) -> std::result::Result<[T; N], D::Error> {
+    let list = Vec::<T>::deserialize(d)?;
+    let len = list.len();
+    list.try_into()
+        .map_err(|_| serde::de::Error::custom(format!("expected {N} {what}, got {len}")))
+}
+
 /// A list of exactly `N` finite numbers (a rotation, a translation, a camera matrix).
 #[derive(Debug, Clone, Copy)]
 struct Numbers<const N: usize>([f64; N]);
 
 impl<'de, const N: usize> Deserialize<'de> for Numbers<N> {
     fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
-        let list = Vec::<Finite>::deserialize(d)?;
-        let len = list.len();
-        let list: [Finite; N] = list
-            .try_into()
-            .map_err(|_| serde::de::Error::custom(format!("expected {N} numbers, got {len}")))?;
-        Ok(Self(list.map(|x| x.0)))
+        exactly::<D, Finite, N>(d, "numbers").map(|l| Self(l.map(|x| x.0)))
     }
 }
 
@@ -111,12 +118,7 @@ struct Ints<const N: usize>([i32; N]);
 
 impl<'de, const N: usize> Deserialize<'de> for Ints<N> {
     fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
-        let list = Vec::<i32>::deserialize(d)?;
-        let len = list.len();
-        let list: [i32; N] = list
-            .try_into()
-            .map_err(|_| serde::de::Error::custom(format!("expected {N} integers, got {len}")))?;
-        Ok(Self(list))
+        exactly(d, "integers").map(Self)
     }
 }
 
