@@ -20,6 +20,7 @@ pub mod poses_file;
 pub mod render;
 pub mod results;
 pub mod sample;
+pub mod seed;
 pub mod synth;
 pub mod types;
 

@@ -17,19 +17,16 @@ use super::build::{
 use super::crop::{CropMode, PixelBox};
 use super::{
     LostReason, LostSample, Sample, SampleConfig, SampleId, SampleOutcome, TRAIN_MIN_VALID_PIXELS,
-    mix,
 };
+use crate::dataset::ycbv::YCBV_REFERENCE_SYMMETRIC_OBJ_IDS;
 use crate::mesh::load_mesh;
 use crate::synth::sensor::GaussTable;
-use crate::{DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, Result, imageio};
+use crate::{DataError, Dataset, DatasetFormat, FrameInfo, GtInstance, Result, imageio, seed};
 
 /// Other items tried when a training item has too few valid pixels, before it is lost.
 pub const MAX_REDRAWS: usize = 10;
 /// Synthetic YCB-Video frames live under this folder (`data_syn/000000`, ...).
 pub const YCBV_SYNTHETIC_DIR: &str = "data_syn";
-/// The reference's symmetric YCB-Video objects for the loss: 0-based [12, 15, 18, 19, 20]
-/// (bowl, wood block, both clamps, foam brick) as 1-based class ids.
-pub const YCBV_REFERENCE_SYMMETRIC_OBJ_IDS: [u32; 5] = [13, 16, 19, 20, 21];
 
 /// Where an object's pixel mask comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -513,7 +510,7 @@ impl SampleSet {
 
     /// The generator of item `index` in `epoch`.
     fn rng(&self, index: usize, epoch: u64) -> ChaCha8Rng {
-        ChaCha8Rng::seed_from_u64(mix(mix(mix(self.cfg.seed) ^ epoch) ^ index as u64))
+        ChaCha8Rng::seed_from_u64(seed::mix(&[self.cfg.seed, epoch, index as u64]))
     }
 
     fn sample_id(&self, item: SampleItem) -> (SampleId, u32) {
