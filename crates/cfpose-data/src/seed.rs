@@ -5,12 +5,21 @@
 /// SplitMix64's increment (the odd integer nearest 2^64 / φ).
 pub const SPLITMIX64_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
+/// A second odd multiplier (from SplitMix64's published variants), for combining a second
+/// index with the first one before [`finalise`].
+pub const SPLITMIX64_GAMMA_2: u64 = 0xD1B5_4A32_D192_ED03;
+
 /// One SplitMix64 step: adds [`SPLITMIX64_GAMMA`] to `z` and scrambles the sum with the
 /// finaliser. `splitmix64(0)` is the generator's first output from state 0.
 pub fn splitmix64(z: u64) -> u64 {
-    let mut z = z.wrapping_add(SPLITMIX64_GAMMA);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    finalise(z.wrapping_add(SPLITMIX64_GAMMA))
+}
+
+/// SplitMix64's finaliser alone (a bijective scramble of 64 bits), for callers that combine
+/// their inputs themselves.
+pub fn finalise(z: u64) -> u64 {
+    let z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    let z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
 }
 

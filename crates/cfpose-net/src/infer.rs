@@ -579,9 +579,7 @@ pub fn infer_dataset(
     sc.classes = Some(est.obj_ids());
     if let MaskInput::LabelDir(dir) = masks {
         for f in &mut dataset.frames {
-            let p = dir
-                .join(format!("{:06}", f.scene_id))
-                .join(format!("{:06}.png", f.im_id));
+            let p = cfpose_data::masks::label_png_path(dir, f.scene_id, f.im_id);
             if !p.is_file() {
                 return Err(NetError::Input {
                     what: "masks".into(),

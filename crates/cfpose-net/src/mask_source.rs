@@ -34,10 +34,7 @@ pub enum MaskSource {
 }
 
 /// The label PNG of frame (`scene_id`, `im_id`) in a label folder: `DIR/SSSSSS/IIIIII.png`.
-pub fn label_path(dir: &Path, scene_id: u32, im_id: u32) -> PathBuf {
-    dir.join(format!("{scene_id:06}"))
-        .join(format!("{im_id:06}.png"))
-}
+pub use cfpose_data::masks::label_png_path as label_path;
 
 fn masks_error(reason: String) -> NetError {
     NetError::Input {

@@ -16,37 +16,21 @@ pub const MMCL_NAME_FRAGMENT: &str = "mmcl";
 /// The leading key segment `torch.nn.DataParallel` adds when a whole model is wrapped.
 pub const DATA_PARALLEL_PREFIX: &str = "module.";
 
-/// YCB-Video classes, 1-based id = position + 1 (`reference_spec.md` §12.1, classes.txt).
-pub use cfpose_data::dataset::ycbv::YCBV_CLASSES as YCBV_CLASS_NAMES;
-/// Symmetric YCB-Video classes, 0-based class indices (§12.1).
-pub const YCBV_SYMMETRIC: [usize; 5] = [12, 15, 18, 19, 20];
+use cfpose_data::MM_PER_M;
 /// Names of LineMOD objects 1..=15 (index = id − 1; standard LineMOD numbering, §12.1).
 pub use cfpose_data::dataset::linemod::LINEMOD_NAMES;
 /// LineMOD object ids in network order (DenseFusion's `objlist`, §12.1).
 pub use cfpose_data::dataset::linemod::LINEMOD_OBJ_IDS as LM_OBJ_IDS;
-/// Symmetric LineMOD objects, 0-based network indices: eggbox (10) and glue (11) (§12.1).
-pub const LM_SYMMETRIC: [usize; 2] = [7, 8];
-/// LineMOD model diameters in millimetres, network order (models_info.yml, §13.3).
-pub const LM_DIAMETERS_MM: [f64; 13] = [
-    102.098_656_63,
-    247.506_242_33,
-    172.492_248_65,
-    201.403_585_97,
-    154.545_518_08,
-    261.471_781_02,
-    108.999_201_02,
-    164.627_588_48,
-    175.889_334_22,
-    145.542_874_71,
-    278.078_117_33,
-    282.601_293_99,
-    212.358_251_48,
-];
+/// Symmetric LineMOD objects by id, eggbox (10) and glue (11) (§12.1), and the model
+/// diameters in millimetres in network order (§13.3).
+pub use cfpose_data::dataset::linemod::{LINEMOD_DIAMETERS_MM, LINEMOD_SYMMETRIC_OBJ_IDS};
+/// YCB-Video classes, 1-based id = position + 1 (`reference_spec.md` §12.1, classes.txt).
+pub use cfpose_data::dataset::ycbv::YCBV_CLASSES as YCBV_CLASS_NAMES;
+/// Symmetric YCB-Video classes of the reference (§12.1), by object id.
+pub use cfpose_data::dataset::ycbv::YCBV_REFERENCE_SYMMETRIC_OBJ_IDS;
 
-/// Decimals of [`LM_DIAMETERS_MM`] in the spec.
+/// Decimals of [`LINEMOD_DIAMETERS_MM`] in the spec.
 const LM_DIAMETER_DECIMALS_MM: i32 = 8;
-/// Millimetres in a metre.
-const MM_PER_M: f64 = 1000.0;
 
 /// A spec diameter in metres, rounded to the spec's decimals so that `model.toml` shows the
 /// spec's digits (`0.10209865663`, not `0.10209865662999999`).
@@ -63,23 +47,21 @@ pub fn paper_objects(preset: &str) -> Result<Vec<ObjectEntry>> {
         Ok(YCBV_CLASS_NAMES
             .iter()
             .zip(1..)
-            .enumerate()
-            .map(|(i, (name, obj_id))| ObjectEntry {
+            .map(|(name, obj_id)| ObjectEntry {
                 obj_id,
                 name: (*name).to_string(),
-                symmetric: YCBV_SYMMETRIC.contains(&i),
+                symmetric: YCBV_REFERENCE_SYMMETRIC_OBJ_IDS.contains(&obj_id),
                 diameter_m: None,
             })
             .collect())
     } else if cfg == ModelConfig::paper_lm() {
         Ok(LM_OBJ_IDS
             .iter()
-            .zip(LM_DIAMETERS_MM)
-            .enumerate()
-            .map(|(i, (&obj_id, d_mm))| ObjectEntry {
+            .zip(LINEMOD_DIAMETERS_MM)
+            .map(|(&obj_id, d_mm)| ObjectEntry {
                 obj_id,
                 name: LINEMOD_NAMES[obj_id as usize - 1].to_string(),
-                symmetric: LM_SYMMETRIC.contains(&i),
+                symmetric: LINEMOD_SYMMETRIC_OBJ_IDS.contains(&obj_id),
                 diameter_m: Some(spec_mm_to_m(d_mm)),
             })
             .collect())

@@ -48,9 +48,9 @@ pub(crate) use card::{
 };
 pub use card::{ModelCard, ObjectEntry};
 pub use import::{
-    DATA_PARALLEL_PREFIX, ImportReport, LINEMOD_NAMES, LM_DIAMETERS_MM, LM_OBJ_IDS, LM_SYMMETRIC,
-    MMCL_NAME_FRAGMENT, NetImport, YCBV_CLASS_NAMES, YCBV_SYMMETRIC, import_densefusion,
-    paper_card, paper_objects,
+    DATA_PARALLEL_PREFIX, ImportReport, LINEMOD_DIAMETERS_MM, LINEMOD_NAMES,
+    LINEMOD_SYMMETRIC_OBJ_IDS, LM_OBJ_IDS, MMCL_NAME_FRAGMENT, NetImport, YCBV_CLASS_NAMES,
+    YCBV_REFERENCE_SYMMETRIC_OBJ_IDS, import_densefusion, paper_card, paper_objects,
 };
 pub use tensors::{
     LoadRules, check_tensors, load_into, load_varstore, read_safetensors, save_varstore,

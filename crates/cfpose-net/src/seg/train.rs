@@ -639,12 +639,8 @@ fn annealed_lr(t: &SegTrainConfig, epoch: usize, k: usize, batches: usize, elaps
 
 /// A 64-bit seed from (seed, epoch, frame): SplitMix64 over their combination.
 fn mix(seed: u64, epoch: u64, frame: u64) -> u64 {
-    let mut z = seed
-        ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ frame.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    use cfpose_data::seed::{SPLITMIX64_GAMMA, SPLITMIX64_GAMMA_2, finalise};
+    finalise(seed ^ epoch.wrapping_mul(SPLITMIX64_GAMMA) ^ frame.wrapping_mul(SPLITMIX64_GAMMA_2))
 }
 
 #[cfg(test)]

@@ -625,8 +625,6 @@ fn sample_set(
 /// The libtorch seed of optimiser step `step` (dropout masks), so a resumed run draws the
 /// same masks as an uninterrupted one.
 fn step_seed(seed: u64, step: u64) -> u64 {
-    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    use cfpose_data::seed::{SPLITMIX64_GAMMA, finalise};
+    finalise(seed ^ step.wrapping_mul(SPLITMIX64_GAMMA))
 }
