@@ -1,7 +1,15 @@
 //! The segmentation network end to end on a tiny synthetic dataset: a short training run
-//! beats an untrained network and an all-background prediction on held-out frames, its
-//! folder round-trips, box masks stay in their boxes, runs are reproducible per seed, and a
-//! diverging run stops keeping its last weights.
+//! fits its training frames and beats an untrained network and an all-background prediction
+//! on held-out frames, its folder round-trips, box masks stay in their boxes, runs are
+//! reproducible per seed, and a diverging run stops keeping its last weights.
+//!
+//! The accuracy bounds hold across CPUs: libtorch picks other kernels on AVX2-only and
+//! AVX-512 machines (try `ATEN_CPU_CAPABILITY=default`), and a few dozen steps on a handful of
+//! frames end in visibly different networks. Measured over seeds 5–7 with the AVX2 and the
+//! default kernels (held-out mIoU 0.30–0.38, best held-out object 0.70–0.79, held-out
+//! background 0.38–0.75, training mIoU 0.58–0.75, training background 0.88–0.93, loss ratio
+//! 0.13–0.23), each bound keeps a clear margin below the worst run and far above what an
+//! untrained network or an all-background prediction scores.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -9,7 +17,7 @@ use std::path::Path;
 use std::sync::Mutex;
 
 mod common;
-use common::make_dataset;
+use common::{make_dataset, make_dataset_sized};
 
 use cfpose_data::Dataset;
 use cfpose_data::masks::{LabelMap, ObjectBox};
@@ -21,6 +29,24 @@ use cfpose_net::seg::{
 };
 use cfpose_net::train::{BEST_DIR, LogObserver, read_log};
 use tch::Device;
+
+/// The accuracy run's dataset: 160x120 frames (a quarter of the pixels of [`make_dataset`]) so
+/// three training scenes and enough steps to converge fit in seconds.
+const FIT_SIZE: (u32, u32) = (160, 120);
+const FIT_TRAIN_SCENES: u32 = 3;
+const FIT_EPOCHS: usize = 40;
+/// Held-out mIoU above the untrained network's by at least this much.
+const HELD_OUT_MIOU_GAIN: f64 = 0.2;
+/// The best held-out object IoU at least this: an object is found, not guessed.
+const HELD_OUT_BEST_OBJECT_IOU: f64 = 0.5;
+/// Held-out background IoU at least this: objects are not painted over the whole frame
+/// (which scores 0). The unseen scene's background is where a net this small errs most.
+const HELD_OUT_BACKGROUND_IOU: f64 = 0.25;
+/// The training frames are fitted: their mIoU and background IoU at least these.
+const TRAIN_MIOU: f64 = 0.45;
+const TRAIN_BACKGROUND_IOU: f64 = 0.8;
+/// The last epoch's mean training loss below this fraction of the first step's.
+const LOSS_RATIO: f64 = 0.5;
 
 /// libtorch's generator is global: tests that seed it must not interleave.
 static TORCH_RNG: Mutex<()> = Mutex::new(());
@@ -61,7 +87,8 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     let _rng = lock();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
-    make_dataset(&data);
+    make_dataset_sized(&data, FIT_SIZE.0, FIT_SIZE.1, FIT_TRAIN_SCENES);
+    let train = Dataset::open(&data, None, "train", None).unwrap();
     let test = Dataset::open(&data, None, "test", None).unwrap();
 
     // The baselines: an all-background prediction, and the untrained network of the run.
@@ -80,12 +107,12 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     let bg_accuracy = all_bg.pixel_accuracy();
 
     let dir = tmp.path().join("run");
-    let mut trainer = SegTrainer::create(&dir, run_config(&data, 30), Device::Cpu).unwrap();
+    let mut trainer = SegTrainer::create(&dir, run_config(&data, FIT_EPOCHS), Device::Cpu).unwrap();
     let untrained = seg::evaluate(trainer.segmenter(), &test).unwrap();
     let summary = trainer.run(&mut LogObserver).unwrap();
     assert_eq!(
         (summary.epochs, summary.stopped_by.as_str()),
-        (30, "epochs")
+        (FIT_EPOCHS, "epochs")
     );
     let weights = trainer.class_weights().unwrap();
     assert!(weights[1..].iter().all(|&w| w > weights[0]), "{weights:?}");
@@ -100,18 +127,33 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
          {:.3} vs {bg_accuracy:.3} for all background",
         report.pixel_accuracy
     );
-    // Four training frames of one scene, tested on another scene: far from perfect, but far
-    // from the baselines' 0.
-    assert!(m > 0.2 && m > m0 + 0.15, "mIoU {m} vs untrained {m0}");
-    // Not by painting everything: the background stays background and an object is found
+    // Twelve training frames, tested on another scene: far from perfect, but far from the
+    // baselines' 0.
+    assert!(m > m0 + HELD_OUT_MIOU_GAIN, "mIoU {m} vs untrained {m0}");
+    // Not by painting everything: some background stays background and an object is found
     // well (the untrained network, like an all-background guess, finds none).
-    assert!(report.background_iou().unwrap() > 0.7, "{report:?}");
+    assert!(
+        report.background_iou().unwrap() > HELD_OUT_BACKGROUND_IOU,
+        "{report:?}"
+    );
     let best_object = report.classes[1..]
         .iter()
         .filter_map(|c| c.iou)
         .fold(0.0, f64::max);
-    assert!(best_object > 0.5, "{report:?}");
+    assert!(best_object > HELD_OUT_BEST_OBJECT_IOU, "{report:?}");
     assert_eq!(report.miou_classes, 3);
+    // The frames it trained on are fitted, background included.
+    let fit = seg::evaluate(&segm, &train).unwrap();
+    println!(
+        "train mIoU {:.3}, background IoU {:.3}",
+        fit.miou.unwrap(),
+        fit.background_iou().unwrap()
+    );
+    assert!(fit.miou.unwrap() > TRAIN_MIOU, "{fit:?}");
+    assert!(
+        fit.background_iou().unwrap() > TRAIN_BACKGROUND_IOU,
+        "{fit:?}"
+    );
     // The best epoch's validation (same split, every frame) is this evaluation.
     let best: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join(BEST_DIR).join("best.json")).unwrap(),
@@ -120,12 +162,12 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     assert!((best["val_miou"].as_f64().unwrap() - m).abs() < 1e-9);
     assert_eq!(summary.best_miou, Some(m));
     let epochs = read_log(&dir, "epoch").unwrap();
-    assert_eq!(epochs.len(), 30);
+    assert_eq!(epochs.len(), FIT_EPOCHS);
     let steps = read_log(&dir, "step").unwrap();
     let first = steps[0]["loss"].as_f64().unwrap();
-    let last = epochs[29]["train_loss"].as_f64().unwrap();
+    let last = epochs[FIT_EPOCHS - 1]["train_loss"].as_f64().unwrap();
     println!("training loss {first:.3} -> {last:.3}");
-    assert!(last < 0.6 * first, "loss {first} -> {last}");
+    assert!(last < LOSS_RATIO * first, "loss {first} -> {last}");
 
     // The folder round-trips: saving the loaded network and loading it again segments alike.
     let copy = tmp.path().join("copy");
@@ -162,6 +204,7 @@ fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
         }
         found += usize::from(m.pixel_count() >= 20);
     }
+    println!("{found} of {} boxes found", boxes.len());
     assert!(found >= 2, "{found} of {} boxes found", boxes.len());
     let instances = segm.instances(&frame, 20).unwrap();
     assert!(!instances.is_empty());

@@ -132,6 +132,7 @@ fn the_estimator_learns_on_a_small_set() {
     t.run(&mut LogObserver).unwrap();
     let h = &t.state().history;
     let (first, last) = (h[0].train_dis_m, h[h.len() - 1].train_dis_m);
+    println!("train dis {first:.4} -> {last:.4} m ({:.2})", last / first);
     assert!(last < 0.8 * first, "train dis {first} -> {last}");
 }
 

@@ -12,12 +12,19 @@ use tch::{Kind, Tensor};
 /// Three built-in objects at 320x240: `train` (4 frames) and `test` (2 frames), every object
 /// in every frame, no distractors.
 pub fn make_dataset(dir: &Path) {
+    make_dataset_sized(dir, 320, 240, 1);
+}
+
+/// [`make_dataset`] at `width` x `height` with `train_scenes` training scenes of 4 frames
+/// each (the `test` split stays one scene of 2 frames).
+pub fn make_dataset_sized(dir: &Path, width: u32, height: u32, train_scenes: u32) {
     let objects: Vec<_> = builtin_synth_objects().into_iter().take(3).collect();
-    for (split, frames, seed) in [("train", 4, 1), ("test", 2, 2)] {
+    for (split, scenes, frames, seed) in [("train", train_scenes, 4, 1), ("test", 1, 2, 2)] {
         let cfg = SynthConfig {
-            width: 320,
-            height: 240,
-            intrinsics: synth::default_intrinsics(320, 240),
+            width,
+            height,
+            intrinsics: synth::default_intrinsics(width, height),
+            scenes,
             frames_per_scene: frames,
             split: split.into(),
             seed,
