@@ -6,8 +6,6 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-
 use cfpose_data::mesh::load_mesh;
 use cfpose_data::overlay::{
     AXIS_COLOURS, CONTACT_SHEET_BACKGROUND, CONTACT_SHEET_GAP_PX, GT_BOX_COLOUR, OverlayObject,
@@ -15,6 +13,7 @@ use cfpose_data::overlay::{
 };
 use cfpose_data::{Dataset, imageio};
 use cfpose_geom::{Intrinsics, Pose, Vec3};
+use cfpose_testkit::shared_data;
 use image::{Rgb, RgbImage};
 use nalgebra::{Matrix3, Vector3};
 
@@ -395,18 +394,6 @@ fn contact_sheet_tiles_row_major() {
     assert!(contact_sheet(&[], 2, 40).is_err());
 }
 
-fn data_dir(sub: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data")
-        .join(sub);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        println!("skipping: sample data {} not found", p.display());
-        None
-    }
-}
-
 /// Fraction of the pixels the overlay draws for `obj` (opaque single-pixel dots on black)
 /// whose label is `obj.obj_id`; also returns how many pixels were drawn.
 fn on_label(
@@ -427,7 +414,7 @@ fn on_label(
 
 #[test]
 fn ycb_gt_overlays_fall_on_their_labels() {
-    let Some(root) = data_dir("ycbv_sample") else {
+    let Some(root) = shared_data("ycbv_sample") else {
         return;
     };
     let ds = Dataset::open(&root, None, "test", None).unwrap();

@@ -15,6 +15,7 @@ use cfpose_data::dataset::{linemod, ycbv};
 use cfpose_data::mesh::load_mesh;
 use cfpose_data::{Dataset, DatasetFormat, imageio};
 use cfpose_geom::Vec3;
+use cfpose_testkit::shared_data;
 
 /// LM-O sample: 5 frames with 8 objects each, 38 BOP19 targets in its trimmed file.
 const LMO_FRAMES: usize = 5;
@@ -31,25 +32,13 @@ const MIN_INSIDE_LABEL: f64 = 0.70;
 const CENTER_TOLERANCE_PX: f64 = 1e-6;
 const ROUND_TRIP_POSE_TOLERANCE: f64 = 1e-9;
 
-fn data_dir(sub: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data")
-        .join(sub);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        println!("skipping: sample data {} not found", p.display());
-        None
-    }
-}
-
 fn lmo() -> Option<Dataset> {
-    let root = data_dir("lmo_bop_sample")?;
+    let root = shared_data("lmo_bop_sample")?;
     Some(Dataset::open(&root, None, "test", None).unwrap())
 }
 
 fn ycb() -> Option<Dataset> {
-    let root = data_dir("ycbv_sample")?;
+    let root = shared_data("ycbv_sample")?;
     Some(Dataset::open(&root, None, "test", None).unwrap())
 }
 
@@ -310,7 +299,7 @@ fn ycb_projected_points_fall_on_their_label_and_origin_on_center() {
 
 #[test]
 fn densefusion_linemod_models_info_parses() {
-    let Some(dir) = data_dir("densefusion_config") else {
+    let Some(dir) = shared_data("densefusion_config") else {
         return;
     };
     let info = linemod::read_models_info_yml(&dir.join("linemod_models_info.yml")).unwrap();

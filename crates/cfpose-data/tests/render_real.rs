@@ -5,14 +5,13 @@
 // Tests may stop at the first broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-
 use cfpose_data::Dataset;
 use cfpose_data::imageio;
 use cfpose_data::mesh::{LengthUnit, load_mesh};
 use cfpose_data::render::{
     Camera, Light, RenderObject, RenderOptions, Shading, render, render_silhouette_bbox,
 };
+use cfpose_testkit::shared_data;
 
 /// Largest |rendered - annotated| per `bbox_obj` coordinate, pixels.
 const BBOX_TOLERANCE_PX: i32 = 2;
@@ -33,18 +32,6 @@ const LMO_OBJECTS: usize = 8;
 /// LM-O sample: 5 frames, 8 instances each.
 const LMO_INSTANCES: usize = 40;
 
-fn data_dir(sub: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data")
-        .join(sub);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        println!("skipping: sample data {} not found", p.display());
-        None
-    }
-}
-
 #[test]
 fn lmo_silhouettes_reproduce_bbox_obj_and_px_count_all() {
     lmo_silhouettes(false, BBOX_TOLERANCE_PX, PX_COUNT_TOLERANCE);
@@ -58,7 +45,7 @@ fn lmo_silhouettes_match_bop_toolkit_exactly_with_its_pixel_shift() {
 /// Renders every LM-O sample instance and checks `bbox_obj` (within `bbox_tol` px) and
 /// `px_count_all` (within `count_tol`, relative); `aligned` uses bop_toolkit's pixel grid.
 fn lmo_silhouettes(aligned: bool, bbox_tol: i32, count_tol: f64) {
-    let Some(root) = data_dir("lmo_bop_sample") else {
+    let Some(root) = shared_data("lmo_bop_sample") else {
         return;
     };
     let ds = Dataset::open(&root, None, "test", None).unwrap();
@@ -127,7 +114,8 @@ fn lmo_silhouettes(aligned: bool, bbox_tol: i32, count_tol: f64) {
 
 #[test]
 fn ycb_sugar_box_depth_matches_the_sensor() {
-    let (Some(ycb), Some(meshes)) = (data_dir("ycbv_sample"), data_dir("ycb_meshes_drake")) else {
+    let (Some(ycb), Some(meshes)) = (shared_data("ycbv_sample"), shared_data("ycb_meshes_drake"))
+    else {
         return;
     };
     let ds = Dataset::open(&ycb, None, "test", None).unwrap();

@@ -10,7 +10,7 @@
 // A test file: helpers outside `#[test]` functions may panic on bad data too.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use cfpose_data::mesh::{Mesh, load_mesh};
@@ -25,6 +25,7 @@ use cfpose_data::synth::{
 use cfpose_data::{Dataset, DatasetFormat};
 use cfpose_geom::kdtree::KdTree;
 use cfpose_geom::{Pose, Vec3};
+use cfpose_testkit::shared_data;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -379,21 +380,9 @@ fn augmentation_layers_touch_only_what_they_should() {
     assert!(occluded > 0, "no occluder was ever accepted");
 }
 
-fn data_dir(sub: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data")
-        .join(sub);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        println!("skipping: sample data {} not found", p.display());
-        None
-    }
-}
-
 #[test]
 fn ycbv_clouds_lie_on_the_posed_points_xyz() {
-    let Some(root) = data_dir("ycbv_sample") else {
+    let Some(root) = shared_data("ycbv_sample") else {
         return;
     };
     let ds = Dataset::open(&root, None, "test", None).unwrap();
@@ -423,7 +412,7 @@ fn ycbv_clouds_lie_on_the_posed_points_xyz() {
 
 #[test]
 fn lmo_sample_without_depth_is_an_error_naming_the_frame() {
-    let Some(root) = data_dir("lmo_bop_sample") else {
+    let Some(root) = shared_data("lmo_bop_sample") else {
         return;
     };
     let ds = Dataset::open(&root, None, "test", None).unwrap();

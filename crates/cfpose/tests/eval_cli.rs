@@ -4,21 +4,11 @@
 // Fixture helpers outside #[test] functions may fail loudly too.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 fn cfpose() -> Command {
     Command::new(env!("CARGO_BIN_EXE_cfpose"))
-}
-
-fn shared_data() -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
-    if p.is_dir() {
-        Some(p)
-    } else {
-        println!("skipping: {} not found", p.display());
-        None
-    }
 }
 
 /// Two objects (a 100 mm cube; the same cube declared 180-degree symmetric about z), one
@@ -220,13 +210,15 @@ fn bad_results_are_clear_errors_naming_file_line_and_field() {
 
 #[test]
 fn real_samples_score_100_with_their_own_ground_truth() {
-    let Some(data) = shared_data() else { return };
     let tmp = tempfile::tempdir().unwrap();
     for (name, instances) in [("lmo_bop_sample", 38), ("ycbv_sample", 7)] {
+        let Some(sample) = cfpose_testkit::shared_data(name) else {
+            return;
+        };
         let out = tmp.path().join(name);
         let (ok, _, stderr) = run_eval(&[
             "--dataset",
-            data.join(name).to_str().unwrap(),
+            sample.to_str().unwrap(),
             "--gt-as-results",
             "--out",
             out.to_str().unwrap(),

@@ -43,24 +43,20 @@ pub fn make_dataset_sized(dir: &Path, width: u32, height: u32, train_scenes: u32
 }
 
 /// The project's Python with torch (the virtualenv of `scripts/setup.sh`), or `None` after
-/// printing why the caller's test skips.
+/// printing why the caller's test skips (a panic under CI: `cfpose_testkit::require_or_skip`).
 pub fn python() -> Option<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let candidates = [
         std::env::var_os("VIRTUAL_ENV").map(|v| PathBuf::from(v).join("bin/python")),
         Some(root.join(".venv/bin/python")),
     ];
-    for c in candidates.into_iter().flatten() {
-        let ok = Command::new(&c)
+    let found = candidates.into_iter().flatten().find(|c| {
+        Command::new(c)
             .args(["-c", "import torch"])
             .output()
-            .is_ok_and(|o| o.status.success());
-        if ok {
-            return Some(c);
-        }
-    }
-    println!("skipping: no python with torch (run scripts/setup.sh)");
-    None
+            .is_ok_and(|o| o.status.success())
+    });
+    cfpose_testkit::require_or_skip(found, "a python with torch", "run scripts/setup.sh")
 }
 
 /// The tensors of a reference case (`case.json` + raw little-endian `.bin` files written by
