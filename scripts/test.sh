@@ -6,8 +6,9 @@
 #   scripts/test.sh [--fast] [CARGO TEST ARGS...] [-- TEST BINARY ARGS...]
 #
 # --fast skips the slow tests (named `slow_*`: paper presets, Python reference runs,
-# multi-epoch training, CLI train/infer chains), leaving a suite that runs in under a minute
-# after the build. A plain `cargo test` runs everything, like this script without --fast.
+# multi-epoch training, CLI train/infer chains, exhaustive corrupt-file sweeps), leaving a
+# suite that runs in under a minute after the build (`cargo test --workspace -- --skip slow_`).
+# A plain `cargo test` runs everything, like this script without --fast.
 # Extra arguments go to `cargo test`.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

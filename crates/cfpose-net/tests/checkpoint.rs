@@ -74,7 +74,7 @@ fn dir_names(dir: &Path) -> Vec<String> {
 }
 
 #[test]
-fn bundle_round_trip_is_bit_exact_for_small_and_paper_lm() {
+fn slow_bundle_round_trip_is_bit_exact_for_small_and_paper_lm() {
     for (config, seed) in [
         (ModelConfig::small().with_fusion(Fusion::V1), 11),
         (ModelConfig::paper_lm().with_fusion(Fusion::V2), 12),
@@ -139,7 +139,7 @@ fn model_card_toml_round_trip() {
 }
 
 #[test]
-fn small_weights_into_a_paper_config_name_a_tensor_and_both_shapes() {
+fn slow_small_weights_into_a_paper_config_name_a_tensor_and_both_shapes() {
     tch::manual_seed(2);
     let small = Network::estimator(&ModelConfig::small(), Device::Cpu).unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -637,7 +637,7 @@ fn float32_inputs_work_and_bad_inputs_are_errors() {
 // ---- The PyTorch reference (tools/reference/loss_ref.py) ----
 
 #[test]
-fn losses_match_the_pytorch_port_of_densefusion() {
+fn slow_losses_match_the_pytorch_port_of_densefusion() {
     let Some(py) = python() else { return };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/reference/loss_ref.py");
     for (seed, n, m, sym) in [(0, 12, 9, "1,0,1"), (1, 200, 100, "0,1")] {

@@ -371,7 +371,7 @@ fn wrapped_state_dict_by_rule_and_by_option() {
 }
 
 #[test]
-fn truncated_files_are_errors_naming_the_file() {
+fn slow_truncated_files_are_errors_naming_the_file() {
     let scratch = Scratch::new("truncated");
     for name in FIXTURES {
         let bytes = std::fs::read(fixture_dir().join(name)).unwrap();
@@ -390,7 +390,7 @@ fn truncated_files_are_errors_naming_the_file() {
 }
 
 #[test]
-fn corrupted_files_never_panic() {
+fn slow_corrupted_files_never_panic() {
     let scratch = Scratch::new("flipped");
     for name in FIXTURES {
         let bytes = std::fs::read(fixture_dir().join(name)).unwrap();

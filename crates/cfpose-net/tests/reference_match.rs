@@ -101,7 +101,7 @@ fn check(case: &Path, fusion: Fusion) {
 }
 
 #[test]
-fn densefusion_variant_matches_the_pytorch_reference_at_batch_1_and_2() {
+fn slow_densefusion_variant_matches_the_pytorch_reference_at_batch_1_and_2() {
     let Some(py) = python() else { return };
     for batch in ["1", "2"] {
         let case = make_case(
@@ -122,7 +122,7 @@ fn densefusion_variant_matches_the_pytorch_reference_at_batch_1_and_2() {
 }
 
 #[test]
-fn mmcl_variants_match_the_pytorch_reference_with_nonzero_lambda() {
+fn slow_mmcl_variants_match_the_pytorch_reference_with_nonzero_lambda() {
     let Some(py) = python() else { return };
     let cases = [
         (Fusion::Intra, "1"),

@@ -83,7 +83,7 @@ fn lock() -> std::sync::MutexGuard<'static, ()> {
 }
 
 #[test]
-fn a_trained_segnet_beats_untrained_and_background_and_round_trips() {
+fn slow_a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     let _rng = lock();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");

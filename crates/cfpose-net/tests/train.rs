@@ -114,7 +114,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
 }
 
 #[test]
-fn the_estimator_learns_on_a_small_set() {
+fn slow_the_estimator_learns_on_a_small_set() {
     let _rng = TORCH_RNG
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);

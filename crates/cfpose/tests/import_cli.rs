@@ -129,7 +129,7 @@ fn check_bundle(bundle: &Bundle, t: &BTreeMap<String, Tensor>) -> Vec<Tensor> {
 }
 
 #[test]
-fn imported_densefusion_weights_reproduce_the_reference_also_as_v2() {
+fn slow_imported_densefusion_weights_reproduce_the_reference_also_as_v2() {
     let Some(py) = python() else { return };
     let case = make_case(&py, "7");
     let t = read_case(case.path());

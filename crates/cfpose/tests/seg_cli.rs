@@ -8,7 +8,7 @@ mod cli;
 use cli::{fails, ok as cfpose, synth};
 
 #[test]
-fn train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
+fn slow_train_seg_then_eval_seg_print_an_miou_and_bad_weights_name_the_file() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     synth(&data, "train", "4", "1", false);

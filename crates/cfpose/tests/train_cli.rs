@@ -8,7 +8,7 @@ mod cli;
 use cli::{fails, ok as cfpose, synth};
 
 #[test]
-fn train_then_infer_then_eval_agree_with_the_logged_validation() {
+fn slow_train_then_infer_then_eval_agree_with_the_logged_validation() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     synth(&data, "train", "4", "1", false);
