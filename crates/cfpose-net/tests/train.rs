@@ -114,7 +114,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
 }
 
 #[test]
-fn the_estimator_learns_on_a_small_set() {
+fn slow_the_estimator_learns_on_a_small_set() {
     let _rng = TORCH_RNG
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -132,6 +132,7 @@ fn the_estimator_learns_on_a_small_set() {
     t.run(&mut LogObserver).unwrap();
     let h = &t.state().history;
     let (first, last) = (h[0].train_dis_m, h[h.len() - 1].train_dis_m);
+    println!("train dis {first:.4} -> {last:.4} m ({:.2})", last / first);
     assert!(last < 0.8 * first, "train dis {first} -> {last}");
 }
 

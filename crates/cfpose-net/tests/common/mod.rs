@@ -12,12 +12,19 @@ use tch::{Kind, Tensor};
 /// Three built-in objects at 320x240: `train` (4 frames) and `test` (2 frames), every object
 /// in every frame, no distractors.
 pub fn make_dataset(dir: &Path) {
+    make_dataset_sized(dir, 320, 240, 1);
+}
+
+/// [`make_dataset`] at `width` x `height` with `train_scenes` training scenes of 4 frames
+/// each (the `test` split stays one scene of 2 frames).
+pub fn make_dataset_sized(dir: &Path, width: u32, height: u32, train_scenes: u32) {
     let objects: Vec<_> = builtin_synth_objects().into_iter().take(3).collect();
-    for (split, frames, seed) in [("train", 4, 1), ("test", 2, 2)] {
+    for (split, scenes, frames, seed) in [("train", train_scenes, 4, 1), ("test", 1, 2, 2)] {
         let cfg = SynthConfig {
-            width: 320,
-            height: 240,
-            intrinsics: synth::default_intrinsics(320, 240),
+            width,
+            height,
+            intrinsics: synth::default_intrinsics(width, height),
+            scenes,
             frames_per_scene: frames,
             split: split.into(),
             seed,
@@ -36,24 +43,20 @@ pub fn make_dataset(dir: &Path) {
 }
 
 /// The project's Python with torch (the virtualenv of `scripts/setup.sh`), or `None` after
-/// printing why the caller's test skips.
+/// printing why the caller's test skips (a panic under CI: `cfpose_testkit::require_or_skip`).
 pub fn python() -> Option<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let candidates = [
         std::env::var_os("VIRTUAL_ENV").map(|v| PathBuf::from(v).join("bin/python")),
         Some(root.join(".venv/bin/python")),
     ];
-    for c in candidates.into_iter().flatten() {
-        let ok = Command::new(&c)
+    let found = candidates.into_iter().flatten().find(|c| {
+        Command::new(c)
             .args(["-c", "import torch"])
             .output()
-            .is_ok_and(|o| o.status.success());
-        if ok {
-            return Some(c);
-        }
-    }
-    println!("skipping: no python with torch (run scripts/setup.sh)");
-    None
+            .is_ok_and(|o| o.status.success())
+    });
+    cfpose_testkit::require_or_skip(found, "a python with torch", "run scripts/setup.sh")
 }
 
 /// The tensors of a reference case (`case.json` + raw little-endian `.bin` files written by
