@@ -11,6 +11,51 @@ use crate::{DataError, Result, imageio};
 /// Label 0 is background in every label map.
 pub const BACKGROUND: u32 = 0;
 
+/// How a label map becomes instance masks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InstanceSplit {
+    /// One instance per object id, `mask = label == id` (the YCB-Video and DenseFusion
+    /// convention: one object per class per frame), so an object cut in two by an occluder
+    /// stays one object. The default for label PNGs.
+    #[default]
+    Class,
+    /// One instance per 4-connected component of each id ([`LabelMap::instances`]): for a
+    /// segmentation network's output, or a label map with several objects of one class.
+    Components,
+}
+
+impl std::str::FromStr for InstanceSplit {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "class" | "per-class" => Ok(Self::Class),
+            "components" | "connected" => Ok(Self::Components),
+            other => Err(format!("{other:?}: expected class or components")),
+        }
+    }
+}
+
+impl std::fmt::Display for InstanceSplit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Class => "class",
+            Self::Components => "components",
+        })
+    }
+}
+
+/// The instances of a label map, and why there are none when there are none.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LabelInstances {
+    /// Largest first.
+    pub masks: Vec<InstanceMask>,
+    /// `Some` exactly when `masks` is empty: what the map holds and why nothing was kept
+    /// (naming the file when it came from one).
+    pub empty_reason: Option<String>,
+}
+
 /// Per-pixel object ids of a frame (row-major; [`BACKGROUND`] = no object).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LabelMap {
@@ -57,8 +102,87 @@ impl LabelMap {
         imageio::write_mask(path, &img)
     }
 
+    /// One instance per object id (`mask = label == id`, [`InstanceSplit::Class`]) for the ids
+    /// with at least `min_pixels` pixels, largest first.
+    pub fn class_instances(&self, min_pixels: usize) -> Vec<InstanceMask> {
+        let mut counts: std::collections::BTreeMap<u32, usize> = Default::default();
+        for &l in &self.labels {
+            if l != BACKGROUND {
+                *counts.entry(l).or_default() += 1;
+            }
+        }
+        let mut out: Vec<InstanceMask> = counts
+            .into_iter()
+            .filter(|&(_, n)| n >= min_pixels.max(1))
+            .map(|(id, _)| InstanceMask {
+                obj_id: id,
+                width: self.width,
+                height: self.height,
+                mask: self.labels.iter().map(|&l| l == id).collect(),
+            })
+            .collect();
+        out.sort_by_key(|m| std::cmp::Reverse(m.pixel_count()));
+        out
+    }
+
+    /// The instances under `split` with at least `min_pixels` pixels, and the reason when
+    /// there are none; `source` (the file the map came from, if any) is named in it.
+    pub fn split_instances(
+        &self,
+        split: InstanceSplit,
+        min_pixels: usize,
+        source: Option<&Path>,
+    ) -> LabelInstances {
+        let masks = match split {
+            InstanceSplit::Class => self.class_instances(min_pixels),
+            InstanceSplit::Components => self.instances(min_pixels),
+        };
+        let empty_reason = masks
+            .is_empty()
+            .then(|| self.no_instance_reason(split, min_pixels, source));
+        LabelInstances {
+            masks,
+            empty_reason,
+        }
+    }
+
+    /// Why [`Self::split_instances`] keeps nothing: no object pixel at all, every object id
+    /// under the minimum, or (components) every component under it although some id is not,
+    /// as in a sparse or dithered label image.
+    fn no_instance_reason(
+        &self,
+        split: InstanceSplit,
+        min_pixels: usize,
+        source: Option<&Path>,
+    ) -> String {
+        let from = source.map_or_else(|| "label map".to_string(), |p| p.display().to_string());
+        let min = min_pixels.max(1);
+        let per_class = self.class_instances(1);
+        let Some(largest) = per_class.first() else {
+            return format!("{from}: no object pixels (every pixel is background, 0)");
+        };
+        let (id, n) = (largest.obj_id, largest.pixel_count());
+        if n < min {
+            return format!(
+                "{from}: {} object id(s), the largest (object {id}) has {n} pixels, fewer than \
+                 the minimum mask size of {min}",
+                per_class.len()
+            );
+        }
+        let biggest = self
+            .instances(1)
+            .first()
+            .map_or(0, InstanceMask::pixel_count);
+        format!(
+            "{from}: every 4-connected component is under the minimum mask size of {min} pixels \
+             (the largest has {biggest}) although object {id} has {n} pixels: a sparse or \
+             dithered label image; split it by class ({split} was asked)"
+        )
+    }
+
     /// Splits the map into one instance per 4-connected component of each object id, keeping
-    /// components of at least `min_pixels` pixels, largest first.
+    /// components of at least `min_pixels` pixels, largest first ([`InstanceSplit::Components`];
+    /// label PNGs are split by class by default, [`Self::split_instances`]).
     pub fn instances(&self, min_pixels: usize) -> Vec<InstanceMask> {
         let (w, h) = (self.width as usize, self.height as usize);
         let mut seen = vec![false; w * h];
@@ -266,6 +390,92 @@ mod tests {
         // The pixels are the component's.
         let two = &inst[0];
         assert!(two.mask[4] && two.mask[5] && two.mask[10] && !two.mask[0]);
+    }
+
+    #[test]
+    fn a_label_map_gives_one_instance_per_class_by_default() {
+        // Object 1 is cut in two by an occluder (object 2): one instance of 6 pixels.
+        let m = map(&[
+            "1122.1", //
+            "1122.1", //
+            "....3.", //
+        ]);
+        assert_eq!(InstanceSplit::default(), InstanceSplit::Class);
+        let got = m.split_instances(InstanceSplit::default(), 1, None);
+        assert_eq!(got.empty_reason, None);
+        let summary: Vec<(u32, usize)> = got
+            .masks
+            .iter()
+            .map(|i| (i.obj_id, i.pixel_count()))
+            .collect();
+        assert_eq!(summary, vec![(1, 6), (2, 4), (3, 1)]);
+        assert!(got.masks[0].mask[0] && got.masks[0].mask[5] && !got.masks[0].mask[2]);
+        // On the flag, connected components: object 1 is two instances.
+        let comps = m.split_instances(InstanceSplit::Components, 1, None).masks;
+        let mut summary: Vec<(u32, usize)> =
+            comps.iter().map(|i| (i.obj_id, i.pixel_count())).collect();
+        summary.sort();
+        assert_eq!(summary, vec![(1, 2), (1, 4), (2, 4), (3, 1)]);
+        // The minimum size applies to the class's pixels, not to a fragment's.
+        let big = m.split_instances(InstanceSplit::Class, 5, None).masks;
+        assert_eq!(big.len(), 1);
+        assert_eq!((big[0].obj_id, big[0].pixel_count()), (1, 6));
+        assert_eq!("components".parse(), Ok(InstanceSplit::Components));
+        assert_eq!("Class".parse(), Ok(InstanceSplit::Class));
+        assert!("blobs".parse::<InstanceSplit>().is_err());
+        assert_eq!(InstanceSplit::Components.to_string(), "components");
+    }
+
+    #[test]
+    fn a_map_without_instances_says_why_and_names_the_file() {
+        let file = Path::new("frames/000001_label.png");
+        // All background.
+        let empty = map(&["....", "...."]);
+        let r = empty.split_instances(InstanceSplit::Class, 1, Some(file));
+        assert!(r.masks.is_empty());
+        let why = r.empty_reason.unwrap();
+        assert!(
+            why.contains("000001_label.png") && why.contains("no object pixels"),
+            "{why}"
+        );
+        // Every object under the minimum.
+        let few = map(&["1...", "..2."]);
+        let why = few
+            .split_instances(InstanceSplit::Class, 3, Some(file))
+            .empty_reason
+            .unwrap();
+        assert!(
+            why.contains("000001_label.png")
+                && why.contains("fewer than the minimum mask size of 3"),
+            "{why}"
+        );
+        // A dithered map: 8 pixels of object 1, no two 4-connected.
+        let dithered = map(&["1.1.1.1.", ".1.1.1.1"]);
+        assert_eq!(
+            dithered
+                .split_instances(InstanceSplit::Class, 4, Some(file))
+                .masks
+                .len(),
+            1
+        );
+        let r = dithered.split_instances(InstanceSplit::Components, 4, Some(file));
+        assert!(r.masks.is_empty());
+        let why = r.empty_reason.unwrap();
+        assert!(
+            why.contains("000001_label.png")
+                && why.contains("dithered")
+                && why.contains("object 1 has 8 pixels")
+                && why.contains("largest has 1"),
+            "{why}"
+        );
+        // Without a file the reason still says what it is about.
+        assert!(
+            empty
+                .split_instances(InstanceSplit::Class, 1, None)
+                .empty_reason
+                .unwrap()
+                .starts_with("label map")
+        );
     }
 
     #[test]

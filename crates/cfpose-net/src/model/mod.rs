@@ -5,7 +5,8 @@
 //! * [`posenet`]: `PoseNetFeat`, the estimator heads and [`PoseNet`] (§3–§5);
 //! * [`mmcl`]: IntraMCM, InterMCM and the fusion variants (paper III-B/C, §16);
 //! * [`refiner`]: `PoseRefineNetFeat`, [`PoseRefineNet`] and one refinement step (§8);
-//! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18).
+//! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18);
+//! * [`unet`]: the U-Net body a [`SegNetConfig`] can select instead (the CPU default).
 //!
 //! Build one from a [`ModelConfig`] preset:
 //!
@@ -28,13 +29,15 @@ pub mod posenet;
 pub mod pspnet;
 pub mod refiner;
 pub mod segnet;
+pub mod unet;
 
 pub use config::{Fusion, MmclLevel, ModelConfig, Widths};
 pub use mmcl::Mmcl;
 pub use posenet::{Estimation, PoseNet, PoseNetFeat, PoseNetOutput, StageTimes};
 pub use pspnet::PspNet;
 pub use refiner::{BatchPose, PoseRefineNet, PoseRefineNetFeat, RefineDelta};
-pub use segnet::{SegNet, SegNetConfig};
+pub use segnet::{SegArch, SegNet, SegNetConfig};
+pub use unet::UNet;
 
 use tch::nn;
 

@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
 
 use super::torch_default_init;
+use super::unet::UNet;
 use crate::{NetError, Result};
 
 /// BatchNorm momentum of the reference (`batchNorm_momentum = 0.1`).
@@ -36,6 +37,8 @@ pub const BN_MOMENTUM: f64 = 0.1;
 pub const BN_EPS: f64 = 1e-5;
 /// Side of the 3×3 convolutions.
 pub const CONV_KERNEL: i64 = 3;
+/// Channels of the network input (RGB).
+pub const IMAGE_CHANNELS: i64 = 3;
 /// Side and stride of the max-pool / unpool.
 pub const POOL: i64 = 2;
 /// Stages whose conv count is fixed at [`SHALLOW_STAGE_CONVS`] (VGG-16's first two).
@@ -48,12 +51,29 @@ pub const MAX_STAGE_CONVS: usize = 9;
 /// Classes of the reference network on YCB-Video: 21 objects + background.
 pub const REFERENCE_NUM_CLASSES: i64 = 22;
 /// The preset names [`SegNetConfig::preset`] accepts.
-pub const SEG_PRESETS: [&str; 2] = ["small", "reference"];
+pub const SEG_PRESETS: [&str; 3] = ["unet", "small", "reference"];
+/// The preset `cfpose train-seg` (and the demo) train when none is named.
+pub const DEFAULT_SEG_PRESET: &str = "unet";
+
+/// The network body a [`SegNetConfig`] builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum SegArch {
+    /// The vanilla SegNet of §18: max-pool indices, unpooling, no skip connections.
+    #[default]
+    #[serde(rename = "segnet")]
+    SegNet,
+    /// A U-Net: bilinear upsampling and concatenated encoder features ([`super::unet`]).
+    #[serde(rename = "unet")]
+    UNet,
+}
 
 /// Every shape-determining choice of the SegNet.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SegNetConfig {
+    /// The body; cards written before it existed are SegNets.
+    #[serde(default)]
+    pub arch: SegArch,
     /// Output classes: background (index 0) plus the objects.
     pub num_classes: i64,
     /// Width of stage 1; stage s has `min(base_channels · 2^(s−1), max_channels)`.
@@ -71,6 +91,7 @@ impl SegNetConfig {
     /// §18's network: VGG-16 widths 64–128–256–512–512, 2-2-3-3-3 convs, full resolution.
     pub fn reference(num_classes: i64) -> Self {
         Self {
+            arch: SegArch::SegNet,
             num_classes,
             base_channels: 64,
             max_channels: 512,
@@ -84,6 +105,7 @@ impl SegNetConfig {
     /// per stage, at half the frame's resolution.
     pub fn small(num_classes: i64) -> Self {
         Self {
+            arch: SegArch::SegNet,
             num_classes,
             base_channels: 16,
             max_channels: 64,
@@ -93,9 +115,24 @@ impl SegNetConfig {
         }
     }
 
-    /// A named preset (`small`, `reference`) for `num_classes` classes.
+    /// The CPU default (BENCHMARKS.md, segmentation): a U-Net with widths 16–32–64–128 (three
+    /// poolings), two convs per level, at half the frame's resolution.
+    pub fn unet(num_classes: i64) -> Self {
+        Self {
+            arch: SegArch::UNet,
+            num_classes,
+            base_channels: 16,
+            max_channels: 128,
+            stages: 3,
+            deep_stage_convs: 2,
+            input_downscale: 2,
+        }
+    }
+
+    /// A named preset (`unet`, `small`, `reference`) for `num_classes` classes.
     pub fn preset(name: &str, num_classes: i64) -> Result<Self> {
         match name.trim().to_ascii_lowercase().as_str() {
+            "unet" => Ok(Self::unet(num_classes)),
             "small" => Ok(Self::small(num_classes)),
             "reference" | "paper" => Ok(Self::reference(num_classes)),
             _ => Err(NetError::Config(format!(
@@ -305,21 +342,35 @@ impl DecoderStage {
     }
 }
 
-/// The SegNet: encoder stages, decoder stages, and the resolution change around them.
+/// The segmentation network: its body ([`SegArch`]) and the resolution change around it.
 #[derive(Debug)]
 pub struct SegNet {
     cfg: SegNetConfig,
-    encoder: Vec<EncoderStage>,
-    /// Decoder stages from the deepest (stage `stages`) to stage 1.
-    decoder: Vec<DecoderStage>,
+    body: SegBody,
+}
+
+#[derive(Debug)]
+enum SegBody {
+    SegNet {
+        encoder: Vec<EncoderStage>,
+        /// Decoder stages from the deepest (stage `stages`) to stage 1.
+        decoder: Vec<DecoderStage>,
+    },
+    UNet(UNet),
 }
 
 impl SegNet {
     /// Builds under `vs` (variables at its root: `conv11.weight`, `bn11.running_mean`, …).
     pub fn new(vs: &nn::Path, cfg: &SegNetConfig) -> Result<Self> {
         cfg.validate()?;
+        if cfg.arch == SegArch::UNet {
+            return Ok(Self {
+                cfg: cfg.clone(),
+                body: SegBody::UNet(UNet::new(vs, cfg, IMAGE_CHANNELS)),
+            });
+        }
         let mut encoder = Vec::with_capacity(cfg.stages);
-        let mut in_dim = 3;
+        let mut in_dim = IMAGE_CHANNELS;
         for s in 1..=cfg.stages {
             encoder.push(EncoderStage::new(vs, s, cfg.convs(s), in_dim, cfg.width(s)));
             in_dim = cfg.width(s);
@@ -337,8 +388,7 @@ impl SegNet {
             .collect();
         Ok(Self {
             cfg: cfg.clone(),
-            encoder,
-            decoder,
+            body: SegBody::SegNet { encoder, decoder },
         })
     }
 
@@ -358,7 +408,7 @@ impl SegNet {
                 reason: format!("shape {size:?}, expected [B, 3, H, W]"),
             });
         };
-        if c != 3 || h < min || w < min {
+        if c != IMAGE_CHANNELS || h < min || w < min {
             return Err(NetError::Input {
                 what: "segmentation image".into(),
                 reason: format!(
@@ -374,14 +424,19 @@ impl SegNet {
         } else {
             img.shallow_clone()
         };
-        let mut pools = Vec::with_capacity(self.encoder.len());
-        for stage in &self.encoder {
-            let (y, pool) = stage.forward_t(&x, train);
-            pools.push(pool);
-            x = y;
-        }
-        for (stage, pool) in self.decoder.iter().zip(pools.iter().rev()) {
-            x = stage.forward_t(&x, pool, train);
+        match &self.body {
+            SegBody::SegNet { encoder, decoder } => {
+                let mut pools = Vec::with_capacity(encoder.len());
+                for stage in encoder {
+                    let (y, pool) = stage.forward_t(&x, train);
+                    pools.push(pool);
+                    x = y;
+                }
+                for (stage, pool) in decoder.iter().zip(pools.iter().rev()) {
+                    x = stage.forward_t(&x, pool, train);
+                }
+            }
+            SegBody::UNet(unet) => x = unet.forward_t(&x, train),
         }
         // x: [B, C, H/d, W/d]
         Ok(if d > 1 {

@@ -32,6 +32,7 @@
 pub mod card;
 pub mod data;
 pub mod eval;
+pub mod loss;
 pub mod segmenter;
 pub mod train;
 

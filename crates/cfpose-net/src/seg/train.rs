@@ -39,10 +39,10 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Reduction, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use super::card::{SEG_CARD_FILE, SegCard};
-use super::data::{IGNORE_CLASS, SegAugment, SegItem, load_item};
+use super::data::{SegAugment, SegItem, load_item};
 use super::eval::evaluate_frames;
 use super::segmenter::Segmenter;
 use crate::model::SegNetConfig;
@@ -94,6 +94,8 @@ pub struct SegTrainConfig {
     /// is set, else the epochs); `None` = constant lr (the reference).
     pub anneal_lr_to: Option<f64>,
     pub class_weighting: ClassWeighting,
+    /// Weight of the soft Dice term added to the cross-entropy ([`super::loss`]); 0 = none.
+    pub dice_weight: f64,
     /// Random horizontal flips and colour jitter of the training frames.
     pub augment: bool,
     /// Validation frames per epoch, evenly spread over the split (0 = all).
@@ -116,6 +118,7 @@ impl Default for SegTrainConfig {
             lr: REFERENCE_SEG_LR,
             anneal_lr_to: None,
             class_weighting: ClassWeighting::default(),
+            dice_weight: 0.0,
             augment: true,
             val_frames: 200,
             workers: 1,
@@ -167,6 +170,9 @@ impl SegRunConfig {
         }
         if t.budget_minutes.is_some_and(|m| m.is_nan() || m <= 0.0) {
             return bad("budget_minutes", "must be positive");
+        }
+        if !(t.dice_weight >= 0.0 && t.dice_weight.is_finite()) {
+            return bad("dice_weight", "must be a non-negative number");
         }
         if t.anneal_lr_to.is_some_and(|f| !(0.0..=1.0).contains(&f)) {
             return bad("anneal_lr_to", "must lie in [0, 1]");
@@ -444,7 +450,13 @@ impl SegTrainer {
                     let items = items?;
                     let elapsed = started.elapsed().as_secs_f64();
                     self.opt.lr = annealed_lr(&t, epoch, k, batches.len(), elapsed);
-                    let loss = train_step(&mut self.opt, &self.seg, &items, weights.as_ref())?;
+                    let loss = train_step(
+                        &mut self.opt,
+                        &self.seg,
+                        &items,
+                        weights.as_ref(),
+                        t.dice_weight,
+                    )?;
                     if !loss.is_finite() {
                         return Err(NetError::Config(format!(
                             "segmentation loss became {loss} at epoch {epoch}, step {step}; \
@@ -544,6 +556,7 @@ fn train_step(
     seg: &Segmenter,
     items: &[SegItem],
     weights: Option<&Tensor>,
+    dice_weight: f64,
 ) -> Result<f64> {
     let (w, h) = (i64::from(items[0].width), i64::from(items[0].height));
     let b = items.len() as i64;
@@ -560,7 +573,7 @@ fn train_step(
         .view([b, h, w])
         .to_device(device);
     let logits = seg.net.forward_t(&img, true)?; // [B, C, H, W]
-    let loss = logits.cross_entropy_loss(&target, weights, Reduction::Mean, IGNORE_CLASS, 0.0);
+    let loss = super::loss::segmentation_loss(&logits, &target, weights, dice_weight);
     let value = loss.to_kind(Kind::Double).double_value(&[]);
     if !value.is_finite() {
         return Ok(value);

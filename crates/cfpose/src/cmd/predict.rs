@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cfpose_data::frame_io::{self, DEFAULT_DEPTH_SCALE_MM};
-use cfpose_data::masks::{InstanceMask, LabelMap, read_boxes};
+use cfpose_data::masks::{InstanceMask, InstanceSplit, LabelMap, read_boxes};
 use cfpose_data::overlay::{OverlayObject, OverlayStyle, write_overlay};
 use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
 use cfpose_geom::{Intrinsics, Pose};
@@ -72,6 +72,12 @@ pub struct PredictArgs {
     /// Masks with fewer pixels are dropped as noise.
     #[arg(long, default_value_t = DEFAULT_MIN_MASK_PIXELS)]
     pub min_mask_pixels: usize,
+    /// How a label PNG becomes instances: `class` (one per object id, `mask = label == id`,
+    /// the YCB-Video convention) or `components` (one per connected component of ≥
+    /// --min-mask-pixels). The segmentation network's own output is always split into
+    /// components (with --min-fraction).
+    #[arg(long, default_value_t = InstanceSplit::Class)]
+    pub instances: InstanceSplit,
     /// With `seg`: components under this fraction of the object's largest one are dropped
     /// as fragments (0 keeps every component).
     #[arg(long, default_value_t = DEFAULT_MIN_FRACTION_OF_LARGEST)]
@@ -239,7 +245,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
     for job in &jobs {
         let frame =
             frame_io::load_rgbd(&job.rgb, &job.depth, job.depth_scale_mm, job.expected_size)?;
-        let instance_masks = frame_masks(&est, &masks, job, &frame, args.min_mask_pixels)?;
+        let instance_masks = frame_masks(&est, &masks, job, &frame, args)?;
         let out = est
             .estimate_frame(&frame, &job.intrinsics, instance_masks.as_deref())
             .with_context(|| format!("estimating poses in {}", job.rgb.display()))?;
@@ -435,12 +441,23 @@ fn frame_masks(
     spec: &MaskSpec,
     job: &Job,
     frame: &RgbdFrame,
-    min_pixels: usize,
+    args: &PredictArgs,
 ) -> anyhow::Result<Option<Vec<InstanceMask>>> {
     let size = Some((frame.width(), frame.height()));
+    let split = |p: &Path| -> anyhow::Result<Vec<InstanceMask>> {
+        let found = LabelMap::read_png(p, size)?.split_instances(
+            args.instances,
+            args.min_mask_pixels,
+            Some(p),
+        );
+        if let Some(why) = &found.empty_reason {
+            tracing::warn!(frame = %job.name, "no object instance: {why}");
+        }
+        Ok(found.masks)
+    };
     Ok(match spec {
         MaskSpec::Seg => None,
-        MaskSpec::LabelPng(p) => Some(LabelMap::read_png(p, size)?.instances(min_pixels)),
+        MaskSpec::LabelPng(p) => Some(split(p)?),
         MaskSpec::LabelDir(dir) => {
             let candidates = [
                 dir.join(format!("{:06}", job.scene_id))
@@ -459,7 +476,7 @@ fn frame_masks(
                         .join(", ")
                 );
             };
-            Some(LabelMap::read_png(p, size)?.instances(min_pixels))
+            Some(split(p)?)
         }
         MaskSpec::Boxes(p) => Some(est.segment_boxes(frame, &read_boxes(p)?)?),
         MaskSpec::Gt => {

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use cfpose_data::{Dataset, DatasetFormat};
-use cfpose_net::model::SegNetConfig;
+use cfpose_net::model::{SegArch, SegNetConfig};
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
     SegTrainer, Segmenter, evaluate_frames,
@@ -20,6 +20,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub const SMALL_SEG_LR: f64 = 3e-3;
 /// Frames per batch for the `small` preset.
 pub const SMALL_SEG_BATCH: usize = 8;
+/// The `unet` preset's schedule (BENCHMARKS.md, segmentation): batch 4, plain cross-entropy
+/// plus 0.5 × soft Dice, no augmentation (the synthetic frames vary enough; in a budget of
+/// a few epochs flips and jitter only slowed it down).
+pub const UNET_SEG_BATCH: usize = 4;
+pub const UNET_SEG_DICE: f64 = 0.5;
 /// The `small` preset anneals lr to this fraction of it (so the BatchNorm running statistics
 /// settle on the final weights).
 pub const SMALL_SEG_ANNEAL_TO: f64 = 0.05;
@@ -38,10 +43,20 @@ pub struct TrainSegArgs {
     /// Held-out split whose mIoU is measured after each epoch (picks `best/`).
     #[arg(long, default_value = "test")]
     pub val_split: String,
-    /// Network preset: `small` (about 290k parameters, half resolution, for CPUs) or
-    /// `reference` (§18's VGG-16 SegNet, 29M parameters).
-    #[arg(long, default_value = "small")]
+    /// Network preset: `unet` (a U-Net of about 490k parameters at half resolution, the CPU
+    /// default), `small` (a SegNet of about 290k parameters, half resolution) or `reference`
+    /// (§18's VGG-16 SegNet, 29M parameters).
+    #[arg(long, default_value = cfpose_net::model::segnet::DEFAULT_SEG_PRESET)]
     pub preset: String,
+    /// Override the preset's downscale of the frame before the network (1 = full resolution).
+    #[arg(long)]
+    pub input_downscale: Option<u32>,
+    /// Override the preset's stage-1 width.
+    #[arg(long)]
+    pub base_channels: Option<i64>,
+    /// Override the preset's pooling stages.
+    #[arg(long)]
+    pub stages: Option<usize>,
     /// Most epochs (one epoch = one pass over the training frames).
     #[arg(long, default_value_t = 100)]
     pub epochs: usize,
@@ -58,12 +73,23 @@ pub struct TrainSegArgs {
     /// Frames per batch [default: 8 for small, 3 (the reference's) otherwise].
     #[arg(long)]
     pub batch_size: Option<usize>,
-    /// Plain cross-entropy instead of 1/sqrt(frequency) class weights.
-    #[arg(long)]
+    /// Plain cross-entropy instead of 1/sqrt(frequency) class weights (the `unet` preset's
+    /// default).
+    #[arg(long, conflicts_with = "weighted_loss")]
     pub plain_loss: bool,
-    /// No flips or colour jitter.
+    /// 1/sqrt(frequency) class weights (the default except for `unet`).
     #[arg(long)]
+    pub weighted_loss: bool,
+    /// Weight of a soft Dice term added to the cross-entropy [default: 0.5 for unet, 0
+    /// otherwise].
+    #[arg(long)]
+    pub dice: Option<f64>,
+    /// No flips or colour jitter (the `unet` preset's default).
+    #[arg(long, conflicts_with = "augment")]
     pub no_augment: bool,
+    /// Flips and colour jitter (the default except for `unet`).
+    #[arg(long)]
+    pub augment: bool,
     /// Validation frames per epoch, evenly spread (0 = all).
     #[arg(long, default_value_t = 200)]
     pub val_frames: usize,
@@ -116,12 +142,26 @@ pub struct EvalSegArgs {
 /// The run config the flags describe (preset-dependent defaults filled in).
 pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
     // num_classes is set from the training split when the run starts.
-    let model = SegNetConfig::preset(&args.preset, 0)?;
-    let small = model.preset_name() == Some("small");
+    let mut model = SegNetConfig::preset(&args.preset, 0)?;
+    // The CPU presets share the short-run schedule.
+    let small = matches!(model.preset_name(), Some("small" | "unet"));
+    let unet = model.arch == SegArch::UNet;
+    if let Some(d) = args.input_downscale {
+        model.input_downscale = d;
+    }
+    if let Some(b) = args.base_channels {
+        model.max_channels = model.max_channels * b / model.base_channels.max(1);
+        model.base_channels = b;
+    }
+    if let Some(s) = args.stages {
+        model.stages = s;
+    }
     let train = SegTrainConfig {
         epochs: args.epochs,
         budget_minutes: args.budget_minutes,
-        batch_size: args.batch_size.unwrap_or(if small {
+        batch_size: args.batch_size.unwrap_or(if unet {
+            UNET_SEG_BATCH
+        } else if small {
             SMALL_SEG_BATCH
         } else {
             REFERENCE_SEG_BATCH
@@ -132,12 +172,13 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
             REFERENCE_SEG_LR
         }),
         anneal_lr_to: args.anneal_lr_to.or(small.then_some(SMALL_SEG_ANNEAL_TO)),
-        class_weighting: if args.plain_loss {
+        class_weighting: if args.plain_loss || (unet && !args.weighted_loss) {
             cfpose_net::seg::ClassWeighting::Plain
         } else {
             cfpose_net::seg::ClassWeighting::InverseSqrtFrequency
         },
-        augment: !args.no_augment,
+        dice_weight: args.dice.unwrap_or(if unet { UNET_SEG_DICE } else { 0.0 }),
+        augment: if unet { args.augment } else { !args.no_augment },
         val_frames: args.val_frames,
         workers: args.workers,
         threads: args.threads,
