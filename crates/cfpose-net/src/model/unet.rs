@@ -28,7 +28,6 @@
 //! [`SegArch::UNet`]: super::segnet::SegArch::UNet
 //! [`SegNetConfig`]: super::SegNetConfig
 
-use cfpose_data::sample::{IMAGENET_MEAN, IMAGENET_STD};
 use tch::{Tensor, nn};
 
 use super::segnet::{ConvBnRelu, POOL, SegNetConfig};
@@ -36,11 +35,6 @@ use super::torch_default_init;
 
 /// Side of the logits conv.
 pub const LOGITS_KERNEL: i64 = 1;
-/// The frames come normalised on the 0–255 scale (`(v − mean) / std` with v in 0–255, the
-/// pose net's convention, §12.4): values up to about 1,100 and far from zero-mean. The U-Net
-/// first maps them to ImageNet's usual `(v/255 − mean) / std`, which trained faster on the
-/// demo's data (BENCHMARKS.md).
-pub const PIXEL_SCALE: f64 = 255.0;
 
 /// `convs` conv + BatchNorm + ReLU units (`{prefix}.conv{k}`, `{prefix}.bn{k}`).
 #[derive(Debug)]
@@ -67,20 +61,6 @@ impl ConvBlock {
         }
         y
     }
-}
-
-/// Frames normalised on the 0–255 scale [B, 3, h, w] → `(v/255 − mean) / std` [B, 3, h, w]:
-/// with `x = (v − mean) / std`, that is `x / 255 + (mean / std) · (1/255 − 1)`.
-fn unit_scale(x: &Tensor) -> Tensor {
-    let offset: Vec<f32> = IMAGENET_MEAN
-        .iter()
-        .zip(IMAGENET_STD)
-        .map(|(&m, s)| m / s * (1.0 / PIXEL_SCALE as f32 - 1.0))
-        .collect();
-    let offset = Tensor::from_slice(&offset)
-        .view([1, -1, 1, 1])
-        .to_device(x.device()); // [1, 3, 1, 1]
-    x / PIXEL_SCALE + offset
 }
 
 /// The U-Net body (the resolution change around it is [`super::SegNet`]'s).
@@ -143,7 +123,7 @@ impl UNet {
     /// upsamples to each skip's exact size).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
         let mut skips = Vec::with_capacity(self.encoder.len());
-        let mut y = unit_scale(x);
+        let mut y = x.shallow_clone();
         for (s, block) in self.encoder.iter().enumerate() {
             if s > 0 {
                 y = y.max_pool2d([POOL, POOL], [POOL, POOL], [0, 0], [1, 1], false); // [B, w, h/2^s, w/2^s]
