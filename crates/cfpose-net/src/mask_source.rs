@@ -12,7 +12,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use cfpose_data::masks::{InstanceMask, LabelMap, read_boxes};
+use cfpose_data::masks::{InstanceMask, InstanceSplit, LabelMap, read_boxes};
 use cfpose_data::{FrameInfo, RgbdFrame};
 
 use crate::infer::{Estimator, MaskInput};
@@ -122,23 +122,29 @@ impl MaskSource {
     }
 
     /// The instance masks of `frame` (image `at`), or `None` for [`MaskSource::Segment`] (the
-    /// estimator segments the frame itself). Components under `min_pixels` pixels of a label
-    /// image are dropped.
+    /// estimator segments the frame itself). A label image becomes instances as `split` says
+    /// (by default one per object id); instances under `min_pixels` pixels are dropped, and a
+    /// label image that yields none is a warning naming the file and the reason.
     pub fn instances(
         &self,
         est: &Estimator,
         frame: &RgbdFrame,
         at: FrameRef<'_>,
+        split: InstanceSplit,
         min_pixels: usize,
     ) -> Result<Option<Vec<InstanceMask>>> {
         let size = Some((frame.width(), frame.height()));
+        let from_label = |p: &Path| -> Result<Vec<InstanceMask>> {
+            let found = LabelMap::read_png(p, size)?.split_instances(split, min_pixels, Some(p));
+            if let Some(why) = &found.empty_reason {
+                tracing::warn!(frame = at.name, "no object instance: {why}");
+            }
+            Ok(found.masks)
+        };
         Ok(match self {
             Self::Segment => None,
-            Self::LabelPng(p) => Some(LabelMap::read_png(p, size)?.instances(min_pixels)),
-            Self::LabelDir(dir) => {
-                let p = find_label(dir, at)?;
-                Some(LabelMap::read_png(&p, size)?.instances(min_pixels))
-            }
+            Self::LabelPng(p) => Some(from_label(p)?),
+            Self::LabelDir(dir) => Some(from_label(&find_label(dir, at)?)?),
             Self::Boxes(p) => Some(est.segment_boxes(frame, &read_boxes(p)?)?),
             Self::Gt => {
                 let Some(info) = at.info else {

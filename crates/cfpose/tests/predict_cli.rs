@@ -136,6 +136,15 @@ fn single_frame_writes_poses_csv_and_overlay() {
     let out = tmp.path().join("out");
     let text = ok(&predict_frame(s(&w), &f, s(&f.labels), &out, &[]));
     assert!(text.contains("poses.json"), "{text}");
+    // The library's reader takes the file (and checks every rotation).
+    let read = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
+    assert_eq!(read.frames.len(), 1);
+    let t = read.frames[0].timings_ms;
+    // Masks were given: no segmentation stage; the estimator ran.
+    assert!(
+        t.segmentation.is_none() && t.estimator.is_some_and(|v| v > 0.0),
+        "{t:?}"
+    );
     let poses: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("poses.json")).unwrap()).unwrap();
     let frames = poses["frames"].as_array().unwrap();
@@ -329,7 +338,7 @@ fn boxes_and_the_default_use_the_segmentation_weights_beside_the_pose_weights() 
             assert_eq!(posed + lost, f.ids.len(), "{fr}");
         }
         assert!(
-            fr["timings_ms"]["segmentation_s"].as_f64().unwrap() > 0.0,
+            fr["timings_ms"]["segmentation"].as_f64().unwrap() > 0.0,
             "{fr}"
         );
     }

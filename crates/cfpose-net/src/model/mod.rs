@@ -8,7 +8,8 @@
 //! * [`pose`]: [`BatchPose`], [`RefineDelta`] and [`quaternion_to_matrix`] (§6–§8);
 //! * `layers`: the layers the estimator and the refiner share (1×1 conv, linear, the first
 //!   per-point levels, the per-object slice);
-//! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18).
+//! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18);
+//! * [`unet`]: the U-Net body a [`SegNetConfig`] can select instead (the CPU default).
 //!
 //! Build one from a [`ModelConfig`] preset:
 //!
@@ -33,6 +34,7 @@ pub mod posenet;
 pub mod pspnet;
 pub mod refiner;
 pub mod segnet;
+pub mod unet;
 
 pub use config::{Fusion, MmclLevel, ModelConfig, Widths};
 pub use mmcl::Mmcl;
@@ -40,7 +42,8 @@ pub use pose::{BatchPose, RefineDelta, quaternion_to_matrix};
 pub use posenet::{InputDims, PoseNet, PoseNetFeat, PoseNetOutput};
 pub use pspnet::PspNet;
 pub use refiner::{PoseRefineNet, PoseRefineNetFeat};
-pub use segnet::{SegNet, SegNetConfig};
+pub use segnet::{SegArch, SegNet, SegNetConfig};
+pub use unet::UNet;
 
 use tch::nn;
 

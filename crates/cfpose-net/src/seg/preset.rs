@@ -1,11 +1,12 @@
-//! The segmentation network's named presets and their schedules: `small` (about 290k
+//! The segmentation network's named presets and their schedules: `unet` (a U-Net of about
+//! 490k parameters at half resolution, the CPU default), `small` (a SegNet of about 290k
 //! parameters at half resolution, trained in minutes on a CPU) and `reference` (§18's VGG-16
 //! SegNet with the reference's schedule).
 
 use std::fmt;
 use std::str::FromStr;
 
-use super::train::{REFERENCE_SEG_BATCH, REFERENCE_SEG_LR, SegTrainConfig};
+use super::train::{ClassWeighting, REFERENCE_SEG_BATCH, REFERENCE_SEG_LR, SegTrainConfig};
 use crate::model::SegNetConfig;
 use crate::{NetError, Result};
 
@@ -16,12 +17,22 @@ pub const SMALL_SEG_BATCH: usize = 8;
 /// The `small` preset anneals lr to this fraction of it (so the BatchNorm running statistics
 /// settle on the final weights).
 pub const SMALL_SEG_ANNEAL_TO: f64 = 0.05;
+/// The `unet` preset's schedule (BENCHMARKS.md, segmentation): the `small` lr and annealing,
+/// batches of 4, plain cross-entropy plus 0.5 × soft Dice and no augmentation (with class
+/// weights the U-Net painted objects up to 3× their size; in a budget of a few epochs flips
+/// and jitter only slowed it down).
+pub const UNET_SEG_BATCH: usize = 4;
+/// Weight of the soft Dice term of the `unet` preset.
+pub const UNET_SEG_DICE: f64 = 0.5;
 
 /// A named segmentation preset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum SegPreset {
-    /// [`SegNetConfig::small`] with lr 3e-3 annealed to 5 %, batches of 8.
+    /// [`SegNetConfig::unet`] with lr 3e-3 annealed to 5 %, batches of 4, plain
+    /// cross-entropy + 0.5 Dice, no augmentation: the default.
     #[default]
+    Unet,
+    /// [`SegNetConfig::small`] with lr 3e-3 annealed to 5 %, batches of 8.
     Small,
     /// [`SegNetConfig::reference`] with the reference's constant lr 1e-4, batches of 3.
     Reference,
@@ -29,11 +40,12 @@ pub enum SegPreset {
 
 impl SegPreset {
     /// Every preset.
-    pub const ALL: [Self; 2] = [Self::Small, Self::Reference];
+    pub const ALL: [Self; 3] = [Self::Unet, Self::Small, Self::Reference];
 
-    /// The preset's name (`small`, `reference`).
+    /// The preset's name (`unet`, `small`, `reference`).
     pub fn as_str(self) -> &'static str {
         match self {
+            Self::Unet => "unet",
             Self::Small => "small",
             Self::Reference => "reference",
         }
@@ -42,6 +54,7 @@ impl SegPreset {
     /// The network for `num_classes` classes (background included).
     pub fn model_config(self, num_classes: i64) -> SegNetConfig {
         match self {
+            Self::Unet => SegNetConfig::unet(num_classes),
             Self::Small => SegNetConfig::small(num_classes),
             Self::Reference => SegNetConfig::reference(num_classes),
         }
@@ -51,6 +64,15 @@ impl SegPreset {
     /// [`SegTrainConfig::default`]'s.
     pub fn train_config(self) -> SegTrainConfig {
         match self {
+            Self::Unet => SegTrainConfig {
+                batch_size: UNET_SEG_BATCH,
+                lr: SMALL_SEG_LR,
+                anneal_lr_to: Some(SMALL_SEG_ANNEAL_TO),
+                class_weighting: ClassWeighting::Plain,
+                dice_weight: UNET_SEG_DICE,
+                augment: false,
+                ..SegTrainConfig::default()
+            },
             Self::Small => SegTrainConfig {
                 batch_size: SMALL_SEG_BATCH,
                 lr: SMALL_SEG_LR,
@@ -105,6 +127,12 @@ mod tests {
 
     #[test]
     fn schedules_of_the_presets() {
+        let u = SegPreset::Unet.train_config();
+        assert_eq!(
+            (u.batch_size, u.class_weighting, u.dice_weight, u.augment),
+            (4, ClassWeighting::Plain, 0.5, false)
+        );
+        assert_eq!(SegPreset::default(), SegPreset::Unet);
         let s = SegPreset::Small.train_config();
         assert_eq!((s.batch_size, s.lr, s.anneal_lr_to), (8, 3e-3, Some(0.05)));
         let r = SegPreset::Reference.train_config();

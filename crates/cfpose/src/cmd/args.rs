@@ -92,8 +92,10 @@ impl From<PresetArg> for Preset {
 /// `--preset` of the segmentation network ([`SegPreset`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
 pub enum SegPresetArg {
-    /// About 290k parameters at half resolution, for CPUs.
+    /// A U-Net of about 490k parameters at half resolution, the CPU default.
     #[default]
+    Unet,
+    /// A SegNet of about 290k parameters at half resolution.
     Small,
     /// §18's VGG-16 SegNet (29M parameters).
     #[value(alias = "paper")]
@@ -103,6 +105,7 @@ pub enum SegPresetArg {
 impl From<SegPresetArg> for SegPreset {
     fn from(p: SegPresetArg) -> Self {
         match p {
+            SegPresetArg::Unet => Self::Unet,
             SegPresetArg::Small => Self::Small,
             SegPresetArg::Reference => Self::Reference,
         }

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use cfpose_data::masks::InstanceMask;
+use cfpose_data::masks::{InstanceMask, InstanceSplit};
 use cfpose_data::sample::CropMode;
 use cfpose_data::{RgbdFrame, frame_io};
 use cfpose_geom::Intrinsics;
@@ -171,7 +171,13 @@ fn cases(args: &BenchArgs, est: &Estimator, image: (u32, u32)) -> anyhow::Result
             };
             let masks = args
                 .masks
-                .instances(est, &frame, at, DEFAULT_MIN_MASK_PIXELS)
+                .instances(
+                    est,
+                    &frame,
+                    at,
+                    InstanceSplit::default(),
+                    DEFAULT_MIN_MASK_PIXELS,
+                )
                 .with_context(|| format!("--masks of {}", f.rgb_path.display()))?
                 .unwrap_or_default();
             out.push(Case {

@@ -6,21 +6,24 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use cfpose_data::frame_io::{self, CameraFile, DEFAULT_DEPTH_SCALE_MM};
+use cfpose_data::masks::InstanceSplit;
 use cfpose_data::overlay::{OverlayObject, OverlayStyle, write_overlay};
+use cfpose_data::poses_file::{
+    FrameRecord, LostRecord, ObjectRecord, POSES_UNITS, PosesFile, StageTimesMs,
+};
 use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
-use cfpose_geom::{Intrinsics, Pose};
+use cfpose_geom::Intrinsics;
 use cfpose_net::infer::{
     DEFAULT_MIN_FRACTION_OF_LARGEST, DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator,
     FramePoses, ObjectPose,
 };
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
-use serde::Serialize;
 
 use super::args::RuntimeArgs;
 
 /// File names in the output folder.
-pub const POSES_JSON: &str = "poses.json";
+pub use cfpose_data::poses_file::POSES_JSON;
 pub const RESULTS_CSV: &str = "results.csv";
 pub const OVERLAY_PNG: &str = "overlay.png";
 pub const OVERLAY_DIR: &str = "overlays";
@@ -74,6 +77,12 @@ pub struct PredictArgs {
     /// Masks with fewer pixels are dropped as noise.
     #[arg(long, default_value_t = DEFAULT_MIN_MASK_PIXELS)]
     pub min_mask_pixels: usize,
+    /// How a label PNG becomes instances: `class` (one per object id, `mask = label == id`,
+    /// the YCB-Video convention) or `components` (one per connected component of ≥
+    /// --min-mask-pixels). The segmentation network's own output is always split into
+    /// components (with --min-fraction).
+    #[arg(long, default_value_t = InstanceSplit::Class)]
+    pub instances: InstanceSplit,
     /// With `seg`: components under this fraction of the object's largest one are dropped
     /// as fragments (0 keeps every component).
     #[arg(long, default_value_t = DEFAULT_MIN_FRACTION_OF_LARGEST)]
@@ -103,60 +112,8 @@ struct Job {
     info: Option<FrameInfo>,
 }
 
-/// A pose as written to `poses.json`.
-#[derive(Debug, Serialize)]
-struct PoseJson {
-    /// Row-major rotation, model → camera.
-    #[serde(rename = "R")]
-    r: [[f64; 3]; 3],
-    /// Translation in metres.
-    t_m: [f64; 3],
-    quaternion_wxyz: [f64; 4],
-}
-
-impl From<&Pose> for PoseJson {
-    fn from(p: &Pose) -> Self {
-        let m = p.r_row_major();
-        Self {
-            r: [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]],
-            t_m: p.t_array(),
-            quaternion_wxyz: p.quaternion_wxyz(),
-        }
-    }
-}
-
-#[derive(Debug, Serialize)]
-struct ObjectJson {
-    obj_id: u32,
-    name: String,
-    #[serde(flatten)]
-    pose: PoseJson,
-    confidence: f64,
-    refine_iterations: usize,
-    /// The estimator's pose before refinement.
-    unrefined: PoseJson,
-}
-
-#[derive(Debug, Serialize)]
-struct FrameJson {
-    name: String,
-    scene_id: u32,
-    im_id: u32,
-    rgb: PathBuf,
-    objects: Vec<ObjectJson>,
-    lost: Vec<cfpose_net::infer::LostObject>,
-    timings_ms: cfpose_net::infer::FrameTimings,
-}
-
-#[derive(Debug, Serialize)]
-struct PosesFile {
-    weights: PathBuf,
-    units: &'static str,
-    frames: Vec<FrameJson>,
-}
-
-fn object_json(p: &ObjectPose) -> ObjectJson {
-    ObjectJson {
+fn object_record(p: &ObjectPose) -> ObjectRecord {
+    ObjectRecord {
         obj_id: p.obj_id,
         name: p.name.clone(),
         pose: (&p.pose).into(),
@@ -164,6 +121,16 @@ fn object_json(p: &ObjectPose) -> ObjectJson {
         refine_iterations: p.refine_iterations,
         unrefined: (&p.unrefined).into(),
     }
+}
+
+fn stage_times_ms(t: &cfpose_net::infer::FrameTimings) -> StageTimesMs {
+    StageTimesMs::from_seconds(
+        t.segmentation_s,
+        t.sampling_s,
+        t.estimator_s,
+        t.refiner_s,
+        t.total_s,
+    )
 }
 
 pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
@@ -219,7 +186,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             info: job.info.as_ref(),
         };
         let instance_masks = masks
-            .instances(&est, &frame, at, args.min_mask_pixels)
+            .instances(&est, &frame, at, args.instances, args.min_mask_pixels)
             .with_context(|| format!("masks of {}", job.rgb.display()))?;
         let out = est
             .estimate_frame(&frame, &job.intrinsics, instance_masks.as_deref())
@@ -256,24 +223,30 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             },
             out.timings.total_s * 1e3
         );
-        frames_json.push(FrameJson {
+        frames_json.push(FrameRecord {
             name: job.name.clone(),
             scene_id: job.scene_id,
             im_id: job.im_id,
             rgb: job.rgb.clone(),
-            objects: out.poses.iter().map(object_json).collect(),
-            lost: out.lost.clone(),
-            timings_ms: scale_ms(out.timings),
+            objects: out.poses.iter().map(object_record).collect(),
+            lost: out
+                .lost
+                .iter()
+                .map(|l| LostRecord {
+                    obj_id: l.obj_id,
+                    reason: l.reason.clone(),
+                })
+                .collect(),
+            timings_ms: stage_times_ms(&out.timings),
         });
     }
     let poses = PosesFile {
         weights: args.weights.clone(),
-        units: "R row-major model->camera; t_m metres; timings milliseconds",
+        units: POSES_UNITS.into(),
         frames: frames_json,
     };
-    let json = serde_json::to_string_pretty(&poses)?;
     let pj = args.out.join(POSES_JSON);
-    cfpose_data::io::write_atomic(&pj, json.as_bytes())?;
+    poses.write(&pj)?;
     let csv = args.out.join(RESULTS_CSV);
     cfpose_data::results::write_bop19_csv(&csv, &estimates)?;
     println!(
@@ -284,16 +257,6 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
         csv.display()
     );
     Ok(())
-}
-
-fn scale_ms(t: cfpose_net::infer::FrameTimings) -> cfpose_net::infer::FrameTimings {
-    cfpose_net::infer::FrameTimings {
-        segmentation_s: t.segmentation_s * 1e3,
-        sampling_s: t.sampling_s * 1e3,
-        estimator_s: t.estimator_s * 1e3,
-        refiner_s: t.refiner_s * 1e3,
-        total_s: t.total_s * 1e3,
-    }
 }
 
 /// The frames of the arguments, in order.

@@ -27,9 +27,20 @@ pub struct TrainSegArgs {
     /// Held-out split whose mIoU is measured after each epoch (picks `best/`).
     #[arg(long, default_value = "test")]
     pub val_split: String,
-    /// Network preset (architecture and schedule).
-    #[arg(long, value_enum, default_value = "small")]
+    /// Network preset: `unet` (a U-Net of about 490k parameters at half resolution, the CPU
+    /// default), `small` (a SegNet of about 290k parameters, half resolution) or `reference`
+    /// (§18's VGG-16 SegNet, 29M parameters).
+    #[arg(long, value_enum, default_value = "unet")]
     pub preset: SegPresetArg,
+    /// Override the preset's downscale of the frame before the network (1 = full resolution).
+    #[arg(long)]
+    pub input_downscale: Option<u32>,
+    /// Override the preset's stage-1 width.
+    #[arg(long)]
+    pub base_channels: Option<i64>,
+    /// Override the preset's pooling stages.
+    #[arg(long)]
+    pub stages: Option<usize>,
     /// Most epochs (one epoch = one pass over the training frames).
     #[arg(long, default_value_t = 100)]
     pub epochs: usize,
@@ -46,12 +57,23 @@ pub struct TrainSegArgs {
     /// Frames per batch [default: 8 for small, 3 (the reference's) otherwise].
     #[arg(long)]
     pub batch_size: Option<usize>,
-    /// Plain cross-entropy instead of 1/sqrt(frequency) class weights.
-    #[arg(long)]
+    /// Plain cross-entropy instead of 1/sqrt(frequency) class weights (the `unet` preset's
+    /// default).
+    #[arg(long, conflicts_with = "weighted_loss")]
     pub plain_loss: bool,
-    /// No flips or colour jitter.
+    /// 1/sqrt(frequency) class weights (the default except for `unet`).
     #[arg(long)]
+    pub weighted_loss: bool,
+    /// Weight of a soft Dice term added to the cross-entropy [default: 0.5 for unet, 0
+    /// otherwise].
+    #[arg(long)]
+    pub dice: Option<f64>,
+    /// No flips or colour jitter (the `unet` preset's default).
+    #[arg(long, conflicts_with = "augment")]
     pub no_augment: bool,
+    /// Flips and colour jitter (the default except for `unet`).
+    #[arg(long)]
+    pub augment: bool,
     /// Validation frames per epoch, evenly spread (0 = all).
     #[arg(long, default_value_t = 200)]
     pub val_frames: usize,
@@ -91,7 +113,17 @@ pub struct EvalSegArgs {
 pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
     let preset = SegPreset::from(args.preset);
     // num_classes is set from the training split when the run starts.
-    let model = preset.model_config(0);
+    let mut model = preset.model_config(0);
+    if let Some(d) = args.input_downscale {
+        model.input_downscale = d;
+    }
+    if let Some(b) = args.base_channels {
+        model.max_channels = model.max_channels * b / model.base_channels.max(1);
+        model.base_channels = b;
+    }
+    if let Some(s) = args.stages {
+        model.stages = s;
+    }
     let defaults = preset.train_config();
     let train = SegTrainConfig {
         epochs: args.epochs,
@@ -101,10 +133,13 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
         anneal_lr_to: args.anneal_lr_to.or(defaults.anneal_lr_to),
         class_weighting: if args.plain_loss {
             cfpose_net::seg::ClassWeighting::Plain
-        } else {
+        } else if args.weighted_loss {
             cfpose_net::seg::ClassWeighting::InverseSqrtFrequency
+        } else {
+            defaults.class_weighting
         },
-        augment: !args.no_augment,
+        dice_weight: args.dice.unwrap_or(defaults.dice_weight),
+        augment: (defaults.augment || args.augment) && !args.no_augment,
         val_frames: args.val_frames,
         workers: args.workers,
         threads: args.runtime.threads(),
