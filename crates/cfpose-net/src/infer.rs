@@ -244,14 +244,14 @@ impl Estimator {
         let t0 = Instant::now();
         let (w, h) = (frame.width(), frame.height());
         let segmented;
-        let masks = match masks {
-            Some(m) => m,
+        let (masks, t_seg) = match masks {
+            // Given masks: the stage did not run, and reports no time.
+            Some(m) => (m, 0.0),
             None => {
                 segmented = self.segment(frame)?;
-                &segmented[..]
+                (&segmented[..], t0.elapsed().as_secs_f64())
             }
         };
-        let t_seg = t0.elapsed().as_secs_f64();
         let opts = &self.options;
         let mut lost = Vec::new();
         let (mut inputs, mut seeds) = (Vec::new(), Vec::new());
@@ -470,11 +470,13 @@ impl Estimator {
                 let unrefined = to_poses(&est.pose)?;
                 let t1 = Instant::now();
                 let mut pose = est.pose.shallow_clone();
+                let refiner_runs = refine > 0 && self.bundle.refiner.is_some();
                 if let Some(r) = &self.bundle.refiner {
                     pose = refine_poses(&r.net, pose, &t.points, &est.emb, &t.obj, refine)?;
                 }
                 let refined = to_poses(&pose)?;
-                let t2 = Instant::now();
+                // A refiner that did not run reports no time.
+                let t2 = if refiner_runs { Instant::now() } else { t1 };
                 let conf: Vec<f32> = Vec::try_from(
                     est.confidence
                         .to_device(Device::Cpu)

@@ -185,12 +185,19 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             name: &job.name,
             info: job.info.as_ref(),
         };
+        let masks_started = std::time::Instant::now();
         let instance_masks = masks
             .instances(&est, &frame, at, args.instances, args.min_mask_pixels)
             .with_context(|| format!("masks of {}", job.rgb.display()))?;
-        let out = est
+        let masks_s = masks_started.elapsed().as_secs_f64();
+        let mut out = est
             .estimate_frame(&frame, &job.intrinsics, instance_masks.as_deref())
             .with_context(|| format!("estimating poses in {}", job.rgb.display()))?;
+        if masks.needs_segmenter() && instance_masks.is_some() {
+            // Boxes: the network segmented inside them before the estimator saw the masks.
+            out.timings.segmentation_s += masks_s;
+            out.timings.total_s += masks_s;
+        }
         for l in &out.lost {
             tracing::warn!(frame = %job.name, obj_id = l.obj_id, reason = %l.reason, "object lost");
         }

@@ -2,14 +2,13 @@
 //! (a vanilla SegNet, `reference_spec.md` §18), trained on a dataset's GT masks and scored by
 //! per-class IoU.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use super::args::{
     BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPresetArg,
 };
 use anyhow::Context;
 use cfpose_data::Dataset;
-use cfpose_net::NetError;
 use cfpose_net::mask_source::label_path;
 use cfpose_net::seg::{
     SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
@@ -194,24 +193,7 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
     let (root, split) = (&args.data.source.dataset, &args.data.split);
     let dataset = Dataset::open(root, args.data.source.format, split, None)
         .with_context(|| format!("opening dataset {}", root.display()))?;
-    let bar = super::progress::bar(dataset.frames.len() as u64, "eval-seg", "frames");
-    let frames: Vec<usize> = (0..dataset.frames.len()).collect();
-    let report = evaluate_frames(&seg, &dataset, &frames, &mut |frame, labels| {
-        if let Some(dir) = &args.save_labels {
-            let path = label_path(dir, frame.scene_id, frame.im_id);
-            if let Some(scene) = path.parent() {
-                std::fs::create_dir_all(scene).map_err(|source| NetError::CheckpointIo {
-                    path: scene.to_path_buf(),
-                    source,
-                })?;
-            }
-            labels.write_png(&path)?;
-        }
-        bar.inc(1);
-        Ok(())
-    });
-    bar.finish_and_clear();
-    let report = report.with_context(|| format!("segmenting split {split}"))?;
+    let report = segment_split(&seg, &dataset, args.save_labels.as_deref())?;
     print_report(&report);
     if let Some(out) = &args.out {
         let paths = report
@@ -224,6 +206,35 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
         println!("labels: {}", dir.display());
     }
     Ok(())
+}
+
+/// Segments every frame of `dataset` (with a progress bar) and scores it; with `labels`, also
+/// writes each frame's label PNG in the label-folder layout that `--masks DIR` reads.
+fn segment_split(
+    seg: &Segmenter,
+    dataset: &Dataset,
+    labels: Option<&Path>,
+) -> anyhow::Result<SegReport> {
+    let bar = super::progress::bar(dataset.frames.len() as u64, "segment", "frames");
+    let frames: Vec<usize> = (0..dataset.frames.len()).collect();
+    let report = evaluate_frames(seg, dataset, &frames, &mut |frame, map| {
+        if let Some(dir) = labels {
+            map.write_png(&label_path(dir, frame.scene_id, frame.im_id))?;
+        }
+        bar.inc(1);
+        Ok(())
+    });
+    bar.finish_and_clear();
+    report.with_context(|| format!("segmenting split {}", dataset.split))
+}
+
+/// [`segment_split`] into the label folder `labels` (the demo's segmented masks).
+pub fn segment_to_label_folder(
+    seg: &Segmenter,
+    dataset: &Dataset,
+    labels: &Path,
+) -> anyhow::Result<SegReport> {
+    segment_split(seg, dataset, Some(labels))
 }
 
 fn print_report(r: &SegReport) {
@@ -265,7 +276,7 @@ fn print_report(r: &SegReport) {
 
 /// A progress bar per epoch and one line per finished epoch.
 #[derive(Default)]
-struct Bars(super::progress::EpochBar);
+pub struct Bars(super::progress::EpochBar);
 
 impl SegObserver for Bars {
     fn event(&mut self, event: SegEvent<'_>) {
