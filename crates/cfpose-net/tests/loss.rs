@@ -27,14 +27,12 @@ const METHODS: [NnSearch; 2] = [NnSearch::KdTree, NnSearch::Tensor];
 /// Deterministic uniform values in [lo, hi) (splitmix64), free of the global generator.
 fn uniform(seed: u64, shape: &[i64], lo: f64, hi: f64) -> Tensor {
     let n: i64 = shape.iter().product();
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
+    use cfpose_data::seed::{SPLITMIX64_GAMMA, splitmix64};
+    let mut s = seed.wrapping_mul(SPLITMIX64_GAMMA).wrapping_add(1);
     let v: Vec<f64> = (0..n)
         .map(|_| {
-            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
+            let z = splitmix64(s);
+            s = s.wrapping_add(SPLITMIX64_GAMMA);
             lo + (hi - lo) * (z >> 11) as f64 / (1u64 << 53) as f64
         })
         .collect();
