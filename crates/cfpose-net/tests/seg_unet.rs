@@ -12,10 +12,10 @@ use common::make_dataset;
 use cfpose_data::Dataset;
 use cfpose_data::masks::{InstanceSplit, LabelMap};
 use cfpose_data::sample::FrameImages;
-use cfpose_net::model::{SegArch, SegNetConfig};
+use cfpose_net::model::SegArch;
+use cfpose_net::seg::preset::SegPreset;
 use cfpose_net::seg::{
-    self, ClassWeighting, Confusion, SegDataConfig, SegRunConfig, SegTrainConfig, SegTrainer,
-    Segmenter,
+    self, Confusion, SegDataConfig, SegRunConfig, SegTrainConfig, SegTrainer, Segmenter,
 };
 use cfpose_net::train::LogObserver;
 use tch::Device;
@@ -35,21 +35,16 @@ fn a_trained_unet_beats_untrained_and_background_by_wide_margins() {
     assert_eq!(all_bg.miou(), (Some(0.0), 3));
 
     let cfg = SegRunConfig {
-        preset: "unet".into(),
-        model: SegNetConfig::unet(0),
+        preset: SegPreset::Unet.as_str().into(),
+        model: SegPreset::Unet.model_config(0),
+        // The `unet` preset's schedule of `cfpose train-seg`, on batches of 2 (4 frames).
         train: SegTrainConfig {
             epochs: 40,
             batch_size: 2,
-            lr: 3e-3,
-            anneal_lr_to: Some(0.05),
-            // The `unet` preset's schedule of `cfpose train-seg`.
-            class_weighting: ClassWeighting::Plain,
-            dice_weight: 0.5,
-            augment: false,
             val_frames: 0,
             threads: 1,
             seed: 5,
-            ..SegTrainConfig::default()
+            ..SegPreset::Unet.train_config()
         },
         data: SegDataConfig {
             dataset: data.clone(),
@@ -73,7 +68,8 @@ fn a_trained_unet_beats_untrained_and_background_by_wide_margins() {
         "test mIoU: trained {m:.3}, untrained {m0:.3}, all background 0; background IoU {bg:.3}"
     );
     // Four training frames of one scene, tested on another scene (a new table texture):
-    // 0.36–0.39 here on an AVX2 CPU, so the bound leaves a third for other kernels. The
+    // 0.364–0.388 over seeds 5–7 with libtorch's AVX2 and its default (non-vector) kernels
+    // (ATEN_CPU_CAPABILITY=default), so the bound leaves a third for other kernels. The
     // background IoU is no test: trained on one table, the net still labels much of a new
     // one as objects.
     assert!(

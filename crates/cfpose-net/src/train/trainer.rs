@@ -395,16 +395,7 @@ impl Trainer {
     /// One estimator update; returns the batch's summed loss and summed dis.
     fn estimator_step(&mut self, t: &BatchTensors) -> Result<(f64, f64)> {
         let est = &self.bundle.estimator.net;
-        let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, true)?;
-        let l = loss::estimator_loss(
-            &out,
-            &t.points,
-            &t.model_points,
-            &t.target,
-            &t.symmetric,
-            self.state.w,
-            false,
-        )?;
+        let (_, l) = estimator_pass(est, t, self.state.w, true, false)?;
         let total = l.loss.sum(Kind::Float);
         let value = total.double_value(&[]);
         if !value.is_finite() {
@@ -421,16 +412,7 @@ impl Trainer {
     fn refiner_step(&mut self, t: &BatchTensors) -> Result<(f64, f64)> {
         let est = &self.bundle.estimator.net;
         let (mut points, mut target, emb) = tch::no_grad(|| -> Result<_> {
-            let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, false)?;
-            let l = loss::estimator_loss(
-                &out,
-                &t.points,
-                &t.model_points,
-                &t.target,
-                &t.symmetric,
-                self.state.w,
-                true,
-            )?;
+            let (out, l) = estimator_pass(est, t, self.state.w, false, true)?;
             Ok((l.new_points, l.new_target, out.emb))
         })?;
         let refiner = &refiner_of(&self.bundle)?.net;
@@ -466,16 +448,7 @@ impl Trainer {
                 let samples: Vec<_> = group.iter().map(|&i| batch.samples[i].clone()).collect();
                 let t = stack(&samples, self.device)?;
                 tch::no_grad(|| -> Result<()> {
-                    let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, false)?;
-                    let l = loss::estimator_loss(
-                        &out,
-                        &t.points,
-                        &t.model_points,
-                        &t.target,
-                        &t.symmetric,
-                        self.state.w,
-                        false,
-                    )?;
+                    let (out, l) = estimator_pass(est, &t, self.state.w, false, false)?;
                     sum_est += l.dis.sum(Kind::Float).double_value(&[]);
                     if let Some(r) = refiner {
                         let (mut points, mut target) = (l.new_points, l.new_target);
@@ -586,6 +559,28 @@ impl Trainer {
         });
         write_json(&best.join(BEST_RECORD_FILE), &info)
     }
+}
+
+/// The estimator's forward pass on a batch and its loss: `train` switches dropout on,
+/// `refine` also moves the points and target into the estimate's frame (the refiner's input).
+fn estimator_pass(
+    est: &crate::model::PoseNet,
+    t: &BatchTensors,
+    w: f64,
+    train: bool,
+    refine: bool,
+) -> Result<(crate::model::PoseNetOutput, loss::EstimatorLoss)> {
+    let out = est.forward(&t.img, &t.points, &t.choose, &t.obj, train)?;
+    let l = loss::estimator_loss(
+        &out,
+        &t.points,
+        &t.model_points,
+        &t.target,
+        &t.symmetric,
+        w,
+        refine,
+    )?;
+    Ok((out, l))
 }
 
 fn refiner_of(bundle: &Bundle) -> Result<&checkpoint::Network<crate::model::PoseRefineNet>> {
