@@ -6,6 +6,7 @@
 //! results CSV), converted at the reader/writer. Nothing here depends on libtorch.
 
 pub mod dataset;
+pub mod depth_seg;
 pub mod error;
 pub mod eval;
 pub mod frame_io;
