@@ -9,7 +9,10 @@
 //! default kernels (held-out mIoU 0.30–0.38, best held-out object 0.70–0.79, held-out
 //! background 0.38–0.75, training mIoU 0.58–0.75, training background 0.88–0.93, loss ratio
 //! 0.13–0.23), each bound keeps a clear margin below the worst run and far above what an
-//! untrained network or an all-background prediction scores.
+//! untrained network or an all-background prediction scores. Those figures are of the
+//! network's own labels; `evaluate` now cleans them with the depth
+//! (`cfpose_data::depth_seg`), which raises the held-out mIoU (0.567 for seed 5 with AVX2),
+//! so the bounds hold with more room.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 

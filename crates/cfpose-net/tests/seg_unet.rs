@@ -69,7 +69,9 @@ fn a_trained_unet_beats_untrained_and_background_by_wide_margins() {
     );
     // Four training frames of one scene, tested on another scene (a new table texture):
     // 0.364–0.388 over seeds 5–7 with libtorch's AVX2 and its default (non-vector) kernels
-    // (ATEN_CPU_CAPABILITY=default), so the bound leaves a third for other kernels. The
+    // (ATEN_CPU_CAPABILITY=default) on the network's own labels, 0.687 (seed 5, AVX2) since
+    // `evaluate` cleans them with the depth, so the bound leaves a third for other kernels
+    // even without the clean-up. The
     // background IoU is no test: trained on one table, the net still labels much of a new
     // one as objects.
     assert!(

@@ -9,7 +9,8 @@
 //! * `layers`: the layers the estimator and the refiner share (1×1 conv, linear, the first
 //!   per-point levels, the per-object slice);
 //! * [`segnet`]: the semantic segmentation of frames, a vanilla [`SegNet`] (paper III-A, §18);
-//! * [`unet`]: the U-Net body a [`SegNetConfig`] can select instead (the CPU default).
+//! * [`unet`]: the U-Net body a [`SegNetConfig`] can select instead;
+//! * [`segclass`]: the depth-segment classifier it can select (the CPU default).
 //!
 //! Build one from a [`ModelConfig`] preset:
 //!
@@ -33,6 +34,7 @@ pub mod pose;
 pub mod posenet;
 pub mod pspnet;
 pub mod refiner;
+pub mod segclass;
 pub mod segnet;
 pub mod unet;
 

@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
 
 use super::layers::torch_default_init;
+use super::segclass::SegmentNet;
 use super::unet::UNet;
 use crate::{NetError, Result};
 
@@ -51,7 +52,7 @@ pub const MAX_STAGE_CONVS: usize = 9;
 /// Classes of the reference network on YCB-Video: 21 objects + background.
 pub const REFERENCE_NUM_CLASSES: i64 = 22;
 /// The preset names [`SegNetConfig::preset`] accepts.
-pub const SEG_PRESETS: [&str; 3] = ["unet", "small", "reference"];
+pub const SEG_PRESETS: [&str; 4] = ["segments", "unet", "small", "reference"];
 
 /// The network body a [`SegNetConfig`] builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -63,6 +64,10 @@ pub enum SegArch {
     /// A U-Net: bilinear upsampling and concatenated encoder features ([`super::unet`]).
     #[serde(rename = "unet")]
     UNet,
+    /// Depth segments named by a crop classifier ([`super::segclass`]): crops
+    /// [N, 5, S, S] → [N, C].
+    #[serde(rename = "segments")]
+    Segments,
 }
 
 /// Every shape-determining choice of the SegNet.
@@ -83,6 +88,10 @@ pub struct SegNetConfig {
     pub deep_stage_convs: usize,
     /// The frame is area-downscaled by this factor before the network; 1 = full resolution.
     pub input_downscale: u32,
+    /// [`SegArch::Segments`]: side of the square crops the classifier takes, pixels (unused,
+    /// 0, by the per-pixel bodies).
+    #[serde(default)]
+    pub crop_px: u32,
 }
 
 impl SegNetConfig {
@@ -96,6 +105,7 @@ impl SegNetConfig {
             stages: 5,
             deep_stage_convs: 3,
             input_downscale: 1,
+            crop_px: 0,
         }
     }
 
@@ -110,6 +120,7 @@ impl SegNetConfig {
             stages: 4,
             deep_stage_convs: 2,
             input_downscale: 2,
+            crop_px: 0,
         }
     }
 
@@ -124,12 +135,29 @@ impl SegNetConfig {
             stages: 3,
             deep_stage_convs: 2,
             input_downscale: 2,
+            crop_px: 0,
         }
     }
 
-    /// A named preset (`unet`, `small`, `reference`) for `num_classes` classes.
+    /// The segment classifier, the CPU default (BENCHMARKS.md, segmentation): 32×32 crops,
+    /// widths 16–32–64–64 (four poolings), one conv per stage after the first two.
+    pub fn segments(num_classes: i64) -> Self {
+        Self {
+            arch: SegArch::Segments,
+            num_classes,
+            base_channels: 16,
+            max_channels: 64,
+            stages: 4,
+            deep_stage_convs: 1,
+            input_downscale: 1,
+            crop_px: 32,
+        }
+    }
+
+    /// A named preset (`segments`, `unet`, `small`, `reference`) for `num_classes` classes.
     pub fn preset(name: &str, num_classes: i64) -> Result<Self> {
         match name.trim().to_ascii_lowercase().as_str() {
+            "segments" => Ok(Self::segments(num_classes)),
             "unet" => Ok(Self::unet(num_classes)),
             "small" => Ok(Self::small(num_classes)),
             "reference" | "paper" => Ok(Self::reference(num_classes)),
@@ -167,9 +195,18 @@ impl SegNetConfig {
         }
     }
 
-    /// The smallest frame side the network takes: every stage must keep at least one pixel.
+    /// The smallest frame (or, for [`SegArch::Segments`], crop) side the network takes:
+    /// every stage must keep at least one pixel.
     pub fn min_input_side(&self) -> i64 {
         i64::from(self.input_downscale) << self.stages
+    }
+
+    /// Channels of the network input: RGB, or RGB and the segment mask.
+    pub fn input_channels(&self) -> i64 {
+        match self.arch {
+            SegArch::Segments => super::segclass::SEGMENT_CHANNELS,
+            SegArch::SegNet | SegArch::UNet => IMAGE_CHANNELS,
+        }
     }
 
     /// Checks every field, naming the first bad one.
@@ -204,6 +241,27 @@ impl SegNetConfig {
         }
         if self.input_downscale == 0 {
             return bad("input_downscale", "must be at least 1".into());
+        }
+        if self.arch == SegArch::Segments && self.input_downscale != 1 {
+            return bad(
+                "input_downscale",
+                format!(
+                    "{}: the segment classifier takes its crops at 1",
+                    self.input_downscale
+                ),
+            );
+        }
+        if self.arch == SegArch::Segments && i64::from(self.crop_px) < self.min_input_side() {
+            return bad(
+                "crop_px",
+                format!(
+                    "{} is below {} (2^{} stages): the segment classifier needs crops that \
+                     survive every pooling",
+                    self.crop_px,
+                    self.min_input_side(),
+                    self.stages
+                ),
+            );
         }
         Ok(())
     }
@@ -358,17 +416,27 @@ enum SegBody {
         decoder: Vec<DecoderStage>,
     },
     UNet(UNet),
+    Segments(SegmentNet),
 }
 
 impl SegNet {
     /// Builds under `vs` (variables at its root: `conv11.weight`, `bn11.running_mean`, …).
     pub fn new(vs: &nn::Path, cfg: &SegNetConfig) -> Result<Self> {
         cfg.validate()?;
-        if cfg.arch == SegArch::UNet {
-            return Ok(Self {
-                cfg: cfg.clone(),
-                body: SegBody::UNet(UNet::new(vs, cfg, IMAGE_CHANNELS)),
-            });
+        match cfg.arch {
+            SegArch::UNet => {
+                return Ok(Self {
+                    cfg: cfg.clone(),
+                    body: SegBody::UNet(UNet::new(vs, cfg, IMAGE_CHANNELS)),
+                });
+            }
+            SegArch::Segments => {
+                return Ok(Self {
+                    cfg: cfg.clone(),
+                    body: SegBody::Segments(SegmentNet::new(vs, cfg)),
+                });
+            }
+            SegArch::SegNet => {}
         }
         let mut encoder = Vec::with_capacity(cfg.stages);
         let mut in_dim = IMAGE_CHANNELS;
@@ -397,23 +465,26 @@ impl SegNet {
         &self.cfg
     }
 
-    /// Normalised frames [B, 3, H, W] → class logits [B, C, H, W]. `train` uses batch
-    /// statistics in the BatchNorms (and updates their running averages). Errors when the
-    /// input is not 4-D with 3 channels or a side is below [`SegNetConfig::min_input_side`].
+    /// Normalised frames [B, 3, H, W] → class logits [B, C, H, W]; for
+    /// [`SegArch::Segments`], crops [N, 5, S, S] → [N, C]. `train` uses batch statistics in
+    /// the BatchNorms (and updates their running averages). Errors when the input is not 4-D
+    /// with [`SegNetConfig::input_channels`] channels or a side is below
+    /// [`SegNetConfig::min_input_side`].
     pub fn forward_t(&self, img: &Tensor, train: bool) -> Result<Tensor> {
         let size = img.size();
         let min = self.cfg.min_input_side();
+        let want = self.cfg.input_channels();
         let &[_, c, h, w] = size.as_slice() else {
             return Err(NetError::Input {
                 what: "segmentation image".into(),
-                reason: format!("shape {size:?}, expected [B, 3, H, W]"),
+                reason: format!("shape {size:?}, expected [B, {want}, H, W]"),
             });
         };
-        if c != IMAGE_CHANNELS || h < min || w < min {
+        if c != want || h < min || w < min {
             return Err(NetError::Input {
                 what: "segmentation image".into(),
                 reason: format!(
-                    "shape {size:?}: needs 3 channels and sides of at least {min} pixels \
+                    "shape {size:?}: needs {want} channels and sides of at least {min} pixels \
                      (input_downscale {} × 2^{} stages)",
                     self.cfg.input_downscale, self.cfg.stages
                 ),
@@ -438,6 +509,8 @@ impl SegNet {
                 }
             }
             SegBody::UNet(unet) => x = unet.forward_t(&x, train),
+            // input_downscale is 1 (validated): the crops as they are, [N, C] out.
+            SegBody::Segments(net) => return Ok(net.forward_t(&x, train)),
         }
         // x: [B, C, H/d, W/d]
         Ok(if d > 1 {

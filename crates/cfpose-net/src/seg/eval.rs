@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cfpose_data::masks::{BACKGROUND, LabelMap};
-use cfpose_data::{Dataset, FrameInfo, imageio};
+use cfpose_data::sample::FrameImages;
+use cfpose_data::{Dataset, FrameInfo};
 use serde::{Deserialize, Serialize};
 
 use super::card::BACKGROUND_NAME;
@@ -160,9 +161,12 @@ pub struct SegReport {
     /// How many classes `miou` averages.
     pub miou_classes: usize,
     pub pixel_accuracy: f64,
-    /// Mean milliseconds of [`Segmenter::segment_rgb`] per frame (network and argmax; image
-    /// reading excluded).
+    /// Mean milliseconds of [`Segmenter::segment`] per frame (network, argmax and the depth
+    /// clean-up; image reading excluded).
     pub ms_per_frame: f64,
+    /// Whether the labels were cleaned with the depth ([`Segmenter::depth_refine`]).
+    #[serde(default)]
+    pub depth_refined: bool,
 }
 
 /// The files [`SegReport::write`] wrote.
@@ -213,6 +217,7 @@ impl SegReport {
             miou_classes,
             pixel_accuracy: confusion.pixel_accuracy(),
             ms_per_frame: 0.0,
+            depth_refined: false,
         }
     }
 
@@ -228,7 +233,7 @@ impl SegReport {
     pub fn to_markdown(&self) -> String {
         let pct = |v: Option<f64>| v.map_or_else(|| "–".into(), |x| format!("{:.1}", x * 100.0));
         let mut s = format!(
-            "# Segmentation: {} split `{}`\n\nWeights: {}\n\n{} frames, {:.1} ms per frame.\n\n\
+            "# Segmentation: {} split `{}`\n\nWeights: {}{}\n\n{} frames, {:.1} ms per frame.\n\n\
              **mIoU {} %** (mean over the {} object classes present in the ground truth, \
              background excluded); pixel accuracy {:.1} %.\n\n\
              | obj_id | class | GT pixels | predicted pixels | IoU (%) |\n\
@@ -236,6 +241,11 @@ impl SegReport {
             self.dataset.display(),
             self.split,
             self.weights,
+            if self.depth_refined {
+                " (labels cleaned with the depth)"
+            } else {
+                " (the network's labels, no depth clean-up)"
+            },
             self.frames,
             self.ms_per_frame,
             pct(self.miou),
@@ -299,10 +309,10 @@ pub fn evaluate_frames(
             what: "frames".into(),
             reason: format!("index {i} of a split with {} frames", dataset.frames.len()),
         })?;
-        let rgb = imageio::read_rgb(&frame.rgb_path, Some((frame.width, frame.height)))?;
+        let images = FrameImages::load(frame)?;
         let gt = gt_label_map(frame)?;
         let t0 = Instant::now();
-        let pred = seg.segment_rgb(&rgb)?;
+        let pred = seg.segment(&images)?;
         seconds += t0.elapsed().as_secs_f64();
         confusion.add(&gt, &pred)?;
         on_frame(frame, &pred)?;
@@ -320,6 +330,7 @@ pub fn evaluate_frames(
     report.split = dataset.split.clone();
     report.frames = frames.len();
     report.ms_per_frame = 1e3 * seconds / frames.len().max(1) as f64;
+    report.depth_refined = seg.depth_refine.is_some();
     Ok(report)
 }
 

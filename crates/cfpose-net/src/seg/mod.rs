@@ -1,6 +1,10 @@
-//! Semantic segmentation of RGB-D frames (paper III-A): the SegNet of
+//! Semantic segmentation of RGB-D frames (paper III-A): the networks of
 //! [`crate::model::segnet`] trained on a dataset's GT masks, its weights folder, inference
 //! into label maps and per-object instance masks, and its evaluation.
+//!
+//! Two kinds of network: per-pixel ones (the paper's SegNet, a U-Net), whose labels
+//! [`Segmenter::segment`] cleans with the frame's depth ([`cfpose_data::depth_seg`]), and the
+//! default segment classifier ([`segments`]), which names the frame's depth segments.
 //!
 //! A **weights folder** holds
 //!
@@ -35,6 +39,7 @@ pub mod eval;
 pub mod loss;
 pub mod preset;
 pub mod segmenter;
+pub mod segments;
 pub mod train;
 
 pub use card::{SEG_CARD_FILE, SEG_WEIGHTS_FILE, SegCard, SegClass};

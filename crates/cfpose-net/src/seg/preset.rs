@@ -1,5 +1,6 @@
-//! The segmentation network's named presets and their schedules: `unet` (a U-Net of about
-//! 490k parameters at half resolution, the CPU default), `small` (a SegNet of about 290k
+//! The segmentation network's named presets and their schedules: `segments` (depth segments
+//! named by a crop classifier, the CPU default), `unet` (a U-Net of about 490k parameters at
+//! half resolution), `small` (a SegNet of about 290k
 //! parameters at half resolution, trained in minutes on a CPU) and `reference` (§18's VGG-16
 //! SegNet with the reference's schedule).
 
@@ -25,12 +26,19 @@ pub const UNET_SEG_BATCH: usize = 4;
 /// Weight of the soft Dice term of the `unet` preset.
 pub const UNET_SEG_DICE: f64 = 0.5;
 
+/// Frames per batch of the `segments` preset (about five segment crops each).
+pub const SEGMENTS_SEG_BATCH: usize = 4;
+
 /// A named segmentation preset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum SegPreset {
-    /// [`SegNetConfig::unet`] with lr 3e-3 annealed to 5 %, batches of 4, plain
-    /// cross-entropy + 0.5 Dice, no augmentation: the default.
+    /// [`SegNetConfig::segments`]: depth segments named by a crop classifier, lr 3e-3
+    /// annealed to 5 %, batches of 4 frames' crops, plain cross-entropy, crop jitter, flips
+    /// and colour jitter: the default.
     #[default]
+    Segments,
+    /// [`SegNetConfig::unet`] with lr 3e-3 annealed to 5 %, batches of 4, plain
+    /// cross-entropy + 0.5 Dice, no augmentation.
     Unet,
     /// [`SegNetConfig::small`] with lr 3e-3 annealed to 5 %, batches of 8.
     Small,
@@ -40,11 +48,12 @@ pub enum SegPreset {
 
 impl SegPreset {
     /// Every preset.
-    pub const ALL: [Self; 3] = [Self::Unet, Self::Small, Self::Reference];
+    pub const ALL: [Self; 4] = [Self::Segments, Self::Unet, Self::Small, Self::Reference];
 
     /// The preset's name (`unet`, `small`, `reference`).
     pub fn as_str(self) -> &'static str {
         match self {
+            Self::Segments => "segments",
             Self::Unet => "unet",
             Self::Small => "small",
             Self::Reference => "reference",
@@ -54,6 +63,7 @@ impl SegPreset {
     /// The network for `num_classes` classes (background included).
     pub fn model_config(self, num_classes: i64) -> SegNetConfig {
         match self {
+            Self::Segments => SegNetConfig::segments(num_classes),
             Self::Unet => SegNetConfig::unet(num_classes),
             Self::Small => SegNetConfig::small(num_classes),
             Self::Reference => SegNetConfig::reference(num_classes),
@@ -64,6 +74,15 @@ impl SegPreset {
     /// [`SegTrainConfig::default`]'s.
     pub fn train_config(self) -> SegTrainConfig {
         match self {
+            Self::Segments => SegTrainConfig {
+                batch_size: SEGMENTS_SEG_BATCH,
+                lr: SMALL_SEG_LR,
+                anneal_lr_to: Some(SMALL_SEG_ANNEAL_TO),
+                class_weighting: ClassWeighting::Plain,
+                dice_weight: 0.0,
+                augment: true,
+                ..SegTrainConfig::default()
+            },
             Self::Unet => SegTrainConfig {
                 batch_size: UNET_SEG_BATCH,
                 lr: SMALL_SEG_LR,
@@ -132,7 +151,12 @@ mod tests {
             (u.batch_size, u.class_weighting, u.dice_weight, u.augment),
             (4, ClassWeighting::Plain, 0.5, false)
         );
-        assert_eq!(SegPreset::default(), SegPreset::Unet);
+        assert_eq!(SegPreset::default(), SegPreset::Segments);
+        let g = SegPreset::Segments.train_config();
+        assert_eq!(
+            (g.class_weighting, g.dice_weight, g.augment),
+            (ClassWeighting::Plain, 0.0, true)
+        );
         let s = SegPreset::Small.train_config();
         assert_eq!((s.batch_size, s.lr, s.anneal_lr_to), (8, 3e-3, Some(0.05)));
         let r = SegPreset::Reference.train_config();

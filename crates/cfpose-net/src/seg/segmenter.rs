@@ -4,6 +4,7 @@
 use std::fs;
 use std::path::Path;
 
+use cfpose_data::depth_seg::{DepthRefineConfig, refine_labels};
 use cfpose_data::masks::{BACKGROUND, InstanceMask, LabelMap, ObjectBox};
 use cfpose_data::sample::FrameImages;
 use image::RgbImage;
@@ -12,7 +13,7 @@ use tch::{Device, Kind, Tensor, nn::VarStore};
 use super::card::{SEG_CARD_FILE, SEG_WEIGHTS_FILE, SegCard};
 use super::data::image_tensor;
 use crate::checkpoint::{load_varstore, save_varstore};
-use crate::model::SegNet;
+use crate::model::{SegArch, SegNet};
 use crate::train::BEST_DIR;
 use crate::{NetError, Result};
 
@@ -24,6 +25,10 @@ pub struct Segmenter {
     pub vs: VarStore,
     pub net: SegNet,
     pub device: Device,
+    /// The depth-guided clean-up [`Self::segment`] applies to the network's labels
+    /// ([`cfpose_data::depth_seg`]); on by default, `None` gives the network's labels as
+    /// they are.
+    pub depth_refine: Option<DepthRefineConfig>,
 }
 
 impl Segmenter {
@@ -37,6 +42,7 @@ impl Segmenter {
             vs,
             net,
             device,
+            depth_refine: Some(DepthRefineConfig::default()),
         })
     }
 
@@ -79,6 +85,13 @@ impl Segmenter {
     /// The label map of an RGB image: per pixel the object id of the most likely class
     /// ([`BACKGROUND`] for class 0).
     pub fn segment_rgb(&self, rgb: &RgbImage) -> Result<LabelMap> {
+        if self.card.config.arch == SegArch::Segments {
+            return Err(NetError::Input {
+                what: "segmentation".into(),
+                reason: "the segment classifier needs the frame's depth (Segmenter::segment)"
+                    .into(),
+            });
+        }
         let logits = self.logits(&image_tensor(rgb, self.device))?;
         let classes = logits
             .argmax(1, false)
@@ -98,9 +111,30 @@ impl Segmenter {
         Ok(LabelMap::new(rgb.width(), rgb.height(), labels)?)
     }
 
-    /// The label map of a frame (its RGB; depth is not used).
+    /// Without the depth clean-up: the network's labels as they are (the per-pixel networks;
+    /// the segment classifier always works on depth segments, with the default settings when
+    /// this is off).
+    pub fn without_depth_refine(mut self) -> Self {
+        self.depth_refine = None;
+        self
+    }
+
+    /// The label map of a frame: the network's labels of its RGB, cleaned with its depth
+    /// when [`Self::depth_refine`] is set.
     pub fn segment(&self, frame: &FrameImages) -> Result<LabelMap> {
-        self.segment_rgb(&frame.rgb)
+        if self.card.config.arch == SegArch::Segments {
+            let cfg = self.depth_refine.clone().unwrap_or_default();
+            return super::segments::segment_frame(self, frame, &cfg);
+        }
+        let labels = self.segment_rgb(&frame.rgb)?;
+        match &self.depth_refine {
+            None => Ok(labels),
+            Some(cfg) => {
+                let (refined, report) = refine_labels(&labels, &frame.depth_m, cfg)?;
+                tracing::debug!(?report, "depth-refined segmentation");
+                Ok(refined)
+            }
+        }
     }
 
     /// One mask per box, in the boxes' order: the box's pixels that the network labels as the

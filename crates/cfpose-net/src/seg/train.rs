@@ -45,7 +45,8 @@ use super::card::{SEG_CARD_FILE, SegCard};
 use super::data::{SegAugment, SegItem, load_item};
 use super::eval::evaluate_frames;
 use super::segmenter::Segmenter;
-use crate::model::SegNetConfig;
+use super::segments::{SEGMENT_CACHE_BYTES, SegmentCache};
+use crate::model::{SegArch, SegNetConfig};
 use crate::optim::Adam;
 use crate::train::LogObserver;
 pub use crate::train::run_dir::BEST_RECORD_FILE;
@@ -54,6 +55,7 @@ use crate::train::schedule::{
     Budget, StopReason, check_finite, check_schedule, cosine_anneal, spread,
 };
 use crate::{NetError, Result};
+use cfpose_data::depth_seg::DepthRefineConfig;
 
 /// The run's config file.
 pub const SEG_RUN_CONFIG_FILE: &str = "seg_train.toml";
@@ -172,6 +174,22 @@ impl SegRunConfig {
                 "train.dice_weight",
                 "must be a non-negative number",
             ));
+        }
+        if self.model.arch == SegArch::Segments {
+            if t.class_weighting != ClassWeighting::Plain {
+                return Err(NetError::config(
+                    "train.class_weighting",
+                    "inverse_sqrt_frequency weighs pixels; the segment classifier learns from \
+                     crops: use plain",
+                ));
+            }
+            if t.dice_weight != 0.0 {
+                return Err(NetError::config(
+                    "train.dice_weight",
+                    "the Dice term scores pixels; the segment classifier learns from crops: \
+                     use 0",
+                ));
+            }
         }
         self.model.validate().map_err(|e| e.in_field("model"))
     }
@@ -398,6 +416,11 @@ impl SegTrainer {
                 .to_device(self.seg.device)
         });
         let obj_ids = self.seg.card.obj_ids();
+        let crop_side = (self.seg.card.config.arch == SegArch::Segments)
+            .then_some(self.seg.card.config.crop_px);
+        let depth_cfg = self.seg.depth_refine.clone().unwrap_or_default();
+        // The segment classifier's training frames, read and segmented once.
+        let cache = SegmentCache::new(self.train.frames.len(), SEGMENT_CACHE_BYTES);
         let augment = t.augment.then_some(SegAugment {
             flip_probability: FLIP_PROBABILITY,
             jitter: Some(REFERENCE_JITTER),
@@ -428,10 +451,18 @@ impl SegTrainer {
             let workers = t.workers.max(1);
             let outcome = std::thread::scope(|scope| -> Result<()> {
                 let (tx, rx) = mpsc::sync_channel::<Result<Vec<SegItem>>>(PREFETCH_BATCHES);
-                let (ids, aug, plan) = (&obj_ids, augment.as_ref(), &batches);
+                let plan = &batches;
+                let source = BatchSource {
+                    ds: train,
+                    obj_ids: &obj_ids,
+                    augment: augment.as_ref(),
+                    crops: crop_side.map(|side| (side, &depth_cfg, &cache)),
+                    seed,
+                    workers,
+                };
                 scope.spawn(move || {
                     for batch in plan {
-                        let items = load_batch(train, batch, ids, aug, seed, epoch, workers);
+                        let items = source.load_batch(batch, epoch);
                         if tx.send(items).is_err() {
                             break; // the trainer stopped early
                         }
@@ -441,13 +472,16 @@ impl SegTrainer {
                     let items = items?;
                     let elapsed = started.elapsed().as_secs_f64();
                     self.opt.lr = annealed_lr(&t, epoch, k, batches.len(), elapsed);
-                    let loss = train_step(
+                    let Some(loss) = train_step(
                         &mut self.opt,
                         &self.seg,
                         &items,
                         weights.as_ref(),
                         t.dice_weight,
-                    )?;
+                    )?
+                    else {
+                        continue; // a batch of frames without a single segment
+                    };
                     check_finite(loss, "segmentation", epoch, step, &self.dir)?;
                     step += 1;
                     frames_seen += items.len() as u64;
@@ -530,76 +564,111 @@ impl SegTrainer {
     }
 }
 
-/// One Adam step on a batch; returns the batch's mean loss.
+/// One Adam step on a batch; returns the batch's mean loss (`None`: the batch had nothing
+/// to learn from, a batch of segment crops without a single crop).
 fn train_step(
     opt: &mut Adam,
     seg: &Segmenter,
     items: &[SegItem],
     weights: Option<&Tensor>,
     dice_weight: f64,
-) -> Result<f64> {
+) -> Result<Option<f64>> {
     let (w, h) = (i64::from(items[0].width), i64::from(items[0].height));
-    let b = items.len() as i64;
     let image: Vec<f32> = items.iter().flat_map(|i| i.image.iter().copied()).collect();
     let target: Vec<i64> = items
         .iter()
         .flat_map(|i| i.target.iter().copied())
         .collect();
     let device = seg.device;
+    let channels = seg.card.config.input_channels();
+    // Frames: B images of H×W targets; crops: N crops of one target each.
+    let crops = seg.card.config.arch == SegArch::Segments;
+    let b = if crops {
+        target.len() as i64
+    } else {
+        items.len() as i64
+    };
+    if b == 0 {
+        return Ok(None);
+    }
     let img = Tensor::from_slice(&image)
-        .view([b, 3, h, w])
+        .view([b, channels, h, w])
         .to_device(device);
-    let target = Tensor::from_slice(&target)
-        .view([b, h, w])
-        .to_device(device);
-    let logits = seg.net.forward_t(&img, true)?; // [B, C, H, W]
-    let loss = super::loss::segmentation_loss(&logits, &target, weights, dice_weight);
+    let target = Tensor::from_slice(&target).to_device(device);
+    let logits = seg.net.forward_t(&img, true)?; // [B, C, H, W] or [N, C]
+    let loss = if crops {
+        logits.cross_entropy_for_logits(&target)
+    } else {
+        let target = target.view([b, h, w]);
+        super::loss::segmentation_loss(&logits, &target, weights, dice_weight)
+    };
     let value = loss.to_kind(Kind::Double).double_value(&[]);
     if !value.is_finite() {
-        return Ok(value);
+        return Ok(Some(value));
     }
     opt.zero_grad();
     loss.backward();
     opt.step();
-    Ok(value)
+    Ok(Some(value))
 }
 
-/// Loads the frames of one batch, `workers` at a time; every frame's augmentation draws
-/// come from its own generator.
-fn load_batch(
-    ds: &Dataset,
-    batch: &[usize],
-    obj_ids: &[u32],
-    augment: Option<&SegAugment>,
+/// Where [`BatchSource::load_batch`] reads training items from and how it prepares them.
+#[derive(Clone, Copy)]
+struct BatchSource<'a> {
+    ds: &'a Dataset,
+    obj_ids: &'a [u32],
+    augment: Option<&'a SegAugment>,
+    /// The segment classifier's crop side, depth settings and prepared frames: each item
+    /// holds the frame's segment crops instead of the frame.
+    crops: Option<(u32, &'a DepthRefineConfig, &'a SegmentCache)>,
     seed: u64,
-    epoch: usize,
+    /// Frames loaded at a time.
     workers: usize,
-) -> Result<Vec<SegItem>> {
-    let load = |i: usize| {
-        let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, epoch as u64, i as u64));
-        load_item(&ds.frames[i], obj_ids, augment, &mut rng)
-    };
-    if workers <= 1 || batch.len() <= 1 {
-        return batch.iter().map(|&i| load(i)).collect();
-    }
-    let chunk = batch.len().div_ceil(workers);
-    std::thread::scope(|s| {
-        let handles: Vec<_> = batch
-            .chunks(chunk)
-            .map(|part| s.spawn(move || part.iter().map(|&i| load(i)).collect::<Vec<_>>()))
-            .collect();
-        let mut out = Vec::with_capacity(batch.len());
-        for h in handles {
-            let part = h.join().map_err(|_| NetError::Input {
-                what: "frame loader".into(),
-                reason: "a loader thread panicked".into(),
-            })?;
-            for item in part {
-                out.push(item?);
+}
+
+impl BatchSource<'_> {
+    /// Loads the frames of one batch, `workers` at a time; every frame's augmentation draws
+    /// come from its own generator.
+    fn load_batch(&self, batch: &[usize], epoch: usize) -> Result<Vec<SegItem>> {
+        let BatchSource {
+            ds,
+            obj_ids,
+            augment,
+            crops,
+            seed,
+            workers,
+        } = *self;
+        let load = |i: usize| {
+            let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, epoch as u64, i as u64));
+            match crops {
+                Some((side, cfg, cache)) => Ok(cache
+                    .get(ds, i, obj_ids, cfg)?
+                    .item(augment, &mut rng, side)),
+                None => load_item(&ds.frames[i], obj_ids, augment, &mut rng),
             }
+        };
+        if workers <= 1 || batch.len() <= 1 {
+            return batch.iter().map(|&i| load(i)).collect();
         }
-        Ok(out)
-    })
+        let chunk = batch.len().div_ceil(workers);
+        std::thread::scope(|s| {
+            let handles: Vec<_> = batch
+                .chunks(chunk)
+                .map(|part| s.spawn(move || part.iter().map(|&i| load(i)).collect::<Vec<_>>()))
+                .collect();
+            let mut out = Vec::with_capacity(batch.len());
+            for h in handles {
+                let part = h.join().map_err(|_| NetError::Input {
+                    what: "frame loader".into(),
+                    reason: "a loader thread panicked".into(),
+                })?;
+                for item in part {
+                    out.push(item?);
+                }
+            }
+            Ok(out)
+        })
+    }
 }
 
 /// Class weights ∝ 1/√frequency from the GT labels of up to [`CLASS_FREQUENCY_FRAMES`]

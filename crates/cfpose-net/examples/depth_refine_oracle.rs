@@ -1,0 +1,108 @@
+//! How far the depth clean-up alone can take a segmentation: feeds it the GT labels of a
+//! split (optionally coarsened FACTOR× as a lower-resolution network would give them) and
+//! scores three things against the GT: the labels as given, [`refine_labels`] of them, and
+//! one GT class per depth segment (what a perfect segment classifier gives), as painted and
+//! with the feet grown by colour.
+//!
+//! `cargo run --release -p cfpose-net --example depth_refine_oracle -- DATASET SPLIT [FACTOR]`
+//! (`GROW=steps` overrides `grow_px`, `COLOR_TOL=levels` the colour tolerance of the feet).
+
+use cfpose_data::Dataset;
+use cfpose_data::depth_seg::{DepthRefineConfig, DepthSegments, refine_labels};
+use cfpose_data::masks::LabelMap;
+use cfpose_data::sample::FrameImages;
+use cfpose_net::seg::{Confusion, SegReport, data::gt_label_map};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let (Some(root), Some(split)) = (args.get(1), args.get(2)) else {
+        return Err("usage: depth_refine_oracle DATASET SPLIT [FACTOR]".into());
+    };
+    let root = std::path::PathBuf::from(root);
+    let factor: usize = args.get(3).map_or(Ok(1), |s| s.parse())?;
+    if factor == 0 {
+        return Err("FACTOR must be at least 1".into());
+    }
+    let color_tol: i32 = std::env::var("COLOR_TOL").map_or(Ok(20), |s| s.parse())?;
+    let ds = Dataset::open(&root, None, split, None)?;
+    let mut ids: Vec<u32> = vec![0];
+    ids.extend(ds.objects.keys().copied());
+    let (mut raw, mut refined, mut major, mut major_grown) = (
+        Confusion::new(&ids),
+        Confusion::new(&ids),
+        Confusion::new(&ids),
+        Confusion::new(&ids),
+    );
+    let mut cfg = DepthRefineConfig::default();
+    if let Ok(g) = std::env::var("GROW") {
+        cfg.grow_px = g.parse()?;
+    }
+    for f in &ds.frames {
+        let gt = gt_label_map(f)?;
+        let img = FrameImages::load(f)?;
+        // Coarsen: nearest-neighbour down by `factor`, then up again.
+        let (w, h) = (gt.width as usize, gt.height as usize);
+        let coarse: Vec<u32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let (cx, cy) = (
+                    x / factor * factor + factor / 2,
+                    y / factor * factor + factor / 2,
+                );
+                gt.labels[cy.min(h - 1) * w + cx.min(w - 1)]
+            })
+            .collect();
+        let net = LabelMap::new(gt.width, gt.height, coarse)?;
+        let (out, _) = refine_labels(&net, &img.depth_m, &cfg)?;
+        raw.add(&gt, &net)?;
+        // One class per segment: the GT class of most of its pixels (background when that is
+        // under half of them).
+        let segs = DepthSegments::new(gt.width, gt.height, &img.depth_m, &cfg)?;
+        let classes: Vec<u32> = segs
+            .segments
+            .iter()
+            .map(|m| {
+                let mut votes = std::collections::BTreeMap::<u32, usize>::new();
+                for &i in m {
+                    *votes.entry(gt.labels[i as usize]).or_default() += 1;
+                }
+                let (c, n) = votes
+                    .iter()
+                    .max_by_key(|e| *e.1)
+                    .map_or((0, 0), |(&c, &n)| (c, n));
+                if m.len() >= cfg.min_segment_px && 2 * n >= m.len() {
+                    c
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let painted = segs.paint(&classes, &img.depth_m)?;
+        major.add(&gt, &painted)?;
+        // The same, grown into the feet by colour similarity.
+        let mut grown = painted.labels.clone();
+        let rgb = img.rgb.as_raw();
+        segs.grow_feet(&mut grown, &img.depth_m, &cfg, &|i, j, _| {
+            (0..3)
+                .map(|c| (i32::from(rgb[3 * i + c]) - i32::from(rgb[3 * j + c])).abs())
+                .sum::<i32>()
+                < color_tol
+        });
+        major_grown.add(&gt, &LabelMap::new(gt.width, gt.height, grown)?)?;
+        refined.add(&gt, &out)?;
+    }
+    for (name, c) in [
+        ("coarsened GT", &raw),
+        ("refined", &refined),
+        ("segment majority", &major),
+        ("majority + colour feet", &major_grown),
+    ] {
+        let r = SegReport::from_confusion(c, &|_| None, &|_| true);
+        println!("{name}: mIoU {:.1} %", r.miou.unwrap_or(0.0) * 100.0);
+        for k in &r.classes {
+            print!(" {}:{:.1}", k.obj_id, k.iou.unwrap_or(0.0) * 100.0);
+        }
+        println!();
+    }
+    Ok(())
+}

@@ -1,0 +1,56 @@
+//! The segment classifier's confusion on a split: each depth segment's GT class (the object
+//! covering most of it, else background) against the network's (one crop per segment, not
+//! mirrored: the segmenter itself also averages the mirror image).
+//!
+//! `cargo run --release -p cfpose-net --example segment_confusion -- DATASET SPLIT WEIGHTS`
+
+use cfpose_data::Dataset;
+use cfpose_data::depth_seg::DepthRefineConfig;
+use cfpose_net::seg::Segmenter;
+use cfpose_net::seg::segments::load_segment_item;
+use rand::SeedableRng;
+use tch::{Kind, Tensor};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let (Some(root), Some(split), Some(weights)) = (args.get(1), args.get(2), args.get(3)) else {
+        return Err("usage: segment_confusion DATASET SPLIT WEIGHTS".into());
+    };
+    let ds = Dataset::open(root.as_ref(), None, split, None)?;
+    let seg = Segmenter::load(weights.as_ref(), tch::Device::Cpu)?;
+    let ids = seg.card.obj_ids();
+    let side = seg.card.config.crop_px;
+    let c = ids.len();
+    let mut conf = vec![vec![0usize; c]; c];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    for f in &ds.frames {
+        let item = load_segment_item(f, &ids, None, &mut rng, side, &DepthRefineConfig::default())?;
+        let n = item.target.len() as i64;
+        if n == 0 {
+            continue;
+        }
+        let x = Tensor::from_slice(&item.image).view([n, 5, i64::from(side), i64::from(side)]);
+        let pred: Vec<i64> = Vec::try_from(seg.logits(&x)?.argmax(1, false).to_kind(Kind::Int64))?;
+        for (&t, &p) in item.target.iter().zip(&pred) {
+            conf[t as usize][p as usize] += 1;
+        }
+    }
+    println!("rows: GT class (obj id), columns: predicted");
+    print!("{:>6}", "");
+    for id in &ids {
+        print!("{id:>6}");
+    }
+    println!();
+    for (t, row) in conf.iter().enumerate() {
+        print!("{:>6}", ids[t]);
+        for v in row {
+            print!("{v:>6}");
+        }
+        let total: usize = row.iter().sum();
+        println!(
+            "   acc {:.0} %  (n {total})",
+            100.0 * row[t] as f64 / total.max(1) as f64
+        );
+    }
+    Ok(())
+}
