@@ -40,6 +40,26 @@ pub struct DatasetSplitArgs {
     pub split: String,
 }
 
+/// `--no-depth-refine`: how the segmentation network's labels are used.
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct SegPostArgs {
+    /// Use the segmentation network's labels as they are, without the depth clean-up
+    /// (support plane, depth segments, class votes: `cfpose_data::depth_seg`).
+    #[arg(long)]
+    pub no_depth_refine: bool,
+}
+
+impl SegPostArgs {
+    /// `seg` with the clean-up these flags ask for.
+    pub fn apply(self, seg: cfpose_net::seg::Segmenter) -> cfpose_net::seg::Segmenter {
+        if self.no_depth_refine {
+            seg.without_depth_refine()
+        } else {
+            seg
+        }
+    }
+}
+
 /// `--device` and `--threads`.
 #[derive(Debug, Clone, Args)]
 pub struct RuntimeArgs {
@@ -92,8 +112,10 @@ impl From<PresetArg> for Preset {
 /// `--preset` of the segmentation network ([`SegPreset`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
 pub enum SegPresetArg {
-    /// A U-Net of about 490k parameters at half resolution, the CPU default.
+    /// Depth segments named by a crop classifier, the CPU default.
     #[default]
+    Segments,
+    /// A U-Net of about 490k parameters at half resolution.
     Unet,
     /// A SegNet of about 290k parameters at half resolution.
     Small,
@@ -105,6 +127,7 @@ pub enum SegPresetArg {
 impl From<SegPresetArg> for SegPreset {
     fn from(p: SegPresetArg) -> Self {
         match p {
+            SegPresetArg::Segments => Self::Segments,
             SegPresetArg::Unet => Self::Unet,
             SegPresetArg::Small => Self::Small,
             SegPresetArg::Reference => Self::Reference,

@@ -18,13 +18,12 @@ use cfpose_net::checkpoint::{Bundle, ModelCard, ObjectEntry, paper_card};
 use cfpose_net::infer::{DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator, FrameTimings};
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use cfpose_net::model::Fusion;
-use cfpose_net::model::segnet::SegNetConfig;
 use cfpose_net::preset::Preset;
 use cfpose_net::seg::{SegCard, Segmenter};
 use clap::Args;
 use serde::Serialize;
 
-use super::args::{PresetArg, RuntimeArgs};
+use super::args::{PresetArg, RuntimeArgs, SegPostArgs};
 
 /// The paper's per-stage times on a 2080 Ti (Section IV-D), ms per image.
 pub const PAPER_MS: [(&str, f64); 3] = [
@@ -62,11 +61,13 @@ pub struct BenchArgs {
     /// Refiner iterations.
     #[arg(long, default_value_t = super::infer::DEFAULT_REFINE_ITERATIONS)]
     pub refine: usize,
-    /// Segmentation weights to time; without them, fresh `small` segmentation weights time
-    /// the stage (the poses use the GT masks either way, so the figures do not depend on
-    /// how well the segmenter is trained).
+    /// Segmentation weights to time; without them, fresh weights of the default preset
+    /// (`segments`) time the stage (the poses use the GT masks either way, so the figures do
+    /// not depend on how well the segmenter is trained).
     #[arg(long)]
     pub seg: Option<PathBuf>,
+    #[command(flatten)]
+    pub seg_post: SegPostArgs,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
     /// Also write the figures as JSON here.
@@ -256,8 +257,10 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         CropMode::Reference => (640, 480),
     };
     let seg = match &args.seg {
-        Some(dir) => Segmenter::load(dir, device)
-            .with_context(|| format!("loading segmentation weights from {}", dir.display()))?,
+        Some(dir) => args.seg_post.apply(
+            Segmenter::load(dir, device)
+                .with_context(|| format!("loading segmentation weights from {}", dir.display()))?,
+        ),
         None => {
             let objects: Vec<(u32, String)> = est
                 .bundle
@@ -266,7 +269,8 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
                 .iter()
                 .map(|o| (o.obj_id, o.name.clone()))
                 .collect();
-            let card = SegCard::new(SegNetConfig::small(0), &objects, "bench".into())?;
+            let preset = cfpose_net::seg::preset::SegPreset::default();
+            let card = SegCard::new(preset.model_config(0), &objects, "bench".into())?;
             Segmenter::new(card, device)?
         }
     };

@@ -1,7 +1,8 @@
 //! `cfpose demo`: the whole method on a fresh machine in minutes (README command one).
 //!
 //! The whole pipeline from a raw frame: synthesises a small BOP dataset of the built-in
-//! objects (train, val, test), trains the segmentation network (`unet`) and the pose network
+//! objects (train, val, test), trains the segmentation network (`segments`: depth segments
+//! named by a crop classifier) and the pose network
 //! (`small` preset, `v2` fusion: estimator, then refiner) on the CPU within one time budget,
 //! segments the test frames, estimates poses from the segmented masks and, beside them, from
 //! the GT masks, with and without refinement, scores all four (the paper's YCB-Video metrics

@@ -20,7 +20,7 @@ use cfpose_net::infer::{
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
 
-use super::args::RuntimeArgs;
+use super::args::{RuntimeArgs, SegPostArgs};
 
 /// File names in the output folder.
 pub use cfpose_data::poses_file::POSES_JSON;
@@ -68,6 +68,8 @@ pub struct PredictArgs {
     /// Segmentation weights (`cfpose train-seg --out`); default: `WEIGHTS/segmentation`.
     #[arg(long)]
     pub seg: Option<PathBuf>,
+    #[command(flatten)]
+    pub seg_post: SegPostArgs,
     /// Only these object ids (comma-separated).
     #[arg(long, value_delimiter = ',')]
     pub objects: Vec<u32>,
@@ -170,6 +172,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
                 dir.display()
             )
         })?;
+        est.segmenter = est.segmenter.map(|s| args.seg_post.apply(s));
     }
     let jobs = jobs(args)?;
     std::fs::create_dir_all(&args.out)

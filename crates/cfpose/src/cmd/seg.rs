@@ -5,7 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use super::args::{
-    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPresetArg,
+    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPostArgs,
+    SegPresetArg,
 };
 use anyhow::Context;
 use cfpose_data::Dataset;
@@ -26,10 +27,11 @@ pub struct TrainSegArgs {
     /// Held-out split whose mIoU is measured after each epoch (picks `best/`).
     #[arg(long, default_value = "test")]
     pub val_split: String,
-    /// Network preset: `unet` (a U-Net of about 490k parameters at half resolution, the CPU
-    /// default), `small` (a SegNet of about 290k parameters, half resolution) or `reference`
-    /// (§18's VGG-16 SegNet, 29M parameters).
-    #[arg(long, value_enum, default_value = "unet")]
+    /// Network preset: `segments` (the frame's depth segments named by a crop classifier,
+    /// the CPU default), `unet` (a U-Net of about 490k parameters at half resolution), `small`
+    /// (a SegNet of about 290k parameters, half resolution) or `reference` (§18's VGG-16
+    /// SegNet, 29M parameters).
+    #[arg(long, value_enum, default_value_t = SegPresetArg::default())]
     pub preset: SegPresetArg,
     /// Override the preset's downscale of the frame before the network (1 = full resolution).
     #[arg(long)]
@@ -40,6 +42,9 @@ pub struct TrainSegArgs {
     /// Override the preset's pooling stages.
     #[arg(long)]
     pub stages: Option<usize>,
+    /// Override the `segments` preset's crop side, pixels.
+    #[arg(long)]
+    pub crop_px: Option<u32>,
     /// Most epochs (one epoch = one pass over the training frames).
     #[arg(long, default_value_t = 100)]
     pub epochs: usize,
@@ -105,6 +110,8 @@ pub struct EvalSegArgs {
     #[arg(long)]
     pub save_labels: Option<PathBuf>,
     #[command(flatten)]
+    pub post: SegPostArgs,
+    #[command(flatten)]
     pub runtime: RuntimeArgs,
 }
 
@@ -122,6 +129,9 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
     }
     if let Some(s) = args.stages {
         model.stages = s;
+    }
+    if let Some(c) = args.crop_px {
+        model.crop_px = c;
     }
     let defaults = preset.train_config();
     let train = SegTrainConfig {
@@ -190,6 +200,7 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
             args.weights.display()
         )
     })?;
+    let seg = args.post.apply(seg);
     let (root, split) = (&args.data.source.dataset, &args.data.split);
     let dataset = Dataset::open(root, args.data.source.format, split, None)
         .with_context(|| format!("opening dataset {}", root.display()))?;
