@@ -40,9 +40,9 @@ pub const DEMO_VAL: (u32, u32) = (4, 5);
 /// evaluation and overlays.
 pub const DEMO_RESERVE_MINUTES: f64 = 1.5;
 /// The share of the training minutes the segmentation network gets (the pose network the
-/// rest). Chosen from the U-Net's curve in BENCHMARKS.md (about 6 epochs of the demo's
-/// frames in 3-4 CPU minutes) against the pose network's (the estimator still improves at
-/// 9 minutes): a first split, not yet a measured optimum.
+/// rest): about 3 minutes, in which the segment classifier runs about 40 epochs of the
+/// demo's frames and its validation mIoU flattens after about 25 (BENCHMARKS.md), while the
+/// estimator still improves at 9 minutes. Not yet a measured optimum.
 pub const DEMO_SEG_SHARE: f64 = 0.3;
 /// The demo's default budget in minutes (README's first command).
 pub const DEMO_MINUTES: f64 = 12.0;
