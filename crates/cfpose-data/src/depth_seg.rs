@@ -374,6 +374,26 @@ impl DepthSegments {
         }
     }
 
+    /// How many of segment `s`'s pixels carry each label of `labels` (one per pixel).
+    pub fn votes(&self, s: usize, labels: &[u32]) -> BTreeMap<u32, usize> {
+        let mut votes = BTreeMap::new();
+        for &i in &self.segments[s] {
+            *votes.entry(labels[i as usize]).or_default() += 1;
+        }
+        votes
+    }
+
+    /// The label of `labels` on most of segment `s`'s pixels (the smaller id on a tie) when it
+    /// covers at least `share` of them, else [`BACKGROUND`].
+    pub fn majority_class(&self, s: usize, labels: &[u32], share: f64) -> u32 {
+        let (id, n) = leading(&self.votes(s, labels)).unwrap_or((BACKGROUND, 0));
+        if n as f64 >= share * self.segments[s].len() as f64 {
+            id
+        } else {
+            BACKGROUND
+        }
+    }
+
     /// The bounding box `[x, y, w, h]` of segment `s`.
     pub fn bbox(&self, s: usize) -> [u32; 4] {
         let w = self.width;
@@ -434,6 +454,14 @@ impl DepthSegments {
     }
 }
 
+/// The label with the most votes and its count (the smaller id on a tie).
+fn leading(votes: &BTreeMap<u32, usize>) -> Option<(u32, usize)> {
+    votes
+        .iter()
+        .max_by_key(|&(id, &n)| (n, std::cmp::Reverse(*id)))
+        .map(|(&id, &n)| (id, n))
+}
+
 /// The 4-neighbours of pixel `i` in a `w`×`h` frame.
 fn neighbours4(i: usize, w: usize, h: usize) -> impl Iterator<Item = usize> {
     let (x, y) = (i % w, i / w);
@@ -461,28 +489,17 @@ pub fn refine_labels(
     // Votes.
     let mut out = vec![BACKGROUND; n];
     let mut object_segments = 0;
-    for members in &segs.segments {
-        if members.len() < cfg.min_segment_px {
-            continue;
-        }
-        let mut votes: BTreeMap<u32, usize> = BTreeMap::new();
-        for &i in members {
-            let l = labels.labels[i as usize];
-            if l != BACKGROUND {
-                *votes.entry(l).or_default() += 1;
-            }
-        }
+    for s in segs.large(cfg.min_segment_px) {
+        let members = &segs.segments[s];
+        let mut votes = segs.votes(s, &labels.labels);
+        votes.remove(&BACKGROUND);
         let object_votes: usize = votes.values().sum();
         if (object_votes as f64) < cfg.min_object_share * members.len() as f64 || object_votes == 0
         {
             continue;
         }
         object_segments += 1;
-        let lead = votes
-            .iter()
-            .max_by_key(|&(id, &c)| (c, std::cmp::Reverse(*id)))
-            .map(|(&id, _)| id)
-            .unwrap_or(BACKGROUND);
+        let lead = leading(&votes).map_or(BACKGROUND, |(id, _)| id);
         let keep = |l: u32| {
             votes
                 .get(&l)

@@ -11,6 +11,7 @@ use cfpose_data::Dataset;
 use cfpose_data::depth_seg::{DepthRefineConfig, DepthSegments, refine_labels};
 use cfpose_data::masks::LabelMap;
 use cfpose_data::sample::FrameImages;
+use cfpose_net::seg::segments::MAJORITY_SHARE;
 use cfpose_net::seg::{Confusion, SegReport, data::gt_label_map};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -58,25 +59,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // One class per segment: the GT class of most of its pixels (background when that is
         // under half of them).
         let segs = DepthSegments::new(gt.width, gt.height, &img.depth_m, &cfg)?;
-        let classes: Vec<u32> = segs
-            .segments
-            .iter()
-            .map(|m| {
-                let mut votes = std::collections::BTreeMap::<u32, usize>::new();
-                for &i in m {
-                    *votes.entry(gt.labels[i as usize]).or_default() += 1;
-                }
-                let (c, n) = votes
-                    .iter()
-                    .max_by_key(|e| *e.1)
-                    .map_or((0, 0), |(&c, &n)| (c, n));
-                if m.len() >= cfg.min_segment_px && 2 * n >= m.len() {
-                    c
-                } else {
-                    0
-                }
-            })
-            .collect();
+        let mut classes = vec![0; segs.segments.len()];
+        for s in segs.large(cfg.min_segment_px) {
+            classes[s] = segs.majority_class(s, &gt.labels, MAJORITY_SHARE);
+        }
         let painted = segs.paint(&classes, &img.depth_m)?;
         major.add(&gt, &painted)?;
         // The same, grown into the feet by colour similarity.

@@ -7,7 +7,7 @@
 use cfpose_data::Dataset;
 use cfpose_data::depth_seg::DepthRefineConfig;
 use cfpose_net::seg::Segmenter;
-use cfpose_net::seg::segments::load_segment_item;
+use cfpose_net::seg::segments::SegmentFrame;
 use rand::SeedableRng;
 use tch::{Kind, Tensor};
 
@@ -24,7 +24,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut conf = vec![vec![0usize; c]; c];
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     for f in &ds.frames {
-        let item = load_segment_item(f, &ids, None, &mut rng, side, &DepthRefineConfig::default())?;
+        let item =
+            SegmentFrame::load(f, &ids, &DepthRefineConfig::default())?.item(None, &mut rng, side);
         let n = item.target.len() as i64;
         if n == 0 {
             continue;

@@ -88,15 +88,15 @@ pub fn median_depth(segs: &DepthSegments, s: usize, depth_m: &[f32]) -> f32 {
     *z.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// The crop of segment `s` through `win`: `5 × side × side` values, channel-major (R, G, B
-/// normalised, the mask, the relative depth). `rgb` holds the frame's interleaved values on
-/// the 0-255 scale, `depth_m` its depth in metres.
-pub fn crop(
-    rgb: &[f32],
+/// The crops of segment `s` through each of `wins`: `5 × side × side` values each,
+/// channel-major (R, G, B normalised, the mask, the relative depth), one after the other.
+/// `rgb` holds the frame's interleaved 8-bit values, `depth_m` its depth in metres.
+pub fn crops(
+    rgb: &[u8],
     depth_m: &[f32],
     segs: &DepthSegments,
     s: usize,
-    win: CropWindow,
+    wins: &[CropWindow],
     side: u32,
 ) -> Vec<f32> {
     let src = CropSource {
@@ -105,13 +105,17 @@ pub fn crop(
         depth_m,
         median_m: median_depth(segs, s, depth_m),
     };
-    src.crop(
-        &|p, c| rgb[p * CHANNELS + c],
-        &|p| segs.segment_of[p] as usize == s,
-        win,
-        side,
-        None,
-    )
+    wins.iter()
+        .flat_map(|&win| {
+            src.crop(
+                &|p, c| f32::from(rgb[p * CHANNELS + c]),
+                &|p| segs.segment_of[p] as usize == s,
+                win,
+                side,
+                None,
+            )
+        })
+        .collect()
 }
 
 /// What a crop is cut from: the frame's size and depth and the segment's median depth.
@@ -219,27 +223,14 @@ impl SegmentFrame {
         let mut member = vec![u16::MAX; segs.segment_of.len()];
         let mut segments = Vec::new();
         for s in large {
-            let members = &segs.segments[s];
-            let mut votes = std::collections::BTreeMap::<u32, usize>::new();
-            for &i in members {
-                *votes.entry(gt.labels[i as usize]).or_default() += 1;
-            }
-            let (id, n) = votes
-                .iter()
-                .max_by_key(|&(id, &n)| (n, std::cmp::Reverse(*id)))
-                .map_or((BACKGROUND, 0), |(&id, &n)| (id, n));
-            let id = if n as f64 >= MAJORITY_SHARE * members.len() as f64 {
-                id
-            } else {
-                BACKGROUND
-            };
+            let id = segs.majority_class(s, &gt.labels, MAJORITY_SHARE);
             let Some(class) = obj_ids.iter().position(|&o| o == id) else {
                 continue; // an object the network has no class for
             };
             let Ok(k) = u16::try_from(segments.len()) else {
                 break; // more than 65,535 segments: the rest are not trained on
             };
-            for &i in members {
+            for &i in &segs.segments[s] {
                 member[i as usize] = k;
             }
             segments.push((
@@ -329,16 +320,29 @@ impl SegmentCache {
         cfg: &DepthRefineConfig,
     ) -> Result<std::sync::Arc<SegmentFrame>> {
         use std::sync::atomic::Ordering;
-        if let Some(Some(f)) = self.frames.get(i).and_then(|c| c.get()) {
+        let (slot, frame) = match (self.frames.get(i), ds.frames.get(i)) {
+            (Some(slot), Some(frame)) => (slot, frame),
+            _ => {
+                return Err(NetError::Input {
+                    what: "frames".into(),
+                    reason: format!("index {i} of a split with {} frames", ds.frames.len()),
+                });
+            }
+        };
+        let tried = slot.get();
+        if let Some(Some(f)) = tried {
             return Ok(f.clone());
         }
-        let frame = ds.frames.get(i).ok_or_else(|| NetError::Input {
-            what: "frames".into(),
-            reason: format!("index {i} of a split with {} frames", ds.frames.len()),
-        })?;
         let f = std::sync::Arc::new(SegmentFrame::load(frame, obj_ids, cfg)?);
-        let fits = self.bytes.fetch_add(f.bytes(), Ordering::Relaxed) + f.bytes() <= self.limit;
-        if let Some(slot) = self.frames.get(i) {
+        if tried.is_none() {
+            // First time: keep it if it fits (a frame that did not is not tried again).
+            let n = f.bytes();
+            let fits = self
+                .bytes
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |b| {
+                    (b + n <= self.limit).then_some(b + n)
+                })
+                .is_ok();
             let _ = slot.set(fits.then(|| f.clone()));
         }
         Ok(f)
@@ -369,21 +373,26 @@ pub fn segment_frame(
 ) -> Result<LabelMap> {
     let (segs, large) = segments_of(frame, cfg)?;
     let side = seg.card.config.crop_px;
-    let rgb: Vec<f32> = frame.rgb.as_raw().iter().map(|&v| f32::from(v)).collect();
     let ids = seg.card.obj_ids();
-    // (class index, probability) per large segment.
+    // (segment, class index, probability) per large segment.
     let mut named: Vec<(usize, usize, f64)> = Vec::with_capacity(large.len());
     for chunk in large.chunks(CROP_BATCH) {
-        let mut data = Vec::with_capacity(2 * chunk.len() * (5 * side * side) as usize);
-        for flip in [false, true] {
-            for &s in chunk {
-                let win = CropWindow {
-                    flip,
-                    ..CropWindow::of_segment(&segs, s)
-                };
-                data.extend(crop(&rgb, &frame.depth_m, &segs, s, win, side));
-            }
-        }
+        // Per segment its crop and its mirror image: [n, 2, 5, S, S].
+        let data: Vec<f32> = chunk
+            .iter()
+            .flat_map(|&s| {
+                let win = CropWindow::of_segment(&segs, s);
+                let mirrored = CropWindow { flip: true, ..win };
+                crops(
+                    frame.rgb.as_raw(),
+                    &frame.depth_m,
+                    &segs,
+                    s,
+                    &[win, mirrored],
+                    side,
+                )
+            })
+            .collect();
         let n = chunk.len() as i64;
         let x = Tensor::from_slice(&data).view([
             2 * n,
@@ -394,8 +403,8 @@ pub fn segment_frame(
         let probs = seg
             .logits(&x)?
             .softmax(-1, Kind::Float)
-            .view([2, n, -1])
-            .mean_dim(0, false, Kind::Float) // [n, C]
+            .view([n, 2, -1])
+            .mean_dim(1, false, Kind::Float) // [n, C]
             .to_device(tch::Device::Cpu);
         let (p, c) = probs.max_dim(1, false);
         let p: Vec<f32> = Vec::try_from(p)?;
@@ -434,18 +443,6 @@ pub fn segment_frame(
     Ok(LabelMap::new(frame.width(), frame.height(), labels)?)
 }
 
-/// A training frame as crops: [`SegmentFrame::load`] then [`SegmentFrame::item`].
-pub fn load_segment_item(
-    frame: &FrameInfo,
-    obj_ids: &[u32],
-    augment: Option<&SegAugment>,
-    rng: &mut impl Rng,
-    side: u32,
-    cfg: &DepthRefineConfig,
-) -> Result<SegItem> {
-    Ok(SegmentFrame::load(frame, obj_ids, cfg)?.item(augment, rng, side))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -453,15 +450,15 @@ mod tests {
 
     /// A 20×10 frame: a flat background at 1 m with a 4×2 segment at 0.79-0.8 m in columns
     /// 2-5, rows 4-5, whose left half is red.
-    fn frame() -> (Vec<f32>, Vec<f32>, DepthSegments) {
+    fn frame() -> (Vec<u8>, Vec<f32>, DepthSegments) {
         let (w, h) = (20usize, 10usize);
         let mut depth = vec![1.0f32; w * h];
-        let mut rgb = vec![0.0f32; w * h * 3];
+        let mut rgb = vec![0u8; w * h * 3];
         for y in 4..6 {
             for x in 2..6 {
                 depth[y * w + x] = if x < 4 { 0.79 } else { 0.8 };
                 if x < 4 {
-                    rgb[(y * w + x) * 3] = 255.0;
+                    rgb[(y * w + x) * 3] = 255;
                 }
             }
         }
@@ -502,9 +499,11 @@ mod tests {
             half: 2.0,
             flip: false,
         };
-        let c = crop(&rgb, &depth, &segs, s, win, 4);
+        let mirrored = CropWindow { flip: true, ..win };
+        let both = crops(&rgb, &depth, &segs, s, &[win, mirrored], 4);
         let plane = 16;
-        assert_eq!(c.len(), 5 * plane);
+        assert_eq!(both.len(), 2 * 5 * plane);
+        let (c, f) = both.split_at(5 * plane);
         let at = |ch: usize, x: usize, y: usize| c[ch * plane + y * 4 + x];
         // Rows 1-2 of the crop are frame rows 4-5: the segment.
         for x in 0..4 {
@@ -526,26 +525,19 @@ mod tests {
         // The background at 1 m is clamped.
         assert_eq!(at(4, 0, 0), DEPTH_CLAMP.min(DEPTH_GAIN * (1.0 - m) / m));
         // Mirrored: red on the right.
-        let f = crop(&rgb, &depth, &segs, s, CropWindow { flip: true, ..win }, 4);
         assert!(
             (f[4 + 3] - normalise(255.0, 0)).abs() < 1e-6,
             "row 1, column 3"
         );
         assert!((f[4] - normalise(0.0, 0)).abs() < 1e-6);
         // A window partly outside the frame reads 0 there.
-        let out = crop(
-            &rgb,
-            &depth,
-            &segs,
-            s,
-            CropWindow {
-                cx: 0.0,
-                cy: 0.0,
-                half: 2.0,
-                flip: false,
-            },
-            4,
-        );
+        let corner = CropWindow {
+            cx: 0.0,
+            cy: 0.0,
+            half: 2.0,
+            flip: false,
+        };
+        let out = crops(&rgb, &depth, &segs, s, &[corner], 4);
         assert!((0..5).all(|ch| out[ch * plane] == 0.0));
     }
 }
