@@ -7,6 +7,7 @@ use std::sync::Once;
 
 use plotters::prelude::*;
 use plotters::style::FontStyle;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::io::write_atomic;
 use crate::{DataError, Result};
@@ -66,6 +67,9 @@ fn draw_err(path: &Path, e: impl std::fmt::Display) -> DataError {
 pub struct BarGroup {
     pub name: String,
     pub values: Vec<f64>,
+    /// An interval `(lo, hi)` per value, drawn as a whisker over its bar (e.g. a 95 %
+    /// bootstrap interval); `None` draws none.
+    pub intervals: Option<Vec<(f64, f64)>>,
 }
 
 /// Draws grouped bars: one cluster per `categories` entry, one bar per group in it (coloured
@@ -79,11 +83,16 @@ pub fn write_bar_chart(
     groups: &[BarGroup],
     y_max: f64,
 ) -> Result<()> {
-    if groups.iter().any(|g| g.values.len() != categories.len()) {
+    if groups.iter().any(|g| {
+        g.values.len() != categories.len()
+            || g.intervals
+                .as_ref()
+                .is_some_and(|i| i.len() != categories.len())
+    }) {
         return Err(DataError::invalid(
             path,
             "chart",
-            "every bar group needs one value per category",
+            "every bar group needs one value (and one interval, when it has them) per category",
         ));
     }
     register_font();
@@ -100,15 +109,12 @@ pub fn write_bar_chart(
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..n, 0.0..y_max.max(1e-9))
             .map_err(|e| draw_err(path, e))?;
-        let cats = categories.to_vec();
+        // Category names are drawn under each cluster's centre below: the mesh's own x
+        // labels sit at round tick values, which skipped every other category.
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_labels(categories.len().max(1))
-            .x_label_formatter(&|x| {
-                let i = x.floor() as usize;
-                cats.get(i).cloned().unwrap_or_default()
-            })
+            .x_labels(0)
             .y_desc(y_label)
             .label_style((FONT_FAMILY, 15))
             .draw()
@@ -137,6 +143,34 @@ pub fn write_bar_chart(
                 .legend(move |(x, y)| {
                     Rectangle::new([(x, y - 5), (x + 15, y + 5)], color.filled())
                 });
+            if let Some(intervals) = &g.intervals {
+                let whiskers = intervals
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, (lo, hi))| lo.is_finite() && hi.is_finite())
+                    .flat_map(|(ci, &(lo, hi))| {
+                        let x0 = ci as f64 + 0.1 + gi as f64 * width;
+                        let (mid, cap) = (x0 + width * 0.45, width * 0.2);
+                        let (lo, hi) = (lo.clamp(0.0, y_max), hi.clamp(0.0, y_max));
+                        [
+                            vec![(mid, lo), (mid, hi)],
+                            vec![(mid - cap, lo), (mid + cap, lo)],
+                            vec![(mid - cap, hi), (mid + cap, hi)],
+                        ]
+                    })
+                    .map(|pts| PathElement::new(pts, BLACK.stroke_width(2)));
+                chart.draw_series(whiskers).map_err(|e| draw_err(path, e))?;
+            }
+        }
+        for (ci, name) in categories.iter().enumerate() {
+            let (px, py) = chart.backend_coord(&(ci as f64 + 0.5, 0.0));
+            root.draw(&Text::new(
+                name.clone(),
+                (px, py + 8),
+                TextStyle::from((FONT_FAMILY, 15).into_font())
+                    .pos(Pos::new(HPos::Center, VPos::Top)),
+            ))
+            .map_err(|e| draw_err(path, e))?;
         }
         if !groups.is_empty() {
             chart
@@ -265,10 +299,12 @@ mod tests {
             BarGroup {
                 name: "low".into(),
                 values: vec![10.0, f64::NAN],
+                intervals: None,
             },
             BarGroup {
                 name: "high".into(),
                 values: vec![90.0, 50.0],
+                intervals: None,
             },
         ];
         write_bar_chart(&path, "t", "y", &cats, &groups, 100.0).unwrap();
@@ -284,7 +320,46 @@ mod tests {
         let bad = vec![BarGroup {
             name: "x".into(),
             values: vec![1.0],
+            intervals: None,
         }];
         assert!(write_bar_chart(&path, "t", "y", &cats, &bad, 1.0).is_err());
+        let bad = vec![BarGroup {
+            name: "x".into(),
+            values: vec![1.0, 2.0],
+            intervals: Some(vec![(0.0, 1.0)]),
+        }];
+        assert!(write_bar_chart(&path, "t", "y", &cats, &bad, 1.0).is_err());
+    }
+
+    #[test]
+    fn intervals_draw_whiskers_above_the_bar() {
+        let dir = tempfile::tempdir().unwrap();
+        let cats = vec!["a".to_string()];
+        // Dark pixels in the bar's middle column above its top: the whisker up to 90.
+        let dark_above = |intervals: Option<Vec<(f64, f64)>>| {
+            let path = dir.path().join("w.png");
+            let groups = vec![BarGroup {
+                name: "g".into(),
+                values: vec![50.0],
+                intervals,
+            }];
+            write_bar_chart(&path, "t", "y", &cats, &groups, 100.0).unwrap();
+            let img = image::open(&path).unwrap().to_rgb8();
+            let blue = [31, 119, 180];
+            // The bar's columns, read in the lower part of the chart (away from the legend).
+            let cols: Vec<u32> = (0..CHART_SIZE_PX.0)
+                .filter(|&x| img.get_pixel(x, CHART_SIZE_PX.1 * 3 / 4).0 == blue)
+                .collect();
+            let mid = cols[cols.len() / 2];
+            let top = (0..CHART_SIZE_PX.1)
+                .find(|&y| img.get_pixel(mid, y).0 == blue)
+                .unwrap();
+            (0..top)
+                .filter(|&y| img.get_pixel(mid, y).0.iter().all(|&c| c < 60))
+                .count()
+        };
+        let (with, without) = (dark_above(Some(vec![(30.0, 90.0)])), dark_above(None));
+        assert!(with > 50, "whisker pixels: {with}");
+        assert!(without < 5, "no interval, dark pixels: {without}");
     }
 }

@@ -140,7 +140,7 @@ mod tests {
                 c => panic!("{c:?}"),
             }
             match parse(&["ablate", "--dataset", "d", flag, "7"]) {
-                Command::Ablate(a) => assert_eq!(a.minutes, 7.0, "{flag}"),
+                Command::Ablate(a) => assert_eq!(a.minutes, Some(7.0), "{flag}"),
                 c => panic!("{c:?}"),
             }
         }

@@ -11,6 +11,7 @@
 //! Nearest-neighbour searches go through one k-d tree per object model ([`ModelPoints`]),
 //! and targets are scored in parallel with rayon.
 
+pub mod bootstrap;
 mod plot;
 mod report;
 

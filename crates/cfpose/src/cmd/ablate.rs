@@ -1,12 +1,17 @@
 //! `cfpose ablate`: the paper's Tables I–II on our data. Trains every fusion variant with
-//! the same budget, seed and data, evaluates each with and without refinement, and writes
-//! one Markdown table and a bar chart (issue 5).
+//! the same budget (or the same number of training samples), data and seeds, evaluates each
+//! with and without refinement, and writes one Markdown table, a JSON file and a bar chart
+//! (issue 5). With several seeds (issue 17) each variant gets its mean and spread over the
+//! seeds, a 95 % bootstrap interval over seeds and test instances, and its paired difference
+//! from the DenseFusion baseline with an interval and a paired test
+//! (`cfpose_data::eval::bootstrap`).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use cfpose_data::Dataset;
+use cfpose_data::eval::bootstrap::{self, BootstrapConfig, CompareMetric, Comparison, RunErrors};
 use cfpose_data::eval::{self, EvalConfig, Report};
 use cfpose_data::plot::{BarGroup, write_bar_chart};
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
@@ -28,9 +33,14 @@ pub struct AblateArgs {
     /// Model preset (architecture and crop).
     #[arg(long, value_enum, default_value = "small")]
     pub preset: PresetArg,
-    /// Wall-clock training budget in minutes, per variant.
-    #[arg(long, aliases = BUDGET_ALIASES)]
-    pub minutes: f64,
+    /// Wall-clock training budget in minutes, per run (variant and seed).
+    #[arg(long, aliases = BUDGET_ALIASES, required_unless_present = "epochs")]
+    pub minutes: Option<f64>,
+    /// Equal-samples mode: every run trains this many epochs of the training split, so every
+    /// variant sees the same number of samples whatever its speed (the schedule is then
+    /// measured in epochs; `--minutes`, when given too, only caps each run).
+    #[arg(long)]
+    pub epochs: Option<usize>,
     /// Variants to compare (default: all six).
     #[arg(long, value_delimiter = ',')]
     pub fusions: Vec<Fusion>,
@@ -49,9 +59,16 @@ pub struct AblateArgs {
     // train with one thread each).
     #[command(flatten)]
     pub runtime: RuntimeArgs,
-    /// Random seed, the same for every variant.
+    /// Random seed, the same for every variant (the first of `--seeds`).
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
+    /// Seeds per variant: a count `N` (seeds `--seed`, `--seed`+1, ...) or a list `1,5,9`.
+    /// Each seed sets the data order, the initialisation and the augmentation.
+    #[arg(long, default_value = "1", value_parser = parse_seeds)]
+    pub seeds: SeedsArg,
+    /// Bootstrap replicates of the intervals.
+    #[arg(long, default_value_t = BootstrapConfig::default().replicates)]
+    pub replicates: usize,
     /// A TOML file of TrainConfig fields shared by every variant.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -62,11 +79,59 @@ pub struct AblateArgs {
     pub jobs: usize,
 }
 
-/// The scores of one (variant, refinement) cell.
+/// `--seeds`: how many, or which.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SeedsArg {
+    Count(usize),
+    List(Vec<u64>),
+}
+
+impl SeedsArg {
+    /// The seeds, starting at `first` for a count.
+    pub fn seeds(&self, first: u64) -> Vec<u64> {
+        match self {
+            Self::Count(n) => (0..*n as u64).map(|i| first + i).collect(),
+            Self::List(l) => l.clone(),
+        }
+    }
+}
+
+fn parse_seeds(s: &str) -> Result<SeedsArg, String> {
+    let err = || format!("expected a count N or a list of seeds such as 1,5,9, got {s:?}");
+    if s.contains(',') {
+        let l: Vec<u64> = s
+            .split(',')
+            .map(|x| x.trim().parse())
+            .collect::<Result<_, _>>()
+            .map_err(|_| err())?;
+        let mut sorted = l.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != l.len() {
+            return Err(format!("--seeds {s:?}: a seed is listed twice"));
+        }
+        Ok(SeedsArg::List(l))
+    } else {
+        match s.trim().parse::<usize>() {
+            Ok(n) if n > 0 => Ok(SeedsArg::Count(n)),
+            _ => Err(err()),
+        }
+    }
+}
+
+/// The scores of one (variant, refinement) cell, first seed.
 struct Cell {
     fusion: Fusion,
     refined: bool,
     report: Report,
+}
+
+/// The training run of one variant with one seed.
+#[derive(Debug, Clone)]
+struct RunSpec {
+    fusion: Fusion,
+    seed: u64,
+    dir: PathBuf,
 }
 
 pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
@@ -76,15 +141,33 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
     } else {
         args.fusions.clone()
     };
+    let seeds = args.seeds.seeds(args.seed);
     let mut train = match &args.config {
         Some(p) => super::train::read_train_config(p)?,
-        None => TrainConfig::budget(args.minutes, args.seed),
+        None => match (args.minutes, args.epochs) {
+            (Some(m), None) => TrainConfig::budget(m, args.seed),
+            // Equal samples: the budget recipe's schedule, measured in epochs.
+            (_, Some(e)) => TrainConfig {
+                epochs: e,
+                budget_minutes: None,
+                ..TrainConfig::budget(1.0, args.seed)
+            },
+            (None, None) => anyhow::bail!("give --minutes or --epochs"),
+        },
     };
-    train.budget_minutes = Some(args.minutes);
-    train.seed = args.seed;
+    train.budget_minutes = args.minutes;
+    if let Some(e) = args.epochs {
+        train.epochs = e;
+    }
     if let Some(t) = args.runtime.threads {
         train.threads = t;
     }
+    let budget_text = match (args.epochs, args.minutes) {
+        (Some(e), Some(m)) => format!("{e} epochs (at most {m:.1} min)"),
+        (Some(e), None) => format!("{e} epochs"),
+        (None, Some(m)) => format!("{m:.1} min"),
+        (None, None) => String::new(),
+    };
     let preset = Preset::from(args.preset);
     let crop = preset.default_crop();
     let test = Dataset::open(&args.data.dataset, args.data.format, &args.test_split, None)
@@ -92,12 +175,15 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
     if args.jobs > 1 {
         train.threads = 1;
     }
-    let run_cfg = |fusion: Fusion| -> anyhow::Result<RunConfig> {
+    let run_cfg = |spec: &RunSpec| -> anyhow::Result<RunConfig> {
         Ok(RunConfig {
             preset: preset.as_str().into(),
             // num_objects is set by the trainer from the training split.
-            model: preset.model_config().with_fusion(fusion),
-            train: train.clone(),
+            model: preset.model_config().with_fusion(spec.fusion),
+            train: TrainConfig {
+                seed: spec.seed,
+                ..train.clone()
+            },
             data: DataConfig {
                 dataset: args.data.dataset.clone(),
                 format: args.data.format,
@@ -110,29 +196,43 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    for chunk in fusions.chunks(args.jobs.max(1)) {
+    // One seed keeps the old layout (OUT/<variant>); several get OUT/<variant>/seed<S>.
+    let specs: Vec<RunSpec> = fusions
+        .iter()
+        .flat_map(|&fusion| seeds.iter().map(move |&seed| (fusion, seed)))
+        .map(|(fusion, seed)| RunSpec {
+            fusion,
+            seed,
+            dir: if seeds.len() == 1 {
+                args.out.join(fusion.name())
+            } else {
+                args.out.join(fusion.name()).join(format!("seed{seed}"))
+            },
+        })
+        .collect();
+    let label = |spec: &RunSpec| format!("{} seed {}", spec.fusion, spec.seed);
+    for chunk in specs.chunks(args.jobs.max(1)) {
         if args.jobs <= 1 {
-            let fusion = chunk[0];
-            let run_dir = args.out.join(fusion.name());
+            let spec = &chunk[0];
             println!(
-                "{fusion}: training {:.1} min -> {}",
-                args.minutes,
-                run_dir.display()
+                "{}: training {budget_text} -> {}",
+                label(spec),
+                spec.dir.display()
             );
-            let mut t = Trainer::create(&run_dir, run_cfg(fusion)?, device)?;
+            let mut t = Trainer::create(&spec.dir, run_cfg(spec)?, device)?;
             t.run(&mut super::train::Bars::default())?;
             continue;
         }
         let mut children = Vec::new();
-        for &fusion in chunk {
-            let run_dir = args.out.join(fusion.name());
-            let cfg_path = args.out.join(format!("{}.config.toml", fusion.name()));
-            cfpose_data::io::write_atomic(&cfg_path, run_cfg(fusion)?.to_toml()?.as_bytes())?;
-            let log = args.out.join(format!("{}.train.log", fusion.name()));
+        for spec in chunk {
+            let stem = format!("{}.seed{}", spec.fusion.name(), spec.seed);
+            let cfg_path = args.out.join(format!("{stem}.config.toml"));
+            cfpose_data::io::write_atomic(&cfg_path, run_cfg(spec)?.to_toml()?.as_bytes())?;
+            let log = args.out.join(format!("{stem}.train.log"));
             println!(
-                "{fusion}: training {:.1} min -> {} (log {})",
-                args.minutes,
-                run_dir.display(),
+                "{}: training {budget_text} -> {} (log {})",
+                label(spec),
+                spec.dir.display(),
                 log.display()
             );
             let file = std::fs::File::create(&log)
@@ -148,25 +248,30 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
                 .arg("--run-config")
                 .arg(&cfg_path)
                 .arg("--out")
-                .arg(&run_dir)
+                .arg(&spec.dir)
                 .stdout(file.try_clone()?)
                 .stderr(file)
                 .spawn()
                 .context("starting a `cfpose train` process")?;
-            children.push((fusion, log, child));
+            children.push((label(spec), log, child));
         }
-        for (fusion, log, mut child) in children {
+        for (what, log, mut child) in children {
             let status = child.wait()?;
             if !status.success() {
-                anyhow::bail!("training {fusion} failed ({status}); see {}", log.display());
+                anyhow::bail!("training {what} failed ({status}); see {}", log.display());
             }
         }
     }
     let mut cells = Vec::new();
-    for &fusion in &fusions {
-        let run_dir = args.out.join(fusion.name());
-        let est = Estimator::load(&run_dir, device)?;
-        for refine in [0, ABLATE_REFINE_ITERATIONS] {
+    // errors[refined][variant][seed]
+    let mut errors: [Vec<Vec<RunErrors>>; 2] = [
+        vec![Vec::new(); fusions.len()],
+        vec![Vec::new(); fusions.len()],
+    ];
+    for spec in &specs {
+        let v = fusions.iter().position(|&f| f == spec.fusion).unwrap_or(0);
+        let est = Estimator::load(&spec.dir, device)?;
+        for (r, refine) in [0, ABLATE_REFINE_ITERATIONS].into_iter().enumerate() {
             let out = infer_dataset(
                 &est,
                 test.clone(),
@@ -175,7 +280,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
                 refine,
                 &mut |_, _| {},
             )?;
-            let csv = run_dir.join(if refine > 0 {
+            let csv = spec.dir.join(if refine > 0 {
                 "results_refined.csv"
             } else {
                 "results.csv"
@@ -184,50 +289,191 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             let ev = eval::evaluate(&test, &out.estimates, &csv, &EvalConfig::default())?;
             let (report, _) = eval::write_report(
                 &ev,
-                &run_dir.join(if refine > 0 { "eval_refined" } else { "eval" }),
+                &spec
+                    .dir
+                    .join(if refine > 0 { "eval_refined" } else { "eval" }),
             )?;
-            cells.push(Cell {
-                fusion,
-                refined: refine > 0,
-                report,
-            });
+            errors[r][v].push(RunErrors::from_evaluation(&ev));
+            if spec.seed == seeds[0] {
+                cells.push(Cell {
+                    fusion: spec.fusion,
+                    refined: refine > 0,
+                    report,
+                });
+            }
         }
     }
-    let md = table(&cells, &test);
+    let names: Vec<String> = fusions.iter().map(|f| f.to_string()).collect();
+    let baseline = fusions
+        .iter()
+        .position(|&f| f == Fusion::DenseFusion)
+        .unwrap_or(0);
+    let boot = BootstrapConfig {
+        replicates: args.replicates,
+        seed: args.seed,
+        ..BootstrapConfig::default()
+    };
+    let comparisons: Vec<Comparison> = errors
+        .iter()
+        .map(|e| bootstrap::compare(&names, e, baseline, &boot))
+        .collect::<Result<_, _>>()
+        .context("comparing the variants")?;
+    let json = serde_json::json!({
+        "budget": budget_text,
+        "seeds": seeds,
+        "test_split": args.test_split,
+        "estimator": comparisons[0],
+        "refined": comparisons[1],
+    });
+    let json_path = args.out.join("ablation.json");
+    cfpose_data::io::write_atomic(&json_path, serde_json::to_string_pretty(&json)?.as_bytes())?;
+    let mut md = stats_table(&comparisons, &budget_text);
+    md.push('\n');
+    md.push_str(&format!(
+        "Per object, seed {} only:\n\n{}",
+        seeds[0],
+        table(&cells, &test)
+    ));
     let md_path = args.out.join("ablation.md");
     cfpose_data::io::write_atomic(&md_path, md.as_bytes())?;
     let chart = args.out.join("ablation.png");
-    let categories: Vec<String> = ["ADD-S AUC", "ADD-S<2cm", "ADD(-S)<0.1d"]
+    let chart_metrics = [
+        CompareMetric::AdAuc,
+        CompareMetric::AdiAuc,
+        CompareMetric::AdiLt2cm,
+        CompareMetric::AdLt01d,
+    ];
+    let categories: Vec<String> = chart_metrics
         .iter()
-        .map(|s| (*s).to_string())
+        .map(|m| m.label().to_string())
         .collect();
-    let groups: Vec<BarGroup> = cells
+    let refined = &comparisons[1];
+    let groups: Vec<BarGroup> = refined
+        .variants
         .iter()
-        .filter(|c| c.refined)
-        .map(|c| {
-            let s = &c.report.overall;
-            BarGroup {
-                name: format!("{} +ref", c.fusion),
-                values: [s.adi_auc, s.adi_lt_2cm, s.ad_lt_01d]
+        .enumerate()
+        .map(|(v, name)| BarGroup {
+            name: format!("{name} +ref"),
+            values: chart_metrics
+                .iter()
+                .map(|m| refined.stats[v][m].mean)
+                .collect(),
+            intervals: Some(
+                chart_metrics
                     .iter()
-                    .map(|v| v.unwrap_or(f64::NAN))
+                    .map(|m| {
+                        let i = refined.stats[v][m].interval;
+                        (i.lo, i.hi)
+                    })
                     .collect(),
-            }
+            ),
         })
         .collect();
     write_bar_chart(
         &chart,
-        &format!("fusion variants, {} min each, refined", args.minutes),
+        &format!(
+            "fusion variants, {budget_text}, {} seed(s), refined, 95 % intervals",
+            seeds.len()
+        ),
         "percent",
         &categories,
         &groups,
         100.0,
     )?;
     println!("{md}");
-    println!("table: {}\nchart: {}", md_path.display(), chart.display());
+    println!(
+        "table: {}\njson: {}\nchart: {}",
+        md_path.display(),
+        json_path.display(),
+        chart.display()
+    );
     Ok(())
 }
 
+/// Mean ± sd over seeds with the 95 % interval per variant, then the paired differences
+/// from the baseline, for the estimator and the refined poses.
+fn stats_table(comparisons: &[Comparison], budget: &str) -> String {
+    let f = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.1}")
+        } else {
+            "–".into()
+        }
+    };
+    let mut md = String::new();
+    let Some(c0) = comparisons.first() else {
+        return md;
+    };
+    let _ = writeln!(
+        md,
+        "{} variants, {} seed(s) each, {budget} per run, {} test instances; intervals: {:.0} % \
+         bootstrap ({} replicates) over seeds and test instances, paired across variants.\n",
+        c0.variants.len(),
+        c0.seeds,
+        c0.instances,
+        c0.config.level * 100.0,
+        c0.config.replicates
+    );
+    for (c, what) in comparisons.iter().zip(["estimator", "refined"]) {
+        let _ = writeln!(md, "**{what}**: mean ± sd over seeds [95 % interval]\n");
+        let mut head = "| variant |".to_string();
+        let mut rule = "| --- |".to_string();
+        for m in CompareMetric::ALL {
+            let _ = write!(head, " {} |", m.label());
+            rule.push_str(" ---: |");
+        }
+        let _ = writeln!(md, "{head}\n{rule}");
+        for (v, name) in c.variants.iter().enumerate() {
+            let mut row = format!("| {name} |");
+            for m in CompareMetric::ALL {
+                let s = &c.stats[v][&m];
+                let _ = write!(
+                    row,
+                    " {} ± {} [{}, {}] |",
+                    f(s.mean),
+                    f(s.sd),
+                    f(s.interval.lo),
+                    f(s.interval.hi)
+                );
+            }
+            let _ = writeln!(md, "{row}");
+        }
+        let base = &c.variants[c.baseline];
+        let _ = writeln!(
+            md,
+            "\n**{what}**: difference from {base} in points [95 % interval], p of the paired \
+             sign-flip test; ✓ = better with 95 % confidence, ✗ = worse\n"
+        );
+        let _ = writeln!(md, "{head}\n{rule}");
+        for (v, name) in c.variants.iter().enumerate() {
+            if v == c.baseline {
+                continue;
+            }
+            let mut row = format!("| {name} |");
+            for m in CompareMetric::ALL {
+                let d = &c.diffs[v][&m];
+                let mark = if d.diff.lo > 0.0 {
+                    " ✓"
+                } else if d.diff.hi < 0.0 {
+                    " ✗"
+                } else {
+                    ""
+                };
+                let _ = write!(
+                    row,
+                    " {:+.1} [{}, {}] p={:.3}{mark} |",
+                    d.diff.value,
+                    f(d.diff.lo),
+                    f(d.diff.hi),
+                    d.p_value
+                );
+            }
+            let _ = writeln!(md, "{row}");
+        }
+        md.push('\n');
+    }
+    md
+}
 /// Rows = objects + ALL; columns = variant × (estimator, refined) × metric.
 fn table(cells: &[Cell], test: &Dataset) -> String {
     let f = |v: Option<f64>| v.map_or("–".into(), |x| format!("{x:.1}"));
