@@ -74,7 +74,7 @@ pub mod obj;
 pub mod ply;
 mod xyz;
 pub use obj::load_obj;
-pub use ply::{PlyEncoding, load_ply, parse_ply, write_ply};
+pub use ply::{PlyEncoding, load_ply, parse_ply, write_ply, write_ply_textured};
 pub use xyz::{load_points_xyz, parse_points_xyz};
 
 /// Loads a mesh or point model by file extension (case-insensitive), converting `unit` to

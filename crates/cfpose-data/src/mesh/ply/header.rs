@@ -161,7 +161,13 @@ pub(super) struct Header {
     pub(super) body_start: usize,
     /// Number of lines the header takes (the body's first line is this + 1).
     pub(super) lines: usize,
+    /// The texture image of a `comment TextureFile NAME` line (BOP's and MeshLab's way of
+    /// naming it), as written: a path relative to the PLY's folder.
+    pub(super) texture_file: Option<String>,
 }
+
+/// The comment keyword that names the texture image.
+const TEXTURE_FILE_COMMENT: &str = "TextureFile";
 
 /// Splits the header off `bytes`. Lines end in `\n` (a `\r` before it is dropped).
 pub(super) fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
@@ -169,6 +175,7 @@ pub(super) fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
     let mut line_no = 0;
     let mut format = None;
     let mut elements: Vec<Element> = Vec::new();
+    let mut texture_file = None;
     loop {
         let Some(nl) = bytes
             .get(pos..)
@@ -200,7 +207,21 @@ pub(super) fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             continue;
         }
         match first {
-            None | Some("comment") | Some("obj_info") => {}
+            Some("comment") => {
+                if words.next() == Some(TEXTURE_FILE_COMMENT) {
+                    // The rest of the line, so a name with spaces survives.
+                    let name = text
+                        .trim_start()
+                        .trim_start_matches("comment")
+                        .trim_start()
+                        .trim_start_matches(TEXTURE_FILE_COMMENT)
+                        .trim();
+                    if !name.is_empty() && texture_file.is_none() {
+                        texture_file = Some(name.to_owned());
+                    }
+                }
+            }
+            None | Some("obj_info") => {}
             Some("format") => {
                 let enc = words.next().unwrap_or_default();
                 let version = words.next().unwrap_or_default();
@@ -270,6 +291,7 @@ pub(super) fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
         elements,
         body_start: pos,
         lines: line_no,
+        texture_file,
     })
 }
 

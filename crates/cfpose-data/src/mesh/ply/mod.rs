@@ -20,4 +20,4 @@ mod read;
 mod write;
 
 pub use read::{load_ply, parse_ply};
-pub use write::{PlyEncoding, write_ply};
+pub use write::{PlyEncoding, write_ply, write_ply_textured};

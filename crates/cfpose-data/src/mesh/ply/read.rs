@@ -27,7 +27,8 @@ pub fn load_ply(path: &Path, unit: LengthUnit) -> Result<Mesh> {
 ///
 /// The vertex element must have `x`, `y`, `z`; `nx ny nz`, `red green blue` (alpha ignored)
 /// and `texture_u texture_v` (or `s t`) are read when present. Faces (`vertex_indices` or
-/// `vertex_index`) are fanned into triangles and bounds-checked.
+/// `vertex_index`) are fanned into triangles and bounds-checked. A `comment TextureFile NAME`
+/// header line sets `texture_path` to NAME beside `path` (whether or not that file exists).
 pub fn parse_ply(bytes: &[u8], path: &Path, unit: LengthUnit) -> Result<Mesh> {
     let header = parse_header(bytes, path)?;
     let body = bytes.get(header.body_start..).unwrap_or_default();
@@ -98,6 +99,9 @@ pub fn parse_ply(bytes: &[u8], path: &Path, unit: LengthUnit) -> Result<Mesh> {
     if reader.has_trailing_data() {
         tracing::warn!("{}: data after the last element ignored", path.display());
     }
+    mesh.texture_path = header
+        .texture_file
+        .map(|t| path.parent().unwrap_or(Path::new("")).join(t));
     Ok(mesh)
 }
 
@@ -397,6 +401,17 @@ mod tests {
         );
         assert_eq!(m.uvs.as_ref().unwrap()[2], [1.0, 1.0]);
         assert_eq!(m.texture_path, None);
+    }
+
+    #[test]
+    fn texture_file_comment_names_the_texture_beside_the_file() {
+        let text = ASCII_QUAD.replace(
+            "comment hand-made\n",
+            "comment hand-made\ncomment TextureFile obj 7.png \ncomment TextureFile other.png\n",
+        );
+        let m = parse_ply(text.as_bytes(), p(), LengthUnit::Millimetre).unwrap();
+        assert_eq!(m.texture_path, Some(Path::new("m/obj 7.png").to_path_buf()));
+        assert_eq!(m.faces.len(), 2);
     }
 
     /// A binary file with an unknown element before the vertices, an int16 and a skipped list

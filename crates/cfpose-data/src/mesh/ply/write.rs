@@ -26,7 +26,28 @@ pub enum PlyEncoding {
 /// alpha` (uchar, alpha 255) when it has colours, `texture_u texture_v` (float) when it has
 /// UVs; faces as `list uchar int vertex_indices`. Floats are 32-bit, as in BOP's files.
 pub fn write_ply(path: &Path, mesh: &Mesh, unit: LengthUnit, encoding: PlyEncoding) -> Result<()> {
-    let bytes = encode_ply(mesh, unit, encoding, path)?;
+    let bytes = encode_ply(mesh, unit, encoding, None, path)?;
+    io::write_atomic(path, &bytes)
+}
+
+/// [`write_ply`] with a `comment TextureFile TEXTURE_FILE` header line, the way BOP's
+/// `models/` name the texture that sits beside the PLY (e.g. `obj_000001.png`); the reader
+/// sets [`Mesh::texture_path`] from it. `mesh.texture_path` itself is not written.
+pub fn write_ply_textured(
+    path: &Path,
+    mesh: &Mesh,
+    unit: LengthUnit,
+    encoding: PlyEncoding,
+    texture_file: &str,
+) -> Result<()> {
+    if texture_file.trim().is_empty() || texture_file.contains(['\n', '\r']) {
+        return Err(DataError::invalid(
+            path,
+            "TextureFile",
+            format!("texture file name {texture_file:?} is empty or spans lines"),
+        ));
+    }
+    let bytes = encode_ply(mesh, unit, encoding, Some(texture_file), path)?;
     io::write_atomic(path, &bytes)
 }
 
@@ -35,6 +56,7 @@ fn encode_ply(
     mesh: &Mesh,
     unit: LengthUnit,
     encoding: PlyEncoding,
+    texture_file: Option<&str>,
     path: &Path,
 ) -> Result<Vec<u8>> {
     let n = mesh.vertices_m.len();
@@ -121,6 +143,9 @@ fn encode_ply(
         LengthUnit::Millimetre => "mm",
     };
     let _ = writeln!(header, "comment written by cfpose, unit {unit_name}");
+    if let Some(t) = texture_file {
+        let _ = writeln!(header, "comment TextureFile {t}");
+    }
     let _ = writeln!(header, "element vertex {n}");
     header.push_str("property float x\nproperty float y\nproperty float z\n");
     if normals.is_some() {
@@ -276,6 +301,41 @@ mod tests {
         )
         .unwrap();
         assert_eq!(load_ply(&path, LengthUnit::Metre).unwrap(), plain);
+    }
+
+    #[test]
+    fn textured_ply_names_its_texture_and_reads_it_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("obj_000003.ply");
+        for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian] {
+            write_ply_textured(
+                &path,
+                &sample_mesh(),
+                LengthUnit::Millimetre,
+                enc,
+                "obj_000003.png",
+            )
+            .unwrap();
+            let text = std::fs::read(&path).unwrap();
+            let header = String::from_utf8_lossy(&text[..200]);
+            assert!(
+                header.contains("\ncomment TextureFile obj_000003.png\n"),
+                "{header}"
+            );
+            let back = load_ply(&path, LengthUnit::Millimetre).unwrap();
+            assert_eq!(back.texture_path, Some(dir.path().join("obj_000003.png")));
+            assert_eq!(back.uvs, sample_mesh().uvs);
+        }
+        let e = write_ply_textured(
+            &path,
+            &sample_mesh(),
+            LengthUnit::Metre,
+            PlyEncoding::Ascii,
+            "a\nb.png",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("TextureFile"), "{e}");
     }
 
     #[test]
