@@ -14,6 +14,7 @@ pub mod imageio;
 pub mod io;
 pub mod masks;
 pub mod mesh;
+pub mod model_set;
 pub mod objects;
 pub mod overlay;
 pub mod plot;

@@ -377,6 +377,16 @@ pub fn read_objects(root: &Path) -> Result<BTreeMap<u32, ObjectInfo>> {
     Ok(objects)
 }
 
+/// The symmetries (mm -> m) of every object of a `models_info.json`, keyed by object id: what
+/// a folder of meshes with its `models_info.json` (a BOP `models/`) says about its objects.
+pub fn read_models_info_symmetries(path: &Path) -> Result<BTreeMap<u32, Symmetries>> {
+    let entries: BTreeMap<String, ModelInfoJson> = load_json(path)?;
+    by_id(entries, path, "object")?
+        .into_iter()
+        .map(|(obj_id, (key, entry))| Ok((obj_id, read_symmetries(&entry, path, &key)?)))
+        .collect()
+}
+
 /// The symmetries of one `models_info.json` entry, mm -> m; `key` heads the field paths.
 fn read_symmetries(entry: &ModelInfoJson, path: &Path, key: &str) -> Result<Symmetries> {
     let mut syms = Symmetries::default();

@@ -25,6 +25,7 @@ use crate::dataset::bop::{
     SCENE_GT, SCENE_GT_INFO, TEST_TARGETS_BOP19,
 };
 use crate::mesh::{LengthUnit, Mesh, PlyEncoding, load_mesh, write_ply};
+use crate::model_set::{MODEL_NAMES, read_model_names};
 use crate::objects::BuiltinObject;
 use crate::render::{DEFAULT_ALBEDO, Shading};
 use crate::{
@@ -54,6 +55,8 @@ const EXACT_DIAMETER_MAX_VERTICES: usize = 6000;
 const DIAMETER_DIRECTIONS: usize = 256;
 /// Twice the area (m^2) below which a triangle is degenerate.
 const DEGENERATE_AREA2_M2: f64 = 1e-14;
+/// Normal given to a vertex whose normal must be recomputed but that no face touches.
+const FALLBACK_NORMAL: Vec3 = [0.0, 0.0, 1.0];
 /// Scenes sampled and rendered per parallel batch (bounds memory for huge runs).
 const SCENES_PER_BATCH: usize = 16;
 
@@ -189,10 +192,49 @@ pub fn builtin_synth_objects() -> Vec<SynthObject> {
         .collect()
 }
 
-/// Checks a loaded mesh: non-finite vertices and out-of-range indices are errors naming the
-/// file, degenerate triangles are dropped with a warning, and a mesh left with no faces is an
-/// error.
-pub fn sanitize_mesh(mut mesh: Mesh, path: &Path) -> Result<Mesh> {
+/// What [`sanitize_mesh_counted`] changed in a mesh.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MeshRepairs {
+    /// Degenerate triangles (repeated index or near-zero area) dropped.
+    pub dropped_faces: usize,
+    /// Vertex normals that were not finite or zero, recomputed from the adjacent faces.
+    pub recomputed_normals: usize,
+}
+
+impl MeshRepairs {
+    /// True when nothing changed.
+    pub fn is_empty(&self) -> bool {
+        self.dropped_faces == 0 && self.recomputed_normals == 0
+    }
+}
+
+impl std::fmt::Display for MeshRepairs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.is_empty() {
+            return f.write_str("none");
+        }
+        let mut parts = Vec::new();
+        if self.dropped_faces > 0 {
+            parts.push(format!("{} degenerate face(s) dropped", self.dropped_faces));
+        }
+        if self.recomputed_normals > 0 {
+            parts.push(format!("{} normal(s) recomputed", self.recomputed_normals));
+        }
+        f.write_str(&parts.join(", "))
+    }
+}
+
+/// [`sanitize_mesh_counted`] without the counts (the warning is still logged).
+pub fn sanitize_mesh(mesh: Mesh, path: &Path) -> Result<Mesh> {
+    sanitize_mesh_counted(mesh, path).map(|(m, _)| m)
+}
+
+/// Checks a loaded mesh before anything is rendered or written: non-finite vertices,
+/// out-of-range indices and non-finite UVs are errors naming the file; degenerate triangles
+/// are dropped and normals that are not finite or zero (the google_16k OBJs of the tuna can,
+/// mug and large clamp hold `vn nan nan nan`) are recomputed from the adjacent faces, with one
+/// warning counting both; a mesh left with no faces is an error.
+pub fn sanitize_mesh_counted(mut mesh: Mesh, path: &Path) -> Result<(Mesh, MeshRepairs)> {
     if let Some(i) = mesh
         .vertices_m
         .iter()
@@ -202,6 +244,17 @@ pub fn sanitize_mesh(mut mesh: Mesh, path: &Path) -> Result<Mesh> {
             path,
             "vertices",
             format!("vertex {i} is not finite: {:?}", mesh.vertices_m[i]),
+        ));
+    }
+    if let Some(i) = mesh
+        .uvs
+        .as_ref()
+        .and_then(|uv| uv.iter().position(|t| t.iter().any(|c| !c.is_finite())))
+    {
+        return Err(DataError::invalid(
+            path,
+            "uvs",
+            format!("texture coordinate {i} is not finite"),
         ));
     }
     let n = mesh.vertices_m.len();
@@ -219,26 +272,13 @@ pub fn sanitize_mesh(mut mesh: Mesh, path: &Path) -> Result<Mesh> {
     let before = mesh.faces.len();
     let v = &mesh.vertices_m;
     mesh.faces.retain(|f| {
-        let [a, b, c] = f.map(|i| v[i as usize]);
-        let (e1, e2) = (
-            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
-            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-        );
-        let cr = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        let area2 = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+        let area2 = norm(face_cross(v, f));
         f[0] != f[1] && f[1] != f[2] && f[0] != f[2] && area2 > DEGENERATE_AREA2_M2
     });
-    let dropped = before - mesh.faces.len();
-    if dropped > 0 {
-        tracing::warn!(
-            "{}: skipped {dropped} degenerate triangle(s) of {before}",
-            path.display()
-        );
-    }
+    let mut repairs = MeshRepairs {
+        dropped_faces: before - mesh.faces.len(),
+        recomputed_normals: 0,
+    };
     if mesh.faces.is_empty() {
         return Err(DataError::invalid(
             path,
@@ -250,13 +290,80 @@ pub fn sanitize_mesh(mut mesh: Mesh, path: &Path) -> Result<Mesh> {
             },
         ));
     }
-    Ok(mesh)
+    repairs.recomputed_normals = repair_normals(&mut mesh);
+    if !repairs.is_empty() {
+        tracing::warn!("{}: repaired: {repairs}", path.display());
+    }
+    Ok((mesh, repairs))
+}
+
+/// Twice the area vector of face `f` (edge cross product).
+fn face_cross(v: &[Vec3], f: &[u32; 3]) -> Vec3 {
+    let [a, b, c] = f.map(|i| v[i as usize]);
+    let (e1, e2) = (
+        [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+        [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+    );
+    [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ]
+}
+
+fn norm(v: Vec3) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// Replaces every normal that is not finite or has zero length by the area-weighted mean of
+/// the adjacent faces' normals (the unnormalised cross products weigh by area); a vertex no
+/// face touches gets [`FALLBACK_NORMAL`]. Returns how many were replaced.
+fn repair_normals(mesh: &mut Mesh) -> usize {
+    let Some(normals) = mesh.normals.as_mut() else {
+        return 0;
+    };
+    let bad: Vec<bool> = normals
+        .iter()
+        .map(|n| !n.iter().all(|c| c.is_finite()) || norm(*n) == 0.0)
+        .collect();
+    let count = bad.iter().filter(|&&b| b).count();
+    if count == 0 {
+        return 0;
+    }
+    let mut sums = vec![[0.0; 3]; normals.len()];
+    for f in &mesh.faces {
+        if !f.iter().any(|&i| bad[i as usize]) {
+            continue;
+        }
+        let c = face_cross(&mesh.vertices_m, f);
+        for &i in f {
+            let s = &mut sums[i as usize];
+            for k in 0..3 {
+                s[k] += c[k];
+            }
+        }
+    }
+    for (i, n) in normals.iter_mut().enumerate() {
+        if bad[i] {
+            let len = norm(sums[i]);
+            *n = if len > 0.0 {
+                sums[i].map(|c| c / len)
+            } else {
+                FALLBACK_NORMAL
+            };
+        }
+    }
+    count
 }
 
 /// Loads every `.ply` and `.obj` in `dir` (sorted by name) as objects, converting `unit` to
 /// metres. Files named `obj_NNNNNN.*` keep id NNNNNN; the others are numbered 1.. in order.
 /// A texture that is missing or cannot be read, or a texture without UVs, falls back to
 /// vertex colours (or a flat colour) with a warning.
+///
+/// When `dir` is a BOP `models/` folder (e.g. one written by `cfpose models`), its
+/// `models_info.json` gives the objects' symmetries and its [`MODEL_NAMES`] file their names;
+/// an object either file does not list keeps no symmetry and its file stem.
 pub fn load_object_dir(dir: &Path, unit: LengthUnit) -> Result<Vec<SynthObject>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| DataError::io(dir, e))?
@@ -286,6 +393,18 @@ pub fn load_object_dir(dir: &Path, unit: LengthUnit) -> Result<Vec<SynthObject>>
         })
         .collect();
     let all_named = named_ids.iter().all(Option::is_some);
+    let info_path = dir.join(MODELS_INFO);
+    let symmetries = if info_path.is_file() {
+        bop::read_models_info_symmetries(&info_path)?
+    } else {
+        BTreeMap::new()
+    };
+    let names_path = dir.join(MODEL_NAMES);
+    let names = if names_path.is_file() {
+        read_model_names(&names_path)?
+    } else {
+        BTreeMap::new()
+    };
     let mut out = Vec::with_capacity(files.len());
     let mut seen = std::collections::BTreeSet::new();
     for (i, path) in files.iter().enumerate() {
@@ -302,15 +421,16 @@ pub fn load_object_dir(dir: &Path, unit: LengthUnit) -> Result<Vec<SynthObject>>
             ));
         }
         let texture = load_texture(&mesh, path);
-        let name = path
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| format!("obj_{obj_id:06}"));
+        let name = names.get(&obj_id).cloned().unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| format!("obj_{obj_id:06}"))
+        });
         out.push(SynthObject {
             obj_id,
             name,
             mesh,
-            symmetries: Symmetries::default(),
+            symmetries: symmetries.get(&obj_id).cloned().unwrap_or_default(),
             texture,
         });
     }

@@ -172,6 +172,52 @@ fn bad_meshes_are_named_or_repaired() {
     assert!(e.contains("b.ply") && e.contains("no faces"), "{e}");
 }
 
+/// The google_16k OBJs of the tuna can, mug and large clamp hold `vn nan nan nan`: synth
+/// repairs them at load, so it renders and writes its models instead of failing after the
+/// last frame.
+#[test]
+fn a_flat_folder_with_nan_normals_synthesises_and_writes_its_models() {
+    let d = tempfile::tempdir().unwrap();
+    let objs_dir = d.path().join("objects");
+    std::fs::create_dir_all(&objs_dir).unwrap();
+    std::fs::write(
+        objs_dir.join("tet.obj"),
+        "v 0 0 0\nv 60 0 0\nv 0 60 0\nv 0 0 60\nvn 0 0 -1\nvn nan nan nan\n\
+         f 1//1 3//1 2//2\nf 1//1 2//2 4//1\nf 1//1 4//1 3//1\nf 2//2 3//1 4//1\n",
+    )
+    .unwrap();
+    let objects = load_object_dir(&objs_dir, LengthUnit::Millimetre).unwrap();
+    let normals = objects[0].mesh.normals.as_ref().unwrap();
+    assert!(normals.iter().flatten().all(|c| c.is_finite()));
+    let (width, height) = (48, 36);
+    let cfg = SynthConfig {
+        width,
+        height,
+        intrinsics: default_intrinsics(width, height),
+        scenes: 1,
+        frames_per_scene: 1,
+        objects_per_frame: (1, 1),
+        distractors: (0, 0),
+        ..SynthConfig::default()
+    };
+    let out = d.path().join("ds");
+    let s = generate(&out, &objects, &cfg, OutputMode::Create, &|| {}).unwrap();
+    assert_eq!(s.frames, 1);
+    let back = load_mesh(
+        &out.join(MODELS_DIR).join("obj_000001.ply"),
+        LengthUnit::Millimetre,
+    )
+    .unwrap();
+    assert_eq!(back.faces.len(), 4);
+    assert!(
+        back.normals
+            .unwrap()
+            .iter()
+            .flatten()
+            .all(|c| c.is_finite())
+    );
+}
+
 #[test]
 fn approximate_diameter_is_close() {
     let pts: Vec<Vec3> = (0..20_000)
