@@ -41,6 +41,9 @@ enum Command {
     Infer(cmd::infer::InferArgs),
     /// Show what the linked libtorch provides (threads, CUDA devices).
     Info,
+    /// Build a BOP models/ folder (mm PLYs, textures, models_info.json, names.json) from
+    /// textured meshes of real objects.
+    Models(cmd::models::ModelsArgs),
     /// Poses from camera frames: one RGB-D pair or a folder; writes poses.json, a BOP19 CSV
     /// and overlays.
     Predict(cmd::predict::PredictArgs),
@@ -73,6 +76,7 @@ fn main() -> std::process::ExitCode {
         Command::ImportDensefusion(args) => cmd::import::run(&args),
         Command::Infer(args) => cmd::infer::run(&args),
         Command::Info => cmd::info::run(),
+        Command::Models(args) => cmd::models::run(&args),
         Command::Predict(args) => cmd::predict::run(&args),
         Command::Synth(args) => cmd::synth::run(&args),
         Command::Train(args) => cmd::train::run(&args),

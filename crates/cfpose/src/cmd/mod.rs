@@ -8,6 +8,7 @@ pub mod eval;
 pub mod import;
 pub mod infer;
 pub mod info;
+pub mod models;
 pub mod overlays;
 pub mod predict;
 pub mod progress;
