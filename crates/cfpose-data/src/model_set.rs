@@ -217,7 +217,9 @@ pub fn build_model_set(cfg: &ModelSetConfig, out: &Path) -> Result<ModelSetSumma
         let (mesh, repairs) = sanitize_mesh_counted(mesh, &s.path)?;
         let non_manifold_edges = check_manifold(&mesh, &s.path)?;
         let texture = check_texture(&mesh, &s.path)?;
-        let obj_id = ids[&s.name];
+        let obj_id = *ids.get(&s.name).ok_or_else(|| {
+            DataError::invalid(&s.path, "obj_id", format!("no id for {:?}", s.name))
+        })?;
         let diameter_m = model_diameter(&mesh.vertices_m);
         let (symmetries, symmetry) = if symmetric.contains(&obj_id) {
             fit_symmetries(&mesh, diameter_m, &s.path)
