@@ -3,7 +3,10 @@
 //! visibility test, PNG writing (rgb, 16-bit depth, two masks per object) and the BOP JSON.
 //! Reported single-threaded (one rayon thread) and multi-threaded (frames in parallel), with
 //! the fast PNG setting the generator uses and with the `png` crate's default for comparison;
-//! plus the scene render alone.
+//! plus the scene render alone. Then the cost of each sim-to-real element of issue 13: the
+//! plain configuration (the look before it), everything on (the default), and everything on
+//! but one, interleaved over a few rounds (median frames/s, ratios against plain measured in
+//! the same run, so other load on the machine cancels out).
 //!
 //! `cargo bench -p cfpose-data --bench synth` — target: >= 25 frames/s on 2 cores.
 
@@ -14,13 +17,15 @@ use std::time::Instant;
 
 use cfpose_data::render::{Camera, Light, RenderObject, RenderOptions, render};
 use cfpose_data::synth::{
-    self, OutputMode, PngCompression, SynthConfig, builtin_synth_objects, rng_for,
+    self, OutputMode, PngCompression, SensorConfig, SynthConfig, builtin_synth_objects, rng_for,
 };
 
 const SCENES: u32 = 4;
 const FRAMES_PER_SCENE: u32 = 10;
 const OBJECTS: usize = 5;
 const RENDER_REPEATS: u32 = 40;
+/// Interleaved rounds of the realism ablation.
+const ABLATION_ROUNDS: usize = 3;
 
 fn config(compression: PngCompression, parallel: bool) -> SynthConfig {
     SynthConfig {
@@ -31,6 +36,105 @@ fn config(compression: PngCompression, parallel: bool) -> SynthConfig {
         parallel_frames: parallel,
         png_compression: compression,
         ..SynthConfig::default()
+    }
+}
+
+/// Frames per second of one generator run on `threads` threads.
+fn fps(threads: usize, cfg: &SynthConfig) -> f64 {
+    let objects = builtin_synth_objects();
+    let dir = tempfile::tempdir().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let out = dir.path().join("ds");
+    let s = pool
+        .install(|| synth::generate(&out, &objects, cfg, OutputMode::Create, &|| {}))
+        .unwrap();
+    s.frames_per_second()
+}
+
+/// Plain, all on, and all on but one element, interleaved; prints a Markdown table.
+fn realism_ablation(threads: usize) {
+    let all = config(PngCompression::Fast, true);
+    let plain = all.clone().without_randomisation();
+    let no_sensor_colour = SensorConfig {
+        white_balance: 0.0,
+        exposure_jitter_ev: 0.0,
+        gamma_jitter: 0.0,
+        ..all.sensor
+    };
+    let no_holes = SensorConfig {
+        hole_dropout: 0.0,
+        ..all.sensor
+    };
+    let configs: Vec<(&str, SynthConfig)> = vec![
+        (
+            "plain (`without_randomisation`, the look before #13)",
+            plain,
+        ),
+        ("all on (the default)", all.clone()),
+        (
+            "all on but random lights (`lights: None`)",
+            SynthConfig {
+                lights: None,
+                ..all.clone()
+            },
+        ),
+        (
+            "all on but highlights (`specular: None`)",
+            SynthConfig {
+                specular: None,
+                ..all.clone()
+            },
+        ),
+        (
+            "all on but procedural backgrounds",
+            SynthConfig {
+                procedural_background: false,
+                ..all.clone()
+            },
+        ),
+        (
+            "all on but intrinsics jitter",
+            SynthConfig {
+                intrinsics_jitter: None,
+                ..all.clone()
+            },
+        ),
+        (
+            "all on but white balance / exposure / gamma",
+            SynthConfig {
+                sensor: no_sensor_colour,
+                ..all.clone()
+            },
+        ),
+        (
+            "all on but dark / specular depth holes",
+            SynthConfig {
+                sensor: no_holes,
+                ..all.clone()
+            },
+        ),
+    ];
+    let mut runs: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
+    for _ in 0..ABLATION_ROUNDS {
+        for (r, (_, cfg)) in runs.iter_mut().zip(&configs) {
+            r.push(fps(threads, cfg));
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let medians: Vec<f64> = runs.iter_mut().map(median).collect();
+    println!(
+        "\nrealism ablation, {threads} thread(s), median of {ABLATION_ROUNDS} interleaved rounds:"
+    );
+    println!("| configuration | frames/s | vs plain |");
+    println!("| --- | ---: | ---: |");
+    for ((label, _), m) in configs.iter().zip(&medians) {
+        println!("| {label} | {m:.1} | {:.2} |", m / medians[0]);
     }
 }
 
@@ -116,4 +220,5 @@ fn main() {
         cores,
         &config(PngCompression::Balanced, true),
     );
+    realism_ablation(cores);
 }

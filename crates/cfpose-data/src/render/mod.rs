@@ -1,5 +1,7 @@
 //! A z-buffer triangle rasteriser for synthetic RGB-D frames: depth (z, metres), an instance
-//! id and, optionally, a Lambert-shaded colour per pixel (issue 3, "Renderer").
+//! id and, optionally, a shaded colour per pixel (issue 3, "Renderer"): Lambert diffuse from
+//! one or more directional or point lights of any colour, an ambient term and, per object, an
+//! optional Blinn–Phong highlight (issue 13, "Synthesis made for sim-to-real").
 //!
 //! Conventions: pinhole camera in the OpenCV convention (x right, y down, z forward), pixel
 //! centres at integer coordinates, so pixel (u, v) covers `[u - 0.5, u + 0.5) x [v - 0.5,
@@ -93,6 +95,67 @@ impl Default for Light {
     }
 }
 
+/// Where a [`Lamp`]'s light comes from, camera frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LightSource {
+    /// Parallel light; the direction towards the light (need not be unit length; zero = no
+    /// light).
+    Directional { direction_cam: [f64; 3] },
+    /// Light from a point, metres; no fall-off with distance (the strength is the colour).
+    Point { position_cam: [f64; 3] },
+}
+
+/// One light: a source and its colour, a per-channel diffuse factor (0..1 typical; a warm
+/// light has red > blue).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lamp {
+    pub source: LightSource,
+    pub color: [f32; 3],
+}
+
+/// A Blinn–Phong highlight: `strength * color * (n . h)^(2^shininess_log2)` per lamp, added to
+/// the diffuse colour (white highlights, as dielectrics have). The exponent is a power of two
+/// so the shader raises to it by repeated squaring instead of `powf`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Specular {
+    /// Fraction of full white at the mirror direction of a unit-colour lamp (0 = none).
+    pub strength: f32,
+    /// log2 of the Blinn–Phong exponent (3..=7 gives 8..128: broad to tight highlights).
+    pub shininess_log2: u8,
+}
+
+/// Largest `Specular::shininess_log2` honoured (exponent 2^12); higher values are clamped.
+pub const MAX_SHININESS_LOG2: u8 = 12;
+
+/// Everything that lights a frame: `albedo * (ambient + sum_i color_i * max(0, n . l_i)) +
+/// 255 * specular`, per channel.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Lighting {
+    /// Per-channel ambient factor.
+    pub ambient: [f32; 3],
+    pub lamps: Vec<Lamp>,
+    /// Highlight of each object, in the order of the objects passed to [`render_lit`];
+    /// objects past its end have none.
+    pub specular: Vec<Specular>,
+}
+
+impl From<&Light> for Lighting {
+    /// The single white directional light of [`Light`], no highlights; renders exactly as
+    /// [`Light`] always did.
+    fn from(light: &Light) -> Self {
+        Self {
+            ambient: [light.ambient; 3],
+            lamps: vec![Lamp {
+                source: LightSource::Directional {
+                    direction_cam: light.direction_cam,
+                },
+                color: [light.diffuse; 3],
+            }],
+            specular: Vec::new(),
+        }
+    }
+}
+
 /// Where an object's albedo comes from.
 #[derive(Debug, Clone, Copy)]
 pub enum Shading<'a> {
@@ -128,6 +191,9 @@ pub struct RenderOptions {
     pub color: bool,
     /// Rasterise bands of rows on the rayon pool (default true); the output is identical.
     pub parallel: bool,
+    /// Also return [`SurfaceMaps`] (albedo and highlight per pixel; needs `color`; default
+    /// false).
+    pub surface_maps: bool,
 }
 
 impl Default for RenderOptions {
@@ -137,6 +203,7 @@ impl Default for RenderOptions {
             cull_back_faces: true,
             color: true,
             parallel: true,
+            surface_maps: false,
         }
     }
 }
@@ -152,6 +219,19 @@ pub struct RenderOutput {
     pub instance: Vec<u16>,
     /// Shaded colour (background black), when [`RenderOptions::color`].
     pub rgb: Option<RgbImage>,
+    /// Albedo and highlight per pixel, when [`RenderOptions::surface_maps`] and `color`.
+    pub surface: Option<SurfaceMaps>,
+}
+
+/// What the shader saw per pixel, for sensor effects that depend on the material (an active
+/// depth sensor loses dark and mirror-like surfaces). Row-major, `width * height`, 0 on the
+/// background.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SurfaceMaps {
+    /// Albedo luma (Rec. 601 weights), 8-bit levels.
+    pub albedo_luma: Vec<u8>,
+    /// Largest channel of the added Blinn–Phong highlight, 8-bit levels (saturating).
+    pub specular: Vec<u8>,
 }
 
 impl RenderOutput {
@@ -184,16 +264,28 @@ impl RenderOutput {
     }
 }
 
-/// Renders `objects` seen by `camera`: depth, instance ids and (when `options.color`) a shaded
-/// RGB image, all `camera.width x camera.height`.
-///
-/// Faces with out-of-range vertex indices or non-finite vertices are skipped, as are
-/// zero-area faces. Objects with `instance_id` 0 are drawn into depth but stay background in
-/// `instance` (a debug assertion flags them).
+/// Renders `objects` seen by `camera` under one [`Light`]: depth, instance ids and (when
+/// `options.color`) a shaded RGB image, all `camera.width x camera.height`. See
+/// [`render_lit`] for several coloured lights and highlights.
 pub fn render(
     camera: &Camera,
     objects: &[RenderObject],
     light: &Light,
+    options: &RenderOptions,
+) -> RenderOutput {
+    render_lit(camera, objects, &Lighting::from(light), options)
+}
+
+/// Renders `objects` seen by `camera` under `lighting`: depth, instance ids and (when
+/// `options.color`) a shaded RGB image, all `camera.width x camera.height`.
+///
+/// Faces with out-of-range vertex indices or non-finite vertices are skipped, as are
+/// zero-area faces. Objects with `instance_id` 0 are drawn into depth but stay background in
+/// `instance` (a debug assertion flags them).
+pub fn render_lit(
+    camera: &Camera,
+    objects: &[RenderObject],
+    lighting: &Lighting,
     options: &RenderOptions,
 ) -> RenderOutput {
     debug_assert!(objects.iter().all(|o| o.instance_id >= 1));
@@ -210,6 +302,10 @@ pub fn render(
             depth_m: Vec::new(),
             instance: Vec::new(),
             rgb: options.color.then(|| RgbImage::new(w, h)),
+            surface: (options.color && options.surface_maps).then(|| SurfaceMaps {
+                albedo_luma: Vec::new(),
+                specular: Vec::new(),
+            }),
         };
     }
 
@@ -274,9 +370,13 @@ pub fn render(
             .for_each(raster_band);
     }
 
-    let rgb = options
-        .color
-        .then(|| raster::shade(camera, &tris, &frames, objects, &tri_id, light, options));
+    let (rgb, surface) = if options.color {
+        let (rgb, surface) =
+            raster::shade(camera, &tris, &frames, objects, &tri_id, lighting, options);
+        (Some(rgb), surface)
+    } else {
+        (None, None)
+    };
     for d in &mut depth {
         if !d.is_finite() {
             *d = 0.0;
@@ -288,6 +388,7 @@ pub fn render(
         depth_m: depth,
         instance,
         rgb,
+        surface,
     }
 }
 

@@ -9,7 +9,10 @@
 use image::RgbImage;
 use rayon::prelude::*;
 
-use super::{Camera, DEFAULT_ALBEDO, Light, RenderObject, RenderOptions, Shading};
+use super::{
+    Camera, DEFAULT_ALBEDO, LightSource, Lighting, MAX_SHININESS_LOG2, RenderObject, RenderOptions,
+    Shading, Specular, SurfaceMaps,
+};
 use crate::mesh::Mesh;
 
 /// `tri_id` of a pixel no triangle covers.
@@ -507,55 +510,156 @@ fn sample_texture(img: &RgbImage, uv: [f32; 2]) -> [f32; 3] {
     c
 }
 
-/// Shades every pixel whose `tri_id` names a triangle: albedo x (ambient + diffuse x max(0,
-/// n . l)); background black.
+/// Rec. 601 luma weights, for [`SurfaceMaps::albedo_luma`].
+const LUMA_WEIGHTS: [f32; 3] = [0.299, 0.587, 0.114];
+
+/// A lamp ready for the shader: unit direction or position, and colour.
+#[derive(Clone, Copy)]
+enum PreparedSource {
+    Directional([f32; 3]),
+    Point([f32; 3]),
+}
+
+/// [`Lighting`] normalised once per frame.
+struct PreparedLighting<'a> {
+    ambient: [f32; 3],
+    lamps: Vec<(PreparedSource, [f32; 3])>,
+    specular: &'a [Specular],
+    /// Whether any pixel needs its camera-frame position (point lights or highlights).
+    needs_position: bool,
+}
+
+impl<'a> PreparedLighting<'a> {
+    fn new(lighting: &'a Lighting) -> Self {
+        let lamps: Vec<(PreparedSource, [f32; 3])> = lighting
+            .lamps
+            .iter()
+            .map(|lamp| {
+                let source = match lamp.source {
+                    LightSource::Directional { direction_cam } => PreparedSource::Directional(
+                        normalize3(direction_cam.map(|c| c as f32)).unwrap_or([0.0; 3]),
+                    ),
+                    LightSource::Point { position_cam } => {
+                        PreparedSource::Point(position_cam.map(|c| c as f32))
+                    }
+                };
+                (source, lamp.color)
+            })
+            .collect();
+        let highlights = lighting.specular.iter().any(|s| s.strength > 0.0);
+        let points = lamps
+            .iter()
+            .any(|(s, _)| matches!(s, PreparedSource::Point(_)));
+        Self {
+            ambient: lighting.ambient,
+            lamps,
+            specular: &lighting.specular,
+            needs_position: highlights || points,
+        }
+    }
+}
+
+/// A shaded pixel: colour, albedo luma and highlight level.
+struct Shaded {
+    rgb: [u8; 3],
+    albedo_luma: u8,
+    specular: u8,
+}
+
+/// Shades every pixel whose `tri_id` names a triangle: albedo x (ambient + sum of lamp colour
+/// x max(0, n . l)) plus the object's highlight; background black. Returns the image and,
+/// when `options.surface_maps`, the albedo and highlight maps.
 pub(super) fn shade(
     camera: &Camera,
     tris: &SceneTris,
     frames: &[ObjectFrame],
     objects: &[RenderObject],
     tri_id: &[u32],
-    light: &Light,
+    lighting: &Lighting,
     options: &RenderOptions,
-) -> RgbImage {
+) -> (RgbImage, Option<SurfaceMaps>) {
     let (w, h) = (camera.width, camera.height);
-    let mut buf = vec![0u8; w as usize * h as usize * 3];
-    let l = light.direction_cam.map(|c| c as f32);
-    let l = normalize3(l).unwrap_or([0.0; 3]);
-    let shade_row = |(y, row): (usize, &mut [u8])| {
-        let py = y as f64;
-        let ids = &tri_id[y * w as usize..(y + 1) * w as usize];
-        for (x, &ti) in ids.iter().enumerate() {
-            if ti == NO_TRIANGLE {
-                continue;
-            }
-            let (obj, t) = tris.locate(ti);
-            let px = x as f64;
-            let wk = [0, 1, 2].map(|k| t.edge(k, px, py) * t.inv_z[k]);
-            let s = wk[0] + wk[1] + wk[2];
-            if s == 0.0 || !s.is_finite() {
-                continue;
-            }
-            let bk = wk.map(|v| (v / s) as f32);
-            let beta = if t.clip == UNCLIPPED {
-                bk
-            } else {
-                let cb = &tris.objects[obj].clip_bary[t.clip as usize];
-                [0, 1, 2].map(|i| bk[0] * cb[0][i] + bk[1] * cb[1][i] + bk[2] * cb[2][i])
-            };
-            let c = shade_pixel(t, &beta, &objects[obj], &frames[obj], l, light);
-            row[3 * x..3 * x + 3].copy_from_slice(&c);
-        }
+    let n_px = w as usize * h as usize;
+    let mut buf = vec![0u8; n_px * 3];
+    let maps = options.surface_maps;
+    let (mut luma, mut spec) = if maps {
+        (vec![0u8; n_px], vec![0u8; n_px])
+    } else {
+        (Vec::new(), Vec::new())
     };
+    let lighting = PreparedLighting::new(lighting);
+    let shade_row =
+        |(y, (row, (luma_row, spec_row))): (usize, (&mut [u8], (&mut [u8], &mut [u8])))| {
+            let py = y as f64;
+            let ids = &tri_id[y * w as usize..(y + 1) * w as usize];
+            for (x, &ti) in ids.iter().enumerate() {
+                if ti == NO_TRIANGLE {
+                    continue;
+                }
+                let (obj, t) = tris.locate(ti);
+                let px = x as f64;
+                let wk = [0, 1, 2].map(|k| t.edge(k, px, py) * t.inv_z[k]);
+                let s = wk[0] + wk[1] + wk[2];
+                if s == 0.0 || !s.is_finite() {
+                    continue;
+                }
+                let bk = wk.map(|v| (v / s) as f32);
+                let beta = if t.clip == UNCLIPPED {
+                    bk
+                } else {
+                    let cb = &tris.objects[obj].clip_bary[t.clip as usize];
+                    [0, 1, 2].map(|i| bk[0] * cb[0][i] + bk[1] * cb[1][i] + bk[2] * cb[2][i])
+                };
+                let specular = lighting.specular.get(obj).copied();
+                let c = shade_pixel(t, &beta, &objects[obj], &frames[obj], &lighting, specular);
+                row[3 * x..3 * x + 3].copy_from_slice(&c.rgb);
+                if maps {
+                    luma_row[x] = c.albedo_luma;
+                    spec_row[x] = c.specular;
+                }
+            }
+        };
     let row_len = 3 * w as usize;
+    // Without maps the map rows are empty slices, one per image row.
+    let map_len = if maps { w as usize } else { 0 };
     if row_len > 0 {
-        if options.parallel {
-            buf.par_chunks_mut(row_len).enumerate().for_each(shade_row);
+        let empty = || (0..h).map(|_| <&mut [u8]>::default()).collect::<Vec<_>>();
+        let (luma_rows, spec_rows): (Vec<&mut [u8]>, Vec<&mut [u8]>) = if maps {
+            (
+                luma.chunks_mut(map_len).collect(),
+                spec.chunks_mut(map_len).collect(),
+            )
         } else {
-            buf.chunks_mut(row_len).enumerate().for_each(shade_row);
+            (empty(), empty())
+        };
+        let rows = luma_rows.into_iter().zip(spec_rows);
+        if options.parallel {
+            buf.par_chunks_mut(row_len)
+                .zip(rows.collect::<Vec<_>>())
+                .enumerate()
+                .for_each(shade_row);
+        } else {
+            buf.chunks_mut(row_len)
+                .zip(rows)
+                .enumerate()
+                .for_each(shade_row);
         }
     }
-    RgbImage::from_raw(w, h, buf).unwrap_or_else(|| RgbImage::new(w, h))
+    let rgb = RgbImage::from_raw(w, h, buf).unwrap_or_else(|| RgbImage::new(w, h));
+    let surface = maps.then_some(SurfaceMaps {
+        albedo_luma: luma,
+        specular: spec,
+    });
+    (rgb, surface)
+}
+
+/// `x^(2^k)` by `k` squarings.
+#[inline]
+fn pow_2k(mut x: f32, k: u8) -> f32 {
+    for _ in 0..k.min(MAX_SHININESS_LOG2) {
+        x *= x;
+    }
+    x
 }
 
 /// The colour of one pixel of triangle `t` at original-face barycentrics `beta`.
@@ -564,9 +668,9 @@ fn shade_pixel(
     beta: &[f32; 3],
     object: &RenderObject,
     frame: &ObjectFrame,
-    l: [f32; 3],
-    light: &Light,
-) -> [u8; 3] {
+    lighting: &PreparedLighting,
+    specular: Option<Specular>,
+) -> Shaded {
     let mesh = object.mesh;
     let face = mesh.faces[t.face as usize].map(|i| i as usize);
     let mix3 = |a: [[f32; 3]; 3]| {
@@ -600,8 +704,60 @@ fn shade_pixel(
         },
         None => nf,
     };
-    let lambert = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
-    let k = light.ambient + light.diffuse * lambert;
+    // Camera-frame position of the pixel (only when a point light or a highlight needs it).
+    let p = if lighting.needs_position {
+        let v = face.map(|i| {
+            frame
+                .vertices
+                .get(i)
+                .map_or([0.0; 3], |v| v.p.map(|c| c as f32))
+        });
+        mix3(v)
+    } else {
+        [0.0; 3]
+    };
+    let highlight = specular.filter(|s| s.strength > 0.0);
+    let view = if highlight.is_some() {
+        normalize3(p.map(|c| -c)).unwrap_or([0.0, 0.0, -1.0])
+    } else {
+        [0.0; 3]
+    };
+    let dot3 = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let mut k = lighting.ambient;
+    let mut spec = [0.0f32; 3];
+    for &(source, color) in &lighting.lamps {
+        let l = match source {
+            PreparedSource::Directional(l) => l,
+            PreparedSource::Point(q) => {
+                normalize3([q[0] - p[0], q[1] - p[1], q[2] - p[2]]).unwrap_or([0.0; 3])
+            }
+        };
+        let lambert = dot3(n, l).max(0.0);
+        for c in 0..3 {
+            k[c] += color[c] * lambert;
+        }
+        if let Some(s) = highlight
+            && lambert > 0.0
+            && let Some(hv) = normalize3([l[0] + view[0], l[1] + view[1], l[2] + view[2]])
+        {
+            let nh = dot3(n, hv).max(0.0);
+            let f = s.strength * pow_2k(nh, s.shininess_log2);
+            for c in 0..3 {
+                spec[c] += f * color[c];
+            }
+        }
+    }
     // Round half up; `as` saturates to 0..=255.
-    albedo.map(|a| (a * k + 0.5) as u8)
+    let specular_levels = spec.map(|v| v * 255.0);
+    let rgb = [0, 1, 2].map(|c| (albedo[c] * k[c] + specular_levels[c] + 0.5) as u8);
+    let luma =
+        LUMA_WEIGHTS[0] * albedo[0] + LUMA_WEIGHTS[1] * albedo[1] + LUMA_WEIGHTS[2] * albedo[2];
+    let peak = specular_levels[0]
+        .max(specular_levels[1])
+        .max(specular_levels[2]);
+    Shaded {
+        rgb,
+        albedo_luma: (luma + 0.5) as u8,
+        specular: (peak + 0.5) as u8,
+    }
 }

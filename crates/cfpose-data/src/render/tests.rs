@@ -550,3 +550,148 @@ fn empty_scene_and_empty_image() {
     let out = draw(&unit_camera(0, 0), &[], &RenderOptions::default());
     assert!(out.depth_m.is_empty());
 }
+
+/// The middle of the run of pixels holding the largest value of `row` (8-bit values tie on a
+/// broad maximum; the lit profiles here are symmetric about their peak).
+fn peak_of(row: &[u8]) -> f64 {
+    let top = row.iter().copied().max().unwrap_or(0);
+    let first = row.iter().position(|&v| v == top).unwrap_or(0);
+    let last = row.iter().rposition(|&v| v == top).unwrap_or(0);
+    (first + last) as f64 / 2.0
+}
+
+/// A plane at z = 1 m facing the camera, 1.2 m wide, under [`vga_camera`].
+fn wall() -> Mesh {
+    square(-0.6, -0.45, 0.6, 0.45, 1.0)
+}
+
+fn lit(mesh: &Mesh, albedo: [u8; 3], lighting: &Lighting) -> RenderOutput {
+    let obj = RenderObject {
+        shading: Shading::Flat(albedo),
+        ..object(mesh, 1)
+    };
+    let opts = RenderOptions {
+        surface_maps: true,
+        ..RenderOptions::default()
+    };
+    render_lit(&vga_camera(), &[obj], lighting, &opts)
+}
+
+fn head_lamp(color: [f32; 3]) -> Lamp {
+    Lamp {
+        source: LightSource::Directional {
+            direction_cam: [0.0, 0.0, -1.0],
+        },
+        color,
+    }
+}
+
+#[test]
+fn a_red_light_makes_a_white_object_redder() {
+    let wall = wall();
+    let white = |color| Lighting {
+        ambient: [0.1; 3],
+        lamps: vec![head_lamp(color)],
+        specular: Vec::new(),
+    };
+    let px = |l: &Lighting| {
+        lit(&wall, [200, 200, 200], l)
+            .rgb
+            .map(|im| im.get_pixel(320, 240).0)
+    };
+    // 200 * (0.1 + 0.8) = 180 on every channel under a white lamp.
+    assert_eq!(px(&white([0.8; 3])), Some([180, 180, 180]));
+    // A red lamp: red 200 * 0.9, green and blue 200 * (0.1 + 0.2).
+    assert_eq!(px(&white([0.8, 0.2, 0.2])), Some([180, 60, 60]));
+    // Two lamps add; a coloured ambient tints the shadowed side.
+    let two = Lighting {
+        lamps: vec![head_lamp([0.3, 0.0, 0.0]), head_lamp([0.0, 0.0, 0.3])],
+        ..white([0.0; 3])
+    };
+    assert_eq!(px(&two), Some([80, 20, 80]));
+    // The old `Light` renders exactly as its `Lighting`.
+    let light = Light::default();
+    let obj = object(&wall, 1);
+    assert_eq!(
+        render(&vga_camera(), &[obj], &light, &RenderOptions::default()),
+        render_lit(
+            &vga_camera(),
+            &[obj],
+            &Lighting::from(&light),
+            &RenderOptions::default()
+        )
+    );
+}
+
+#[test]
+fn the_highlight_peaks_at_the_mirror_direction() {
+    // Light 15 degrees to the right of the wall's normal: the mirror ray through the camera
+    // hits the wall at x = tan(15 deg), pixel 500 * 0.268 + 319.5 = 453.5 on the middle row.
+    let a = 15f64.to_radians();
+    let wall = wall();
+    let lighting = |strength| Lighting {
+        ambient: [0.1; 3],
+        lamps: vec![Lamp {
+            source: LightSource::Directional {
+                direction_cam: [a.sin(), 0.0, -a.cos()],
+            },
+            color: [0.5; 3],
+        }],
+        specular: vec![Specular {
+            strength,
+            shininess_log2: 7,
+        }],
+    };
+    let out = lit(&wall, [100, 100, 100], &lighting(0.6));
+    let (Some(rgb), Some(maps)) = (&out.rgb, &out.surface) else {
+        panic!("colour and maps asked for")
+    };
+    let row: Vec<u8> = (0..640).map(|x| rgb.get_pixel(x, 240).0[0]).collect();
+    let peak_x = peak_of(&row);
+    assert!((peak_x - 453.5).abs() <= 1.5, "peak at {peak_x}");
+    let peak = peak_x.round() as usize;
+    // Diffuse 100 * (0.1 + 0.5 cos 15) = 58; at the peak the highlight adds 0.6 * 0.5 * 255.
+    assert!(
+        row[peak] >= 58 + 75 && row[50] <= 60,
+        "{} {}",
+        row[peak],
+        row[50]
+    );
+    assert!(maps.specular[240 * 640 + peak] >= 75 && maps.specular[240 * 640 + 50] < 5);
+    // Albedo luma is the surface's, whatever the light.
+    assert_eq!(maps.albedo_luma[240 * 640 + peak], 100);
+    // Without a highlight the wall's row (pixels 20..=619) is flat.
+    let matte = lit(&wall, [100, 100, 100], &lighting(0.0));
+    let row = |o: &RenderOutput| -> Vec<u8> {
+        o.rgb
+            .as_ref()
+            .map(|im| (20..620).map(|x| im.get_pixel(x, 240).0[0]).collect())
+            .unwrap_or_default()
+    };
+    let flat = row(&matte);
+    assert!(flat.iter().all(|&v| v == flat[0]), "matte wall is uniform");
+}
+
+#[test]
+fn a_point_light_is_brightest_right_under_it() {
+    // A lamp 0.5 m in front of the wall at x = 0.3 m: its foot is pixel 500 * 0.3 + 319.5.
+    let wall = wall();
+    let lighting = Lighting {
+        ambient: [0.0; 3],
+        lamps: vec![Lamp {
+            source: LightSource::Point {
+                position_cam: [0.3, 0.0, 0.5],
+            },
+            color: [1.0; 3],
+        }],
+        specular: Vec::new(),
+    };
+    let out = lit(&wall, [250, 250, 250], &lighting);
+    let Some(rgb) = &out.rgb else {
+        panic!("no colour")
+    };
+    let row: Vec<u8> = (0..640).map(|x| rgb.get_pixel(x, 240).0[1]).collect();
+    let peak = peak_of(&row);
+    assert!((peak - 469.5).abs() <= 1.5, "peak at {peak}");
+    assert!(row[469] == 250 && row[20] < 200, "{} {}", row[469], row[20]);
+}

@@ -1,4 +1,6 @@
-//! One synthetic frame: the scene rendered with colour, the sensor model applied, and per
+//! One synthetic frame: the scene rendered with colour under the view's lights and the
+//! scene's highlights, the sensor model applied (colour response, noise, blur, depth noise and
+//! holes), and per
 //! annotated object its solo render for the full silhouette, the bop19 visibility test
 //! against the noisy sensor depth, boxes and pixel counts (bop_toolkit `calc_gt_info`).
 
@@ -7,13 +9,13 @@ use image::{GrayImage, RgbImage};
 use rand::Rng;
 
 use super::scene::{Scene, View};
-use super::sensor::{GaussTable, degrade_rgb, sensor_depth};
+use super::sensor::{ColorResponse, GaussTable, degrade_rgb, sensor_depth, surface_holes};
 use super::{SynthConfig, SynthObject};
 use crate::MM_PER_M;
 use crate::dataset::bop::EMPTY_BBOX;
 use crate::imageio::{DepthImage, MASK_ON};
 use crate::render::{
-    Camera, Light, RenderObject, RenderOptions, Shading, render, render_silhouette_bbox,
+    Camera, Lighting, RenderObject, RenderOptions, Shading, render_lit, render_silhouette_bbox,
 };
 use crate::types::PxCounts;
 
@@ -39,6 +41,8 @@ pub struct Frame {
     pub rgb: RgbImage,
     /// Raw units of the config's depth scale, 0 = missing.
     pub depth: DepthImage,
+    /// The intrinsics it was rendered with (jittered per frame when asked).
+    pub intrinsics: Intrinsics,
     pub instances: Vec<FrameInstance>,
 }
 
@@ -86,7 +90,7 @@ pub fn render_frame(
     rng: &mut impl Rng,
 ) -> Frame {
     let camera = Camera {
-        intrinsics: cfg.intrinsics,
+        intrinsics: view.intrinsics,
         width: cfg.width,
         height: cfg.height,
     };
@@ -116,22 +120,24 @@ pub fn render_frame(
         shading: Shading::Texture(&scene.table_texture),
         instance_id: list.len() as u16 + 1,
     });
-    let light = Light {
-        direction_cam: view.light_dir_cam,
-        ambient: view.ambient,
-        diffuse: view.diffuse,
+    let lighting = Lighting {
+        specular: scene.specular.clone(),
+        ..view.lighting.clone()
     };
     let options = RenderOptions {
         color: true,
         parallel: cfg.parallel_render,
+        surface_maps: cfg.sensor.surface_holes_enabled(),
         ..RenderOptions::default()
     };
-    let full = render(&camera, &list, &light, &options);
+    let full = render_lit(&camera, &list, &lighting, &options);
 
-    // Colour: background where nothing was drawn, gain, sensor noise and blur.
+    // Colour: background where nothing was drawn, the camera's response (gain, white balance,
+    // exposure, gamma), sensor noise and blur.
     let mut rgb = full
         .rgb
         .unwrap_or_else(|| RgbImage::new(cfg.width, cfg.height));
+    let response = ColorResponse::sample(view.gain, &cfg.sensor, rng);
     {
         let bg = scene.background.as_raw();
         let px = rgb.as_mut();
@@ -142,7 +148,7 @@ pub fn render_frame(
                 } else {
                     px[i * 3 + c]
                 };
-                px[i * 3 + c] = (f32::from(v) * view.gain[c]).round().clamp(0.0, 255.0) as u8;
+                px[i * 3 + c] = response.apply(c, v);
             }
         }
     }
@@ -154,7 +160,7 @@ pub fn render_frame(
         rng,
     );
 
-    let raw = sensor_depth(
+    let mut raw = sensor_depth(
         &full.depth_m,
         &camera,
         cfg.depth_scale_mm,
@@ -162,6 +168,9 @@ pub fn render_frame(
         gauss,
         rng,
     );
+    if let Some(maps) = &full.surface {
+        surface_holes(&mut raw, maps, &cfg.sensor, rng);
+    }
     let sensor_m: Vec<f64> = raw
         .iter()
         .map(|&r| f64::from(r) * cfg.depth_scale_mm / MM_PER_M)
@@ -178,13 +187,13 @@ pub fn render_frame(
     for (i, p) in scene.objects.iter().enumerate() {
         let o = &objects[p.index];
         let pose = list[i].pose;
-        let solo = render(
+        let solo = render_lit(
             &camera,
             &[RenderObject {
                 instance_id: 1,
                 ..list[i]
             }],
-            &light,
+            &Lighting::default(),
             &solo_options,
         );
         let mask: Vec<bool> = solo.depth_m.iter().map(|&d| d > 0.0).collect();
@@ -201,7 +210,8 @@ pub fn render_frame(
                 if s > 0.0 {
                     valid += 1;
                 }
-                let diff = (f64::from(solo.depth_m[idx]) - s) * ray_factor(&cfg.intrinsics, x, y);
+                let diff =
+                    (f64::from(solo.depth_m[idx]) - s) * ray_factor(&camera.intrinsics, x, y);
                 if s == 0.0 || diff <= cfg.visib_delta_m {
                     visib[idx] = true;
                     n_visib += 1;
@@ -238,6 +248,7 @@ pub fn render_frame(
     Frame {
         rgb,
         depth,
+        intrinsics: camera.intrinsics,
         instances,
     }
 }

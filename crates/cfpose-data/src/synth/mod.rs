@@ -34,10 +34,12 @@ use crate::{
 
 pub mod frame;
 pub mod output;
+pub mod realism;
 pub mod scene;
 pub mod sensor;
 
 pub use output::{CONTACT_SHEET, PngCompression};
+pub use realism::{CameraPreset, IntrinsicsJitter, LightsConfig, SpecularConfig};
 pub use sensor::SensorConfig;
 
 /// BOP's visibility tolerance for the bop19 rule (metres along the ray).
@@ -67,8 +69,12 @@ pub enum Placement {
     FreeFloating,
 }
 
-/// Everything that shapes a synthetic dataset.
+/// Everything that shapes a synthetic dataset. The defaults turn on the domain randomisation
+/// of issue 13 (random lights and highlights, procedural backgrounds, intrinsics jitter, the
+/// sensor's colour errors and material-dependent depth holes); [`SynthConfig::plain`] is the
+/// look before it. Fields missing from a serialised config take the defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SynthConfig {
     pub width: u32,
     pub height: u32,
@@ -104,6 +110,17 @@ pub struct SynthConfig {
     /// parallel: that already fills the cores).
     pub parallel_render: bool,
     pub png_compression: PngCompression,
+    /// Random coloured lights per frame; `None`: one white directional light and a grey
+    /// ambient term (the plain look).
+    pub lights: Option<LightsConfig>,
+    /// Random Blinn–Phong highlights per surface; `None`: Lambert shading only.
+    pub specular: Option<SpecularConfig>,
+    /// Random procedural textures (noise, stripes, checker, wood) on the table and the far
+    /// background; false: the plain table textures and a noisy gradient behind.
+    pub procedural_background: bool,
+    /// Per-frame jitter of `intrinsics`, written per frame to `scene_camera.json`; `None`:
+    /// every frame uses `intrinsics`.
+    pub intrinsics_jitter: Option<IntrinsicsJitter>,
 }
 
 /// Intrinsics of the default camera for an image size: LineMOD's focal length scaled to the
@@ -143,7 +160,174 @@ impl Default for SynthConfig {
             parallel_frames: true,
             parallel_render: false,
             png_compression: PngCompression::Fast,
+            lights: Some(LightsConfig::default()),
+            specular: Some(SpecularConfig::default()),
+            procedural_background: true,
+            intrinsics_jitter: Some(IntrinsicsJitter::default()),
         }
+    }
+}
+
+impl SynthConfig {
+    /// The default configuration without the domain randomisation of issue 13: one white
+    /// light, Lambert shading, plain table textures and background, fixed intrinsics and
+    /// [`SensorConfig::plain`]. It renders byte for byte what the generator rendered before.
+    pub fn plain() -> Self {
+        Self::default().without_randomisation()
+    }
+
+    /// This configuration with every issue-13 element switched off (camera, sizes and counts
+    /// kept).
+    pub fn without_randomisation(self) -> Self {
+        Self {
+            lights: None,
+            specular: None,
+            procedural_background: false,
+            intrinsics_jitter: None,
+            sensor: SensorConfig {
+                white_balance: 0.0,
+                exposure_jitter_ev: 0.0,
+                gamma_jitter: 0.0,
+                dark_hole_luma: 0.0,
+                specular_hole_level: 0.0,
+                hole_dropout: 0.0,
+                ..self.sensor
+            },
+            ..self
+        }
+    }
+
+    /// This configuration seen through `preset`: its image size, intrinsics and viewpoint
+    /// distances.
+    pub fn with_camera(self, preset: CameraPreset) -> Self {
+        match preset {
+            CameraPreset::Default => Self {
+                intrinsics: default_intrinsics(self.width, self.height),
+                ..self
+            },
+            CameraPreset::Ycbv => Self {
+                width: realism::YCBV_SIZE.0,
+                height: realism::YCBV_SIZE.1,
+                intrinsics: realism::YCBV_INTRINSICS,
+                distance_m: realism::YCBV_DISTANCE_M,
+                ..self
+            },
+        }
+    }
+
+    /// Checks the fields `generate` relies on; the error names the field (as it is spelt in
+    /// the serialised config).
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let bad = |field: &str, reason: String| Err(DataError::invalid(path, field, reason));
+        let range = |(lo, hi): (f64, f64)| lo.is_finite() && hi.is_finite() && lo <= hi;
+        if self.width == 0 || self.height == 0 {
+            return bad("width/height", "the image size must be at least 1x1".into());
+        }
+        if self.scenes == 0 || self.frames_per_scene == 0 {
+            return bad(
+                "scenes/frames_per_scene",
+                "scenes and frames must all be at least 1".into(),
+            );
+        }
+        let k = &self.intrinsics;
+        if ![k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0 {
+            return bad(
+                "intrinsics",
+                format!("fx, fy must be > 0 and all finite: {k:?}"),
+            );
+        }
+        if !range(self.distance_m) || self.distance_m.0 <= 0.0 {
+            return bad(
+                "distance_m",
+                format!("must be 0 < MIN <= MAX metres, got {:?}", self.distance_m),
+            );
+        }
+        if !range(self.elevation_deg) {
+            return bad(
+                "elevation_deg",
+                format!("must be MIN <= MAX, got {:?}", self.elevation_deg),
+            );
+        }
+        if !(self.color_gain.is_finite() && (0.0..1.0).contains(&self.color_gain)) {
+            return bad(
+                "color_gain",
+                format!("must be in [0, 1), got {}", self.color_gain),
+            );
+        }
+        if let Err((field, reason)) = self.sensor.validate() {
+            return bad(field, reason);
+        }
+        if let Some(l) = &self.lights {
+            if l.count.0 < 1 || l.count.0 > l.count.1 || l.count.1 > realism::MAX_LIGHTS {
+                return bad(
+                    "lights.count",
+                    format!(
+                        "must be 1 <= MIN <= MAX <= {}, got {:?}",
+                        realism::MAX_LIGHTS,
+                        l.count
+                    ),
+                );
+            }
+            if !(0.0..=1.0).contains(&l.point_probability) {
+                return bad(
+                    "lights.point_probability",
+                    format!("is a probability in [0, 1], got {}", l.point_probability),
+                );
+            }
+            for (field, r) in [
+                ("lights.point_distance_m", l.point_distance_m),
+                ("lights.temperature_k", l.temperature_k),
+                ("lights.strength", l.strength),
+                ("lights.ambient", l.ambient),
+            ] {
+                if !range(r) || r.0 < 0.0 {
+                    return bad(field, format!("must be 0 <= MIN <= MAX, got {r:?}"));
+                }
+            }
+            if !(l.tint.is_finite() && (0.0..1.0).contains(&l.tint)) {
+                return bad("lights.tint", format!("must be in [0, 1), got {}", l.tint));
+            }
+        }
+        if let Some(sp) = &self.specular {
+            if !(0.0..=1.0).contains(&sp.probability) {
+                return bad(
+                    "specular.probability",
+                    format!("is a probability in [0, 1], got {}", sp.probability),
+                );
+            }
+            if !range(sp.strength) || sp.strength.0 < 0.0 {
+                return bad(
+                    "specular.strength",
+                    format!("must be 0 <= MIN <= MAX, got {:?}", sp.strength),
+                );
+            }
+            let (lo, hi) = sp.shininess_log2;
+            if lo > hi || hi > crate::render::MAX_SHININESS_LOG2 {
+                return bad(
+                    "specular.shininess_log2",
+                    format!(
+                        "must be MIN <= MAX <= {}, got {:?}",
+                        crate::render::MAX_SHININESS_LOG2,
+                        sp.shininess_log2
+                    ),
+                );
+            }
+        }
+        if let Some(j) = &self.intrinsics_jitter {
+            if !(j.focal_fraction.is_finite() && (0.0..0.5).contains(&j.focal_fraction)) {
+                return bad(
+                    "intrinsics_jitter.focal_fraction",
+                    format!("must be in [0, 0.5), got {}", j.focal_fraction),
+                );
+            }
+            if !(j.principal_px.is_finite() && j.principal_px >= 0.0) {
+                return bad(
+                    "intrinsics_jitter.principal_px",
+                    format!("must be finite and >= 0 pixels, got {}", j.principal_px),
+                );
+            }
+        }
+        Ok(())
     }
 }
 
@@ -432,18 +616,19 @@ pub struct ExampleFrame {
     pub instances: Vec<ExampleInstance>,
 }
 
-/// Renders one `width`×`height` frame of the built-in objects (ids 1..=9) with the default
-/// scene settings and `objects` annotated objects, without writing files: the frame the API
+/// Renders one `width`×`height` frame of the built-in objects (ids 1..=9) with the plain
+/// ([`SynthConfig::plain`]) scene settings and `objects` annotated objects, without writing files: the frame the API
 /// examples, tests and benchmarks run on.
 pub fn example_frame(width: u32, height: u32, objects: usize, seed: u64) -> Result<ExampleFrame> {
     let synth_objects = builtin_synth_objects();
+    // The plain look: the frame downstream tests and benchmarks were tuned on.
     let cfg = SynthConfig {
         width,
         height,
         intrinsics: default_intrinsics(width, height),
         objects_per_frame: (objects, objects),
         seed,
-        ..SynthConfig::default()
+        ..SynthConfig::plain()
     };
     let mut rng = rng_for(seed, 0, None);
     let scene = scene::sample_scene(&mut rng, &synth_objects, &cfg);
@@ -460,7 +645,7 @@ pub fn example_frame(width: u32, height: u32, objects: usize, seed: u64) -> Resu
     let depth_m = imageio::depth_to_metres(&fr.depth, cfg.depth_scale_mm);
     Ok(ExampleFrame {
         frame: crate::sample::FrameImages::new(fr.rgb, depth_m)?,
-        intrinsics: cfg.intrinsics,
+        intrinsics: fr.intrinsics,
         instances: fr
             .instances
             .into_iter()
@@ -601,13 +786,7 @@ pub fn generate(
     if objects.is_empty() {
         return Err(DataError::invalid(out, "objects", "no objects to place"));
     }
-    if cfg.width == 0 || cfg.height == 0 || cfg.scenes == 0 || cfg.frames_per_scene == 0 {
-        return Err(DataError::invalid(
-            out,
-            "config",
-            "image size, scenes and frames must all be at least 1",
-        ));
-    }
+    cfg.validate(out)?;
     let exists = out.exists();
     if exists && !out.is_dir() {
         return Err(DataError::invalid(
@@ -829,7 +1008,7 @@ fn frame_info(
     FrameInfo {
         scene_id,
         im_id,
-        intrinsics: cfg.intrinsics,
+        intrinsics: fr.intrinsics,
         depth_scale_mm: cfg.depth_scale_mm,
         width: cfg.width,
         height: cfg.height,

@@ -1,22 +1,25 @@
 //! Scene sampling: a textured table plane at world `z = 0` (z up), objects resting on it in
 //! random stable-ish poses (a random box face down, a random turn about the up axis) or
-//! floating above it, non-overlapping footprints, random primitive distractors, and per frame
-//! a camera on a hemisphere looking at the scene centre, a light and a colour gain.
+//! floating above it, non-overlapping footprints, random primitive distractors, per surface a
+//! random highlight, and per frame a camera on a hemisphere looking at the scene centre, its
+//! (jittered) intrinsics, the lights and a colour gain.
 //!
 //! Footprints do not overlap: interpenetrating objects would make ground truth no real
 //! sensor could see; occlusion still comes from the viewpoint (objects behind others).
 
 use cfpose_geom::pose::axis_angle;
-use cfpose_geom::{Pose, Vec3};
+use cfpose_geom::{Intrinsics, Pose, Vec3};
 use image::RgbImage;
 use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 use rand::seq::SliceRandom;
 
+use super::realism::{jitter_intrinsics, sample_lighting, sample_specular};
 use super::{Placement, SynthConfig, SynthObject};
 use crate::mesh::Mesh;
 use crate::objects::shapes::{grid_box, lathe};
 use crate::objects::texture::{self, random_color};
+use crate::render::{Light, Lighting, Specular};
 
 /// Tries per object to find a free spot on the table before it is left out.
 const PLACEMENT_TRIES: u32 = 60;
@@ -28,6 +31,8 @@ const NATURAL_FACE_PROBABILITY: f64 = 0.5;
 const FLOAT_HEIGHT_M: (f64, f64) = (0.02, 0.25);
 /// Side of the square table, metres.
 const TABLE_SIDE_M: f64 = 1.4;
+/// Side of a procedural table texture, pixels (5.5 mm per pixel on the 1.4 m table).
+const PROCEDURAL_TABLE_PX: u32 = 256;
 /// Side lengths of random distractor primitives, metres.
 const DISTRACTOR_SIZE_M: (f64, f64) = (0.03, 0.12);
 /// Segments of round distractors.
@@ -60,17 +65,20 @@ pub struct Scene {
     pub background: RgbImage,
     /// Point the camera looks at (world).
     pub centre: Vec3,
+    /// Highlight per surface in drawing order: objects, distractors, table; empty without
+    /// [`SynthConfig::specular`].
+    pub specular: Vec<Specular>,
 }
 
-/// The per-frame viewpoint and lighting.
-#[derive(Debug, Clone, Copy)]
+/// The per-frame viewpoint, camera and lighting.
+#[derive(Debug, Clone)]
 pub struct View {
     /// World -> camera.
     pub camera_from_world: Pose,
-    /// Direction towards the light, camera frame.
-    pub light_dir_cam: Vec3,
-    pub ambient: f32,
-    pub diffuse: f32,
+    /// This frame's intrinsics (the config's, jittered when asked).
+    pub intrinsics: Intrinsics,
+    /// Lights in the camera frame (the scene's highlights are added when rendering).
+    pub lighting: Lighting,
     /// Per-channel multiplier applied to the rendered colour.
     pub gain: [f32; 3],
 }
@@ -270,7 +278,7 @@ pub fn sample_scene(rng: &mut impl Rng, objects: &[SynthObject], cfg: &SynthConf
         cfg.placement,
         &mut taken,
     );
-    let distractors = d_meshes
+    let distractors: Vec<Distractor> = d_meshes
         .into_iter()
         .zip(d_poses)
         .filter_map(|(mesh, p)| {
@@ -281,13 +289,31 @@ pub fn sample_scene(rng: &mut impl Rng, objects: &[SynthObject], cfg: &SynthConf
             })
         })
         .collect();
+    let (table_texture, background) = if cfg.procedural_background {
+        (
+            texture::procedural(rng, PROCEDURAL_TABLE_PX, PROCEDURAL_TABLE_PX),
+            texture::procedural(rng, cfg.width, cfg.height),
+        )
+    } else {
+        (
+            texture::table_texture(rng),
+            texture::background(rng, cfg.width, cfg.height),
+        )
+    };
+    // Drawn last, and only when asked, so the plain configuration's draws stay as they were.
+    let surfaces = placed.len() + distractors.len() + 1;
+    let specular = match &cfg.specular {
+        Some(sp) => (0..surfaces).map(|_| sample_specular(rng, sp)).collect(),
+        None => Vec::new(),
+    };
     Scene {
         objects: placed,
         distractors,
         table: table_mesh(),
-        table_texture: texture::table_texture(rng),
-        background: texture::background(rng, cfg.width, cfg.height),
+        table_texture,
+        background,
         centre: [0.0, 0.0, 0.03],
+        specular,
     }
 }
 
@@ -308,7 +334,7 @@ pub fn look_at(eye: Vector3<f64>, target: Vector3<f64>, roll: f64) -> Pose {
     Pose::new(r, -(r * eye))
 }
 
-/// Samples one frame's viewpoint, light and colour gain.
+/// Samples one frame's viewpoint, intrinsics, lights and colour gain.
 pub fn sample_view(rng: &mut impl Rng, scene: &Scene, cfg: &SynthConfig) -> View {
     let el = uniform(rng, cfg.elevation_deg).to_radians();
     let az = rng.random_range(0.0..std::f64::consts::TAU);
@@ -323,12 +349,27 @@ pub fn sample_view(rng: &mut impl Rng, scene: &Scene, cfg: &SynthConfig) -> View
     let l_world = Vector3::new(l_el.cos() * l_az.cos(), l_el.cos() * l_az.sin(), l_el.sin());
     let l_cam = camera_from_world.r * l_world;
     let g = cfg.color_gain;
-    View {
-        camera_from_world,
-        light_dir_cam: [l_cam.x, l_cam.y, l_cam.z],
+    let plain_light = Light {
+        direction_cam: [l_cam.x, l_cam.y, l_cam.z],
         ambient: rng.random_range(0.2..0.45),
         diffuse: rng.random_range(0.5..0.85),
-        gain: [0; 3].map(|_| uniform(rng, (1.0 - g, 1.0 + g)) as f32),
+    };
+    let gain = [0; 3].map(|_| uniform(rng, (1.0 - g, 1.0 + g)) as f32);
+    // The issue-13 draws come after the plain ones, and only when enabled, so the plain
+    // configuration renders what it always did.
+    let lighting = match &cfg.lights {
+        Some(l) => sample_lighting(rng, l, &camera_from_world, target),
+        None => Lighting::from(&plain_light),
+    };
+    let intrinsics = match &cfg.intrinsics_jitter {
+        Some(j) => jitter_intrinsics(rng, &cfg.intrinsics, j),
+        None => cfg.intrinsics,
+    };
+    View {
+        camera_from_world,
+        intrinsics,
+        lighting,
+        gain,
     }
 }
 

@@ -1,5 +1,6 @@
 //! Sensor realism for synthetic frames: RGB-D depth noise growing with distance, missing depth
-//! at grazing angles and depth edges, quantisation to the depth scale, RGB noise and blur.
+//! at grazing angles, depth edges and on dark or mirror-like surfaces, quantisation to the
+//! depth scale; the colour camera's white balance, exposure and gamma, RGB noise and blur.
 //!
 //! Gaussian samples come from a quantile table indexed by random bits: exact enough for
 //! sensor noise and several times faster than Box–Muller per pixel.
@@ -9,7 +10,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::MM_PER_M;
-use crate::render::Camera;
+use crate::render::{Camera, SurfaceMaps};
 
 /// Entries of the Gaussian quantile table (a power of two).
 const GAUSS_TABLE_LEN: usize = 4096;
@@ -34,12 +35,53 @@ pub struct SensorConfig {
     pub rgb_noise_sigma: f64,
     /// Passes of a 3x3 binomial blur over the RGB image (0 = sharp).
     pub rgb_blur_passes: u32,
+    /// White-balance error: red and blue gains `1 +- t * white_balance` in opposite
+    /// directions (a warm or cold cast, `t` uniform in `[-1, 1]`) and green `1 +- t' *
+    /// white_balance / 2` (a tint); 0 disables it.
+    #[serde(default)]
+    pub white_balance: f64,
+    /// Exposure error, stops: the image is scaled by `2^e`, `e` uniform in `+-` this; 0
+    /// disables it.
+    #[serde(default)]
+    pub exposure_jitter_ev: f64,
+    /// Gamma error: levels go through `x^g`, `g` uniform in `1 +-` this; 0 disables it.
+    #[serde(default)]
+    pub gamma_jitter: f64,
+    /// Depth goes missing (with [`Self::hole_dropout`]) where the albedo luma is below this,
+    /// 8-bit levels: dark surfaces return too little of the projector's light; 0 disables it.
+    #[serde(default)]
+    pub dark_hole_luma: f64,
+    /// Depth goes missing (with [`Self::hole_dropout`]) where the rendered highlight reaches
+    /// this many 8-bit levels: mirror-like spots blind the sensor; 0 disables it.
+    #[serde(default)]
+    pub specular_hole_level: f64,
+    /// Probability that a dark or highlighted pixel loses its depth.
+    #[serde(default)]
+    pub hole_dropout: f64,
 }
 
 impl Default for SensorConfig {
-    /// Kinect-like magnitudes: 1.5 mm + 2.5 mm at 1 m; 75° grazing cut-off; half the pixels
-    /// at 2 cm depth jumps dropped; 10 m range; 2 levels of RGB noise, one blur pass.
+    /// [`Self::plain`] plus the camera's colour errors and material-dependent holes: white
+    /// balance within 10 %, exposure within 0.4 stops, gamma within 15 %; 90 % of the pixels
+    /// darker than 30 levels of albedo or with a highlight of 60 levels lose their depth.
     fn default() -> Self {
+        Self {
+            white_balance: 0.1,
+            exposure_jitter_ev: 0.4,
+            gamma_jitter: 0.15,
+            dark_hole_luma: 30.0,
+            specular_hole_level: 60.0,
+            hole_dropout: 0.9,
+            ..Self::plain()
+        }
+    }
+}
+
+impl SensorConfig {
+    /// The sensor before issue 13, Kinect-like magnitudes: 1.5 mm + 2.5 mm at 1 m; 75° grazing
+    /// cut-off; half the pixels at 2 cm depth jumps dropped; 10 m range; 2 levels of RGB
+    /// noise, one blur pass; no colour errors, no material-dependent holes.
+    pub fn plain() -> Self {
         Self {
             depth_sigma_a_m: 0.0015,
             depth_sigma_b_per_m: 0.0025,
@@ -49,11 +91,86 @@ impl Default for SensorConfig {
             max_range_m: 10.0,
             rgb_noise_sigma: 2.0,
             rgb_blur_passes: 1,
+            white_balance: 0.0,
+            exposure_jitter_ev: 0.0,
+            gamma_jitter: 0.0,
+            dark_hole_luma: 0.0,
+            specular_hole_level: 0.0,
+            hole_dropout: 0.0,
         }
     }
-}
 
-impl SensorConfig {
+    /// Whether [`surface_holes`] has anything to do (and the renderer must return
+    /// [`SurfaceMaps`]).
+    pub fn surface_holes_enabled(&self) -> bool {
+        self.hole_dropout > 0.0 && (self.dark_hole_luma > 0.0 || self.specular_hole_level > 0.0)
+    }
+
+    /// Checks every field: non-negative, finite where it must be, probabilities in `[0, 1]`;
+    /// the error names the field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let non_negative: [(&'static str, f64); 8] = [
+            ("sensor.depth_sigma_a_m", self.depth_sigma_a_m),
+            ("sensor.depth_sigma_b_per_m", self.depth_sigma_b_per_m),
+            ("sensor.rgb_noise_sigma", self.rgb_noise_sigma),
+            ("sensor.white_balance", self.white_balance),
+            ("sensor.exposure_jitter_ev", self.exposure_jitter_ev),
+            ("sensor.gamma_jitter", self.gamma_jitter),
+            ("sensor.dark_hole_luma", self.dark_hole_luma),
+            ("sensor.specular_hole_level", self.specular_hole_level),
+        ];
+        for (name, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((name, format!("must be finite and >= 0, got {v}")));
+            }
+        }
+        for (name, v) in [
+            ("sensor.edge_dropout", self.edge_dropout),
+            ("sensor.hole_dropout", self.hole_dropout),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err((name, format!("is a probability in [0, 1], got {v}")));
+            }
+        }
+        if self.white_balance >= 1.0 {
+            return Err((
+                "sensor.white_balance",
+                format!(
+                    "must be below 1 (a gain of 1 - it must stay positive), got {}",
+                    self.white_balance
+                ),
+            ));
+        }
+        if self.gamma_jitter >= 1.0 {
+            return Err((
+                "sensor.gamma_jitter",
+                format!(
+                    "must be below 1 (gamma must stay positive), got {}",
+                    self.gamma_jitter
+                ),
+            ));
+        }
+        if !(0.0..=90.0).contains(&self.grazing_angle_deg) {
+            return Err((
+                "sensor.grazing_angle_deg",
+                format!("must be in [0, 90] degrees, got {}", self.grazing_angle_deg),
+            ));
+        }
+        if self.edge_jump_m.is_nan() || self.edge_jump_m < 0.0 {
+            return Err((
+                "sensor.edge_jump_m",
+                format!("must be >= 0, got {}", self.edge_jump_m),
+            ));
+        }
+        if self.max_range_m.is_nan() || self.max_range_m <= 0.0 {
+            return Err((
+                "sensor.max_range_m",
+                format!("must be > 0, got {}", self.max_range_m),
+            ));
+        }
+        Ok(())
+    }
+
     /// A perfect sensor: no noise, no dropout, no blur (quantisation stays).
     pub fn ideal() -> Self {
         Self {
@@ -65,6 +182,7 @@ impl SensorConfig {
             max_range_m: f64::INFINITY,
             rgb_noise_sigma: 0.0,
             rgb_blur_passes: 0,
+            ..Self::plain()
         }
     }
 }
@@ -211,6 +329,92 @@ pub fn sensor_depth(
         }
     }
     raw
+}
+
+/// Number of 8-bit levels.
+const LEVELS: usize = 256;
+
+/// The colour camera's response for one frame: per channel, an 8-bit level in, the level out,
+/// after the scene's colour gain, the white balance, the exposure and the gamma.
+#[derive(Debug, Clone)]
+pub struct ColorResponse {
+    lut: [[u8; LEVELS]; 3],
+}
+
+impl ColorResponse {
+    /// Draws this frame's white balance, exposure and gamma errors (each only when enabled in
+    /// `cfg`, so a disabled effect draws nothing) and combines them with `gain`.
+    pub fn sample(gain: [f32; 3], cfg: &SensorConfig, rng: &mut impl Rng) -> Self {
+        let mut scale = gain.map(f64::from);
+        if cfg.white_balance > 0.0 {
+            let warm = rng.random_range(-1.0..=1.0) * cfg.white_balance;
+            let tint = rng.random_range(-1.0..=1.0) * cfg.white_balance / 2.0;
+            let wb = [1.0 + warm, 1.0 + tint, 1.0 - warm];
+            scale = [0, 1, 2].map(|c| scale[c] * wb[c]);
+        }
+        if cfg.exposure_jitter_ev > 0.0 {
+            let ev = rng.random_range(-cfg.exposure_jitter_ev..=cfg.exposure_jitter_ev);
+            scale = scale.map(|s| s * 2f64.powf(ev));
+        }
+        let gamma = if cfg.gamma_jitter > 0.0 {
+            1.0 + rng.random_range(-cfg.gamma_jitter..=cfg.gamma_jitter)
+        } else {
+            1.0
+        };
+        Self::new(scale, gamma, gain)
+    }
+
+    /// Levels `v -> 255 * (clamp(v * scale / 255))^gamma`. With `scale == gain` and gamma 1
+    /// this is the f32 `(v * gain).round()` of the plain pipeline, bit for bit.
+    fn new(scale: [f64; 3], gamma: f64, gain: [f32; 3]) -> Self {
+        let mut lut = [[0u8; LEVELS]; 3];
+        for (c, table) in lut.iter_mut().enumerate() {
+            let plain = scale[c] == f64::from(gain[c]) && gamma == 1.0;
+            for (v, out) in table.iter_mut().enumerate() {
+                let level = if plain {
+                    f64::from((v as f32 * gain[c]).round())
+                } else {
+                    let x = (v as f64 * scale[c] / 255.0).clamp(0.0, 1.0);
+                    (255.0 * x.powf(gamma)).round()
+                };
+                *out = level.clamp(0.0, 255.0) as u8;
+            }
+        }
+        Self { lut }
+    }
+
+    /// The identity response.
+    pub fn identity() -> Self {
+        Self::new([1.0; 3], 1.0, [1.0; 3])
+    }
+
+    /// The output level of channel `c` (0..3) for input level `v`.
+    #[inline]
+    pub fn apply(&self, c: usize, v: u8) -> u8 {
+        self.lut[c][usize::from(v)]
+    }
+}
+
+/// Removes depth (sets raw 0) with probability `cfg.hole_dropout` where the albedo is darker
+/// than `cfg.dark_hole_luma` or the highlight reaches `cfg.specular_hole_level`. Draws one
+/// random number per such pixel that still has depth, nothing otherwise.
+pub fn surface_holes(raw: &mut [u16], maps: &SurfaceMaps, cfg: &SensorConfig, rng: &mut impl Rng) {
+    if !cfg.surface_holes_enabled() {
+        return;
+    }
+    debug_assert_eq!(raw.len(), maps.albedo_luma.len());
+    let dark = cfg.dark_hole_luma;
+    let shiny = cfg.specular_hole_level;
+    for ((r, &luma), &spec) in raw.iter_mut().zip(&maps.albedo_luma).zip(&maps.specular) {
+        if *r == 0 {
+            continue;
+        }
+        let is_dark = dark > 0.0 && f64::from(luma) < dark;
+        let is_shiny = shiny > 0.0 && f64::from(spec) >= shiny;
+        if (is_dark || is_shiny) && rng.random::<f64>() < cfg.hole_dropout {
+            *r = 0;
+        }
+    }
 }
 
 /// Adds Gaussian noise of `sigma` levels to every channel, then blurs `passes` times with a
@@ -363,6 +567,104 @@ mod tests {
         let flat = SensorConfig::ideal();
         let raw = sensor_depth(&depth, &cam(), 0.1, &flat, &GaussTable::new(), &mut rng);
         assert!(raw[12 * w + 10] > 0);
+    }
+
+    fn maps(luma: u8, spec: u8, n: usize) -> SurfaceMaps {
+        SurfaceMaps {
+            albedo_luma: vec![luma; n],
+            specular: vec![spec; n],
+        }
+    }
+
+    #[test]
+    fn dark_and_specular_pixels_lose_depth_only_when_holes_are_on() {
+        let n = 32 * 24;
+        let cfg = SensorConfig {
+            hole_dropout: 1.0,
+            ..SensorConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // Half the image dark albedo (10 levels), half mid-grey (128).
+        let mut m = maps(128, 0, n);
+        m.albedo_luma[..n / 2].fill(10);
+        let mut raw = vec![5000u16; n];
+        surface_holes(&mut raw, &m, &cfg, &mut rng);
+        assert!(raw[..n / 2].iter().all(|&r| r == 0), "dark loses depth");
+        assert!(raw[n / 2..].iter().all(|&r| r == 5000), "grey keeps it");
+        // A strong highlight on grey albedo loses depth; a weak one keeps it.
+        let mut m = maps(128, 200, n);
+        m.specular[n / 2..].fill(10);
+        let mut raw = vec![5000u16; n];
+        surface_holes(&mut raw, &m, &cfg, &mut rng);
+        assert!(raw[..n / 2].iter().all(|&r| r == 0));
+        assert!(raw[n / 2..].iter().all(|&r| r == 5000));
+        // Off: nothing changes.
+        let mut raw = vec![5000u16; n];
+        surface_holes(&mut raw, &maps(0, 255, n), &SensorConfig::plain(), &mut rng);
+        assert!(raw.iter().all(|&r| r == 5000));
+        // The default drops most but not all of them.
+        let mut raw = vec![5000u16; n];
+        surface_holes(&mut raw, &maps(0, 0, n), &SensorConfig::default(), &mut rng);
+        let lost = raw.iter().filter(|&&r| r == 0).count() as f64 / n as f64;
+        assert!(lost > 0.8 && lost < 0.97, "{lost}");
+    }
+
+    #[test]
+    fn colour_response_applies_white_balance_exposure_and_gamma() {
+        // The plain response is the old `(v * gain).round()`.
+        let gain = [1.1f32, 0.95, 1.0];
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let plain = ColorResponse::sample(gain, &SensorConfig::plain(), &mut rng);
+        for v in 0..=255u8 {
+            for c in 0..3 {
+                let want = (f32::from(v) * gain[c]).round().clamp(0.0, 255.0) as u8;
+                assert_eq!(plain.apply(c, v), want);
+            }
+        }
+        // White balance: red and blue move in opposite directions; the mean of a grey image
+        // changes per channel as the gains say.
+        let cfg = SensorConfig {
+            white_balance: 0.3,
+            ..SensorConfig::plain()
+        };
+        let (mut warmer, mut colder) = (0, 0);
+        for seed in 0..20 {
+            let r = ColorResponse::sample([1.0; 3], &cfg, &mut ChaCha8Rng::seed_from_u64(seed));
+            let (red, blue) = (i32::from(r.apply(0, 100)), i32::from(r.apply(2, 100)));
+            assert!((red - 100) * (blue - 100) <= 0, "{red} {blue}");
+            assert!((red - 100).abs() <= 30 && (i32::from(r.apply(1, 100)) - 100).abs() <= 15);
+            if red > blue {
+                warmer += 1;
+            } else if blue > red {
+                colder += 1;
+            }
+        }
+        assert!(warmer > 3 && colder > 3, "{warmer} {colder}");
+        // Exposure scales every channel alike; gamma > 1 darkens mid-tones, keeps 0 and 255.
+        let up = ColorResponse::new([2.0; 3], 1.0, [1.0; 3]);
+        assert_eq!(
+            (up.apply(0, 60), up.apply(1, 60), up.apply(2, 200)),
+            (120, 120, 255)
+        );
+        let g = ColorResponse::new([1.0; 3], 1.2, [1.0; 3]);
+        assert!(g.apply(0, 128) < 128 && g.apply(0, 0) == 0 && g.apply(0, 255) == 255);
+        assert_eq!(ColorResponse::identity().apply(1, 77), 77);
+    }
+
+    #[test]
+    fn sensor_validation_names_the_field() {
+        let bad = SensorConfig {
+            hole_dropout: 1.5,
+            ..SensorConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "sensor.hole_dropout");
+        let bad = SensorConfig {
+            gamma_jitter: f64::NAN,
+            ..SensorConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "sensor.gamma_jitter");
+        assert!(SensorConfig::default().validate().is_ok());
+        assert!(SensorConfig::ideal().validate().is_ok());
     }
 
     #[test]

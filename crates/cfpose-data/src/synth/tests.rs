@@ -187,3 +187,167 @@ fn approximate_diameter_is_close() {
         "{approx} {exact}"
     );
 }
+
+/// FNV-1a over every file's path and bytes, in path order.
+fn tree_hash(root: &Path) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for (p, bytes) in files(root) {
+        for b in p.to_string_lossy().bytes().chain(bytes) {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// [`tree_hash`] of `tiny_cfg("test")` without randomisation, as the generator wrote it before
+/// issue 13 (measured on the commit before it).
+const PLAIN_TREE_HASH: u64 = 0xd90d_d1bf_9bab_2717;
+
+#[test]
+fn the_plain_configuration_renders_what_the_generator_did_before() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("a");
+    let cfg = tiny_cfg("test").without_randomisation();
+    generate(
+        &a,
+        &builtin_synth_objects(),
+        &cfg,
+        OutputMode::Create,
+        &|| {},
+    )
+    .unwrap();
+    assert_eq!(tree_hash(&a), PLAIN_TREE_HASH);
+    // And the randomised default does not.
+    let b = d.path().join("b");
+    generate(
+        &b,
+        &builtin_synth_objects(),
+        &tiny_cfg("test"),
+        OutputMode::Create,
+        &|| {},
+    )
+    .unwrap();
+    assert_ne!(tree_hash(&b), PLAIN_TREE_HASH);
+}
+
+#[test]
+fn jittered_intrinsics_are_written_per_frame_and_match_the_masks() {
+    let d = tempfile::tempdir().unwrap();
+    let objects = builtin_synth_objects();
+    let cfg = SynthConfig {
+        intrinsics_jitter: Some(IntrinsicsJitter {
+            focal_fraction: 0.05,
+            principal_px: 4.0,
+        }),
+        ..tiny_cfg("test")
+    };
+    let out = d.path().join("ds");
+    generate(&out, &objects, &cfg, OutputMode::Create, &|| {}).unwrap();
+    let ds = Dataset::open(&out, None, "test", None).unwrap();
+    let ks: Vec<Intrinsics> = ds.frames.iter().map(|f| f.intrinsics).collect();
+    assert!(
+        ks.iter().all(|k| *k != cfg.intrinsics),
+        "every frame jittered"
+    );
+    assert!(ks.windows(2).all(|w| w[0] != w[1]), "a new K per frame");
+    let camera = |intrinsics| crate::render::Camera {
+        intrinsics,
+        width: cfg.width,
+        height: cfg.height,
+    };
+    let options = crate::render::RenderOptions {
+        color: false,
+        cull_back_faces: false,
+        ..crate::render::RenderOptions::default()
+    };
+    let (mut same, mut nominal_diff, mut checked) = (0u64, 0u64, 0);
+    for f in &ds.frames {
+        for i in &f.instances {
+            let Some(o) = objects.iter().find(|o| o.obj_id == i.obj_id) else {
+                panic!("unknown object {}", i.obj_id)
+            };
+            let written = imageio::read_mask(i.mask_path.as_ref().unwrap(), None).unwrap();
+            let obj = crate::render::RenderObject {
+                mesh: &o.mesh,
+                pose: i.pose,
+                shading: Shading::Flat([0; 3]),
+                instance_id: 1,
+            };
+            let light = crate::render::Light::default();
+            let from_gt = crate::render::render(&camera(f.intrinsics), &[obj], &light, &options);
+            let nominal = crate::render::render(&camera(cfg.intrinsics), &[obj], &light, &options);
+            for (idx, p) in written.pixels().enumerate() {
+                let on = p.0[0] > 0;
+                same += u64::from(on == (from_gt.depth_m[idx] > 0.0));
+                nominal_diff += u64::from(on != (nominal.depth_m[idx] > 0.0));
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked >= 6);
+    let px = checked as u64 * u64::from(cfg.width * cfg.height);
+    assert_eq!(same, px, "GT K and pose reproduce every mask pixel");
+    assert!(
+        nominal_diff > 50,
+        "the nominal K would not ({nominal_diff} px off)"
+    );
+}
+
+#[test]
+fn bad_config_fields_are_named() {
+    let d = tempfile::tempdir().unwrap();
+    let objects = builtin_synth_objects();
+    let out = d.path().join("ds");
+    let err = |cfg: SynthConfig| {
+        generate(&out, &objects, &cfg, OutputMode::Create, &|| {})
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err(SynthConfig {
+        lights: Some(LightsConfig {
+            count: (0, 2),
+            ..LightsConfig::default()
+        }),
+        ..tiny_cfg("train")
+    });
+    assert!(e.contains("lights.count"), "{e}");
+    let e = err(SynthConfig {
+        distance_m: (1.0, 0.5),
+        ..tiny_cfg("train")
+    });
+    assert!(e.contains("distance_m"), "{e}");
+    let e = err(SynthConfig {
+        specular: Some(SpecularConfig {
+            shininess_log2: (3, 40),
+            ..SpecularConfig::default()
+        }),
+        ..tiny_cfg("train")
+    });
+    assert!(e.contains("specular.shininess_log2"), "{e}");
+    let e = err(SynthConfig {
+        sensor: SensorConfig {
+            hole_dropout: -0.1,
+            ..SensorConfig::default()
+        },
+        ..tiny_cfg("train")
+    });
+    assert!(e.contains("sensor.hole_dropout"), "{e}");
+    assert!(!out.exists(), "nothing written");
+}
+
+#[test]
+fn the_ycbv_preset_and_config_round_trip() {
+    let cfg = SynthConfig::default().with_camera(CameraPreset::Ycbv);
+    assert_eq!((cfg.width, cfg.height), (640, 480));
+    assert_eq!(cfg.intrinsics.fx, 1066.778);
+    assert_eq!(cfg.intrinsics.cy, 241.3109);
+    assert_eq!(cfg.distance_m, (0.5, 1.5));
+    let json = serde_json::to_string(&cfg).unwrap();
+    let back: SynthConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, cfg);
+    // Fields left out take the (randomised) defaults.
+    let partial: SynthConfig = serde_json::from_str(r#"{"scenes": 3}"#).unwrap();
+    assert_eq!(partial.scenes, 3);
+    assert_eq!(partial.lights, Some(LightsConfig::default()));
+}
