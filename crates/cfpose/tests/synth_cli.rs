@@ -131,3 +131,57 @@ fn bad_input_is_named() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("furlong") && e.contains("mm"), "{e}");
 }
+
+#[test]
+fn ycbv_camera_plain_and_jittered() {
+    let d = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = d.path().join(name);
+        let mut c = cfpose();
+        c.args(["synth", "--out"]).arg(&out).args([
+            "--split", "test", "--scenes", "1", "--frames", "2", "--seed", "3", "--camera", "ycbv",
+        ]);
+        let o = c.args(extra).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        Dataset::open(&out, None, "test", None).unwrap()
+    };
+    let ycbv = [1066.778, 1067.487, 312.9869, 241.3109];
+    let k = |f: &cfpose_data::FrameInfo| {
+        let i = f.intrinsics;
+        [i.fx, i.fy, i.cx, i.cy]
+    };
+    // Plain: YCB-V's K exactly, at 640x480.
+    let plain = run("plain", &["--plain"]);
+    for f in &plain.frames {
+        assert_eq!((f.width, f.height), (640, 480));
+        assert_eq!(k(f), ycbv);
+    }
+    // Randomised: a jittered K per frame, within 1 % / 3 px of YCB-V's.
+    let jittered = run("jittered", &[]);
+    for f in &jittered.frames {
+        let got = k(f);
+        assert_ne!(got, ycbv);
+        assert!((got[0] / ycbv[0] - 1.0).abs() <= 0.01 && (got[2] - ycbv[2]).abs() <= 3.0);
+    }
+    // Jitter switched off alone: YCB-V's K again.
+    let fixed = run("fixed", &["--disable", "intrinsics-jitter,lights"]);
+    assert!(fixed.frames.iter().all(|f| k(f) == ycbv));
+
+    // A size the preset is not calibrated at is refused by name.
+    let mut c = cfpose();
+    let o = c
+        .args(["synth", "--camera", "ycbv", "--size", "320x240", "--out"])
+        .arg(d.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--camera ycbv") && e.contains("640x480"), "{e}");
+    let o = cfpose()
+        .args(["synth", "--distance", "2-1", "--out"])
+        .arg(d.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("MIN-MAX"));
+}

@@ -55,15 +55,17 @@ pub struct SensorConfig {
     /// this many 8-bit levels: mirror-like spots blind the sensor; 0 disables it.
     #[serde(default)]
     pub specular_hole_level: f64,
-    /// Probability that a dark or highlighted pixel loses its depth.
+    /// Probability that a dark or highlighted pixel loses its depth (1 = all of them: no
+    /// random draws).
     #[serde(default)]
     pub hole_dropout: f64,
 }
 
 impl Default for SensorConfig {
     /// [`Self::plain`] plus the camera's colour errors and material-dependent holes: white
-    /// balance within 10 %, exposure within 0.4 stops, gamma within 15 %; 90 % of the pixels
-    /// darker than 30 levels of albedo or with a highlight of 60 levels lose their depth.
+    /// balance within 10 %, exposure within 0.4 stops, gamma within 15 %; every pixel darker
+    /// than 30 levels of albedo or with a highlight of 60 levels loses its depth (whole
+    /// regions, as on a real sensor: a random speckle would also cost PNG size and time).
     fn default() -> Self {
         Self {
             white_balance: 0.1,
@@ -71,7 +73,7 @@ impl Default for SensorConfig {
             gamma_jitter: 0.15,
             dark_hole_luma: 30.0,
             specular_hole_level: 60.0,
-            hole_dropout: 0.9,
+            hole_dropout: 1.0,
             ..Self::plain()
         }
     }
@@ -397,7 +399,8 @@ impl ColorResponse {
 
 /// Removes depth (sets raw 0) with probability `cfg.hole_dropout` where the albedo is darker
 /// than `cfg.dark_hole_luma` or the highlight reaches `cfg.specular_hole_level`. Draws one
-/// random number per such pixel that still has depth, nothing otherwise.
+/// random number per such pixel that still has depth when the dropout is below 1, nothing
+/// otherwise.
 pub fn surface_holes(raw: &mut [u16], maps: &SurfaceMaps, cfg: &SensorConfig, rng: &mut impl Rng) {
     if !cfg.surface_holes_enabled() {
         return;
@@ -411,7 +414,9 @@ pub fn surface_holes(raw: &mut [u16], maps: &SurfaceMaps, cfg: &SensorConfig, rn
         }
         let is_dark = dark > 0.0 && f64::from(luma) < dark;
         let is_shiny = shiny > 0.0 && f64::from(spec) >= shiny;
-        if (is_dark || is_shiny) && rng.random::<f64>() < cfg.hole_dropout {
+        if (is_dark || is_shiny)
+            && (cfg.hole_dropout >= 1.0 || rng.random::<f64>() < cfg.hole_dropout)
+        {
             *r = 0;
         }
     }
@@ -602,11 +607,15 @@ mod tests {
         let mut raw = vec![5000u16; n];
         surface_holes(&mut raw, &maps(0, 255, n), &SensorConfig::plain(), &mut rng);
         assert!(raw.iter().all(|&r| r == 5000));
-        // The default drops most but not all of them.
+        // A dropout below 1 drops most but not all of them.
+        let half = SensorConfig {
+            hole_dropout: 0.5,
+            ..cfg
+        };
         let mut raw = vec![5000u16; n];
-        surface_holes(&mut raw, &maps(0, 0, n), &SensorConfig::default(), &mut rng);
+        surface_holes(&mut raw, &maps(0, 0, n), &half, &mut rng);
         let lost = raw.iter().filter(|&&r| r == 0).count() as f64 / n as f64;
-        assert!(lost > 0.8 && lost < 0.97, "{lost}");
+        assert!(lost > 0.4 && lost < 0.6, "{lost}");
     }
 
     #[test]

@@ -86,7 +86,9 @@ fn synth_split(
         frames_per_scene: frames,
         split: split.into(),
         seed,
-        ..SynthConfig::default()
+        // The plain look (issue 13's randomisation off): the demo's documented figures were
+        // measured on it, and its test split is synthetic too.
+        ..SynthConfig::plain()
     };
     let mode = if append {
         OutputMode::Append

@@ -6,9 +6,8 @@ use std::path::PathBuf;
 use super::args::{DEFAULT_SEED, OVERWRITE_ALIAS};
 use anyhow::{Context, bail};
 use cfpose_data::mesh::LengthUnit;
-use cfpose_data::synth::{
-    self, OutputMode, Placement, SensorConfig, SynthConfig, default_intrinsics,
-};
+use cfpose_data::synth::realism::{YCBV_DISTANCE_M, YCBV_SIZE};
+use cfpose_data::synth::{self, CameraPreset, OutputMode, Placement, SensorConfig, SynthConfig};
 use cfpose_geom::Intrinsics;
 use clap::{Args, ValueEnum};
 
@@ -28,6 +27,35 @@ impl Split {
             Self::Val => "val",
         }
     }
+}
+
+/// Camera models `--camera` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Camera {
+    /// LineMOD's focal length scaled to `--size`, centred principal point, 0.5-0.9 m.
+    Default,
+    /// YCB-Video's camera: fx 1066.778, fy 1067.487, cx 312.9869, cy 241.3109 at 640x480,
+    /// viewpoints 0.5-1.5 m.
+    Ycbv,
+}
+
+/// Domain-randomisation elements `--disable` switches off (all are on by default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Element {
+    /// 1-3 random point or directional lights of random colour temperature, tint and
+    /// strength, random ambient (off: one white light).
+    Lights,
+    /// Random Blinn-Phong highlights per surface (off: Lambert only).
+    Specular,
+    /// Procedural table and far-background textures (off: the plain table textures and a
+    /// gradient background).
+    Background,
+    /// Per-frame jitter of the intrinsics, 1 % focal, 3 px principal point.
+    IntrinsicsJitter,
+    /// The colour camera's white balance, exposure and gamma errors.
+    SensorColor,
+    /// Missing depth on dark and specular surfaces.
+    DepthHoles,
 }
 
 #[derive(Debug, Args)]
@@ -53,13 +81,29 @@ pub struct SynthArgs {
     /// Random seed; the same seed gives byte-identical output.
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
-    /// Image size `WIDTHxHEIGHT`.
-    #[arg(long, default_value = "640x480", value_parser = parse_size)]
-    pub size: (u32, u32),
-    /// Camera intrinsics `fx,fy,cx,cy` in pixels (default: LineMOD's focal length scaled to
-    /// the width, centred principal point).
-    #[arg(long, value_parser = parse_intrinsics)]
+    /// Image size `WIDTHxHEIGHT` (default 640x480; `--camera ycbv` needs 640x480).
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<(u32, u32)>,
+    /// Camera model: `default` (LineMOD's focal length scaled to the width) or `ycbv`
+    /// (YCB-Video's intrinsics at 640x480 and viewpoints 0.5-1.5 m away).
+    #[arg(long, value_enum, default_value = "default")]
+    pub camera: Camera,
+    /// Camera intrinsics `fx,fy,cx,cy` in pixels, instead of the `--camera` model's.
+    #[arg(long, value_parser = parse_intrinsics, conflicts_with = "camera")]
     pub intrinsics: Option<Intrinsics>,
+    /// Camera distance to the scene centre, metres, `D` or `MIN-MAX` (default: the camera
+    /// model's, 0.5-0.9 or 0.5-1.5 for ycbv).
+    #[arg(long, value_parser = parse_distance)]
+    pub distance: Option<(f64, f64)>,
+    /// Switch off all domain randomisation (lights, highlights, procedural backgrounds,
+    /// intrinsics jitter, sensor colour errors, depth holes): the plain look, byte-identical
+    /// to the generator before issue 13.
+    #[arg(long)]
+    pub plain: bool,
+    /// Switch off some domain-randomisation elements, comma-separated (for ablations):
+    /// lights, specular, background, intrinsics-jitter, sensor-color, depth-holes.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub disable: Vec<Element>,
     /// Annotated objects per scene, `N` or `MIN-MAX`.
     #[arg(long, default_value = "3-6", value_parser = parse_range)]
     pub objects_per_frame: (usize, usize),
@@ -107,6 +151,19 @@ fn parse_intrinsics(s: &str) -> Result<Intrinsics, String> {
     Intrinsics::new(fx, fy, cx, cy).map_err(|e| e.to_string())
 }
 
+fn parse_distance(s: &str) -> Result<(f64, f64), String> {
+    let err = || format!("expected D or MIN-MAX in metres (0 < MIN <= MAX), got {s:?}");
+    let (a, b) = s.split_once('-').unwrap_or((s, s));
+    let (a, b): (f64, f64) = (
+        a.trim().parse().map_err(|_| err())?,
+        b.trim().parse().map_err(|_| err())?,
+    );
+    if !(a.is_finite() && b.is_finite() && a > 0.0 && a <= b) {
+        return Err(err());
+    }
+    Ok((a, b))
+}
+
 fn parse_range(s: &str) -> Result<(usize, usize), String> {
     let err = || format!("expected N or MIN-MAX, got {s:?}");
     let (a, b) = s.split_once('-').unwrap_or((s, s));
@@ -118,6 +175,44 @@ fn parse_range(s: &str) -> Result<(usize, usize), String> {
         return Err(err());
     }
     Ok((a, b))
+}
+
+/// `cfg` with the `elements` switched off.
+fn disable(cfg: SynthConfig, elements: &[Element]) -> SynthConfig {
+    elements.iter().fold(cfg, |cfg, e| match e {
+        Element::Lights => SynthConfig {
+            lights: None,
+            ..cfg
+        },
+        Element::Specular => SynthConfig {
+            specular: None,
+            ..cfg
+        },
+        Element::Background => SynthConfig {
+            procedural_background: false,
+            ..cfg
+        },
+        Element::IntrinsicsJitter => SynthConfig {
+            intrinsics_jitter: None,
+            ..cfg
+        },
+        Element::SensorColor => SynthConfig {
+            sensor: SensorConfig {
+                white_balance: 0.0,
+                exposure_jitter_ev: 0.0,
+                gamma_jitter: 0.0,
+                ..cfg.sensor
+            },
+            ..cfg
+        },
+        Element::DepthHoles => SynthConfig {
+            sensor: SensorConfig {
+                hole_dropout: 0.0,
+                ..cfg.sensor
+            },
+            ..cfg
+        },
+    })
 }
 
 /// Runs the generator with a progress bar and prints the summary.
@@ -135,13 +230,38 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         synth::load_object_dir(&dir, args.unit)
             .with_context(|| format!("loading meshes from {}", dir.display()))?
     };
-    let (width, height) = args.size;
+    let (preset, (width, height)) = match args.camera {
+        Camera::Default => (CameraPreset::Default, args.size.unwrap_or((640, 480))),
+        Camera::Ycbv => match args.size {
+            None => (CameraPreset::Ycbv, YCBV_SIZE),
+            Some(size) if size == YCBV_SIZE => (CameraPreset::Ycbv, YCBV_SIZE),
+            Some((w, h)) => bail!(
+                "--camera ycbv is calibrated at {}x{}; drop --size {w}x{h} or give --intrinsics",
+                YCBV_SIZE.0,
+                YCBV_SIZE.1
+            ),
+        },
+    };
+    let base = SynthConfig {
+        width,
+        height,
+        ..SynthConfig::default()
+    }
+    .with_camera(preset);
+    let distance_m = args.distance.unwrap_or(match args.camera {
+        Camera::Default => base.distance_m,
+        Camera::Ycbv => YCBV_DISTANCE_M,
+    });
+    let sensor = if args.ideal_sensor {
+        SensorConfig::ideal()
+    } else {
+        SensorConfig::default()
+    };
     let cfg = SynthConfig {
         width,
         height,
-        intrinsics: args
-            .intrinsics
-            .unwrap_or_else(|| default_intrinsics(width, height)),
+        intrinsics: args.intrinsics.unwrap_or(base.intrinsics),
+        distance_m,
         scenes: args.scenes,
         frames_per_scene: args.frames,
         seed: args.seed,
@@ -153,12 +273,13 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         } else {
             Placement::Table
         },
-        sensor: if args.ideal_sensor {
-            SensorConfig::ideal()
-        } else {
-            SensorConfig::default()
-        },
-        ..SynthConfig::default()
+        sensor,
+        ..base
+    };
+    let cfg = if args.plain {
+        cfg.without_randomisation()
+    } else {
+        disable(cfg, &args.disable)
     };
     let mode = match (args.append, args.overwrite) {
         (true, _) => OutputMode::Append,
