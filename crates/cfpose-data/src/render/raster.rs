@@ -559,6 +559,10 @@ impl<'a> PreparedLighting<'a> {
     }
 }
 
+/// One image row of the shading pass: its index, RGB bytes, and albedo-luma and highlight
+/// rows (empty without surface maps).
+type ShadeRow<'a> = (usize, (&'a mut [u8], (&'a mut [u8], &'a mut [u8])));
+
 /// A shaded pixel: colour, albedo luma and highlight level.
 struct Shaded {
     rgb: [u8; 3],
@@ -588,37 +592,36 @@ pub(super) fn shade(
         (Vec::new(), Vec::new())
     };
     let lighting = PreparedLighting::new(lighting);
-    let shade_row =
-        |(y, (row, (luma_row, spec_row))): (usize, (&mut [u8], (&mut [u8], &mut [u8])))| {
-            let py = y as f64;
-            let ids = &tri_id[y * w as usize..(y + 1) * w as usize];
-            for (x, &ti) in ids.iter().enumerate() {
-                if ti == NO_TRIANGLE {
-                    continue;
-                }
-                let (obj, t) = tris.locate(ti);
-                let px = x as f64;
-                let wk = [0, 1, 2].map(|k| t.edge(k, px, py) * t.inv_z[k]);
-                let s = wk[0] + wk[1] + wk[2];
-                if s == 0.0 || !s.is_finite() {
-                    continue;
-                }
-                let bk = wk.map(|v| (v / s) as f32);
-                let beta = if t.clip == UNCLIPPED {
-                    bk
-                } else {
-                    let cb = &tris.objects[obj].clip_bary[t.clip as usize];
-                    [0, 1, 2].map(|i| bk[0] * cb[0][i] + bk[1] * cb[1][i] + bk[2] * cb[2][i])
-                };
-                let specular = lighting.specular.get(obj).copied();
-                let c = shade_pixel(t, &beta, &objects[obj], &frames[obj], &lighting, specular);
-                row[3 * x..3 * x + 3].copy_from_slice(&c.rgb);
-                if maps {
-                    luma_row[x] = c.albedo_luma;
-                    spec_row[x] = c.specular;
-                }
+    let shade_row = |(y, (row, (luma_row, spec_row))): ShadeRow| {
+        let py = y as f64;
+        let ids = &tri_id[y * w as usize..(y + 1) * w as usize];
+        for (x, &ti) in ids.iter().enumerate() {
+            if ti == NO_TRIANGLE {
+                continue;
             }
-        };
+            let (obj, t) = tris.locate(ti);
+            let px = x as f64;
+            let wk = [0, 1, 2].map(|k| t.edge(k, px, py) * t.inv_z[k]);
+            let s = wk[0] + wk[1] + wk[2];
+            if s == 0.0 || !s.is_finite() {
+                continue;
+            }
+            let bk = wk.map(|v| (v / s) as f32);
+            let beta = if t.clip == UNCLIPPED {
+                bk
+            } else {
+                let cb = &tris.objects[obj].clip_bary[t.clip as usize];
+                [0, 1, 2].map(|i| bk[0] * cb[0][i] + bk[1] * cb[1][i] + bk[2] * cb[2][i])
+            };
+            let specular = lighting.specular.get(obj).copied();
+            let c = shade_pixel(t, &beta, &objects[obj], &frames[obj], &lighting, specular);
+            row[3 * x..3 * x + 3].copy_from_slice(&c.rgb);
+            if maps {
+                luma_row[x] = c.albedo_luma;
+                spec_row[x] = c.specular;
+            }
+        }
+    };
     let row_len = 3 * w as usize;
     // Without maps the map rows are empty slices, one per image row.
     let map_len = if maps { w as usize } else { 0 };

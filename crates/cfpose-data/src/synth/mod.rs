@@ -840,13 +840,17 @@ pub fn generate(
     let mut sheet_tiles: Vec<RgbImage> = Vec::new();
     let scene_ids: Vec<u32> = (first_scene..=last_scene).collect();
     for batch in scene_ids.chunks(SCENES_PER_BATCH) {
-        let scenes: Vec<(u32, scene::Scene)> = batch
-            .iter()
-            .map(|&s| {
-                let mut rng = rng_for(cfg.seed, s, None);
-                (s, scene::sample_scene(&mut rng, objects, cfg))
-            })
-            .collect();
+        // Each scene has its own generator, so sampling them in parallel changes nothing but
+        // the time (procedural textures make a scene cost a few frames' worth).
+        let sample = |&s: &u32| {
+            let mut rng = rng_for(cfg.seed, s, None);
+            (s, scene::sample_scene(&mut rng, objects, cfg))
+        };
+        let scenes: Vec<(u32, scene::Scene)> = if cfg.parallel_frames {
+            batch.par_iter().map(sample).collect()
+        } else {
+            batch.iter().map(sample).collect()
+        };
         for (s, _) in &scenes {
             output::create_scene_dirs(&tmp.path.join(&cfg.split).join(format!("{s:06}")))?;
         }

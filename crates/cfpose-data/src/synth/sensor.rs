@@ -625,13 +625,13 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         let plain = ColorResponse::sample(gain, &SensorConfig::plain(), &mut rng);
         for v in 0..=255u8 {
-            for c in 0..3 {
-                let want = (f32::from(v) * gain[c]).round().clamp(0.0, 255.0) as u8;
+            for (c, g) in gain.iter().enumerate() {
+                let want = (f32::from(v) * g).round().clamp(0.0, 255.0) as u8;
                 assert_eq!(plain.apply(c, v), want);
             }
         }
-        // White balance: red and blue move in opposite directions; the mean of a grey image
-        // changes per channel as the gains say.
+        // White balance: red and blue move in opposite directions, green by at most half as
+        // much, so a grey level changes per channel as the gains say.
         let cfg = SensorConfig {
             white_balance: 0.3,
             ..SensorConfig::plain()
