@@ -9,21 +9,29 @@
 //! first), draws overlays of a few test frames and prints where everything is. The run folder
 //! holds the segmentation weights in `segmentation/`, so `cfpose predict --weights RUN` works
 //! on a raw RGB-D frame as it is.
+//!
+//! `--objects ycbv` is the sim-to-real recipe (issue 13): the same pipeline on renders of the
+//! 21 textured YCB-Video meshes at the YCB-Video camera (640×480), trained from meshes alone,
+//! then scored on the synthetic test split and on real YCB-Video frames (`--real`, GT from
+//! `meta.mat`), each with GT and with segmented masks, with overlays of the real frames.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
 use cfpose_data::Dataset;
-use cfpose_data::eval::{self, EvalConfig, write_report};
-use cfpose_data::synth::{self, OutputMode, SynthConfig, builtin_synth_objects};
+use cfpose_data::eval::{self, EvalConfig, Stats, write_report};
+use cfpose_data::mesh::LengthUnit;
+use cfpose_data::model_set::{ModelSetConfig, SymmetryFit, UnitChoice, build_model_set};
+use cfpose_data::sample::CropMode;
+use cfpose_data::synth::{self, CameraPreset, OutputMode, SynthConfig, builtin_synth_objects};
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
 use cfpose_net::seg::preset::SegPreset;
 use cfpose_net::seg::{SegDataConfig, SegRunConfig, SegTrainConfig, SegTrainer, Segmenter};
 use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
-use clap::Args;
+use clap::{Args, ValueEnum};
 
 use super::args::{BUDGET_ALIASES, DEFAULT_SEED, OVERWRITE_ALIAS, RuntimeArgs};
 
@@ -48,6 +56,24 @@ pub const DEMO_SEG_SHARE: f64 = 0.3;
 pub const DEMO_MINUTES: f64 = 12.0;
 /// Test frames drawn as overlays.
 pub const DEMO_OVERLAYS: usize = 4;
+/// The YCB-Video recipe's training scenes per budget minute (10 frames each), and the
+/// bounds: 30 minutes render 1,200 frames (about a minute), 120 minutes 4,000.
+pub const YCBV_SCENES_PER_MINUTE: f64 = 4.0;
+pub const YCBV_TRAIN_SCENES: (u32, u32) = (60, 400);
+/// The YCB-Video recipe's test and validation scenes × frames.
+pub const YCBV_TEST: (u32, u32) = (8, 5);
+pub const YCBV_VAL: (u32, u32) = (4, 5);
+
+/// The objects the demo trains on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
+pub enum DemoObjects {
+    /// The built-in procedural objects at 320×240.
+    #[default]
+    Builtin,
+    /// The 21 textured YCB-Video meshes (`--meshes`) at the YCB-Video camera, scored on the
+    /// real frames of `--real` too.
+    Ycbv,
+}
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -68,34 +94,99 @@ pub struct DemoArgs {
     /// Random seed (data, training).
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
+    /// What to train on: the built-in objects, or the textured YCB-Video meshes (the
+    /// sim-to-real recipe, evaluated on real frames too).
+    #[arg(long, value_enum, default_value_t = DemoObjects::default())]
+    pub objects: DemoObjects,
+    /// `--objects ycbv`: the folder of textured meshes, one sub-folder per YCB-Video class
+    /// (`textured.obj` + MTL + texture) with `to_ycbv_frame.txt` beside them.
+    #[arg(long, default_value = "../shared/data/ycb_textured")]
+    pub meshes: PathBuf,
+    /// `--objects ycbv`: real YCB-Video frames (YCB-Video layout) to evaluate on; skipped with
+    /// a note when the folder does not exist.
+    #[arg(long, default_value = "../shared/data/ycbv_sample")]
+    pub real: PathBuf,
+}
+
+/// What one demo synthesises: objects, the look and camera, and split sizes.
+struct Recipe {
+    objects: Vec<synth::SynthObject>,
+    /// Image size, camera, viewpoints and realism (scenes, frames, split and seed are set
+    /// per split).
+    synth: SynthConfig,
+    train: (u32, u32),
+    val: (u32, u32),
+    test: (u32, u32),
+    /// Real frames to score too.
+    real: Option<PathBuf>,
+}
+
+impl Recipe {
+    fn new(args: &DemoArgs) -> anyhow::Result<Self> {
+        match args.objects {
+            DemoObjects::Builtin => Ok(Self {
+                objects: builtin_synth_objects(),
+                // The plain look (issue 13's randomisation off): the demo's documented
+                // figures were measured on it, and its test split is synthetic too.
+                synth: SynthConfig {
+                    width: DEMO_SIZE.0,
+                    height: DEMO_SIZE.1,
+                    intrinsics: synth::default_intrinsics(DEMO_SIZE.0, DEMO_SIZE.1),
+                    ..SynthConfig::plain()
+                },
+                train: DEMO_TRAIN,
+                val: DEMO_VAL,
+                test: DEMO_TEST,
+                real: None,
+            }),
+            DemoObjects::Ycbv => {
+                let objects = ycbv_objects(&args.meshes, &args.out)?;
+                let scenes = (args.minutes * YCBV_SCENES_PER_MINUTE).round() as u32;
+                let real = if args.real.is_dir() {
+                    Some(args.real.clone())
+                } else {
+                    println!(
+                        "note: {} not found; no evaluation on real frames",
+                        args.real.display()
+                    );
+                    None
+                };
+                Ok(Self {
+                    objects,
+                    // Every sim-to-real element on, at the YCB-Video camera (640×480,
+                    // 0.5–1.5 m, jittered intrinsics).
+                    synth: SynthConfig::default().with_camera(CameraPreset::Ycbv),
+                    train: (scenes.clamp(YCBV_TRAIN_SCENES.0, YCBV_TRAIN_SCENES.1), 10),
+                    val: YCBV_VAL,
+                    test: YCBV_TEST,
+                    real,
+                })
+            }
+        }
+    }
 }
 
 fn synth_split(
+    recipe: &Recipe,
     out: &Path,
     split: &str,
     (scenes, frames): (u32, u32),
     seed: u64,
     append: bool,
 ) -> anyhow::Result<()> {
-    let (w, h) = DEMO_SIZE;
     let cfg = SynthConfig {
-        width: w,
-        height: h,
-        intrinsics: synth::default_intrinsics(w, h),
         scenes,
         frames_per_scene: frames,
         split: split.into(),
         seed,
-        // The plain look (issue 13's randomisation off): the demo's documented figures were
-        // measured on it, and its test split is synthetic too.
-        ..SynthConfig::plain()
+        ..recipe.synth.clone()
     };
     let mode = if append {
         OutputMode::Append
     } else {
         OutputMode::Create
     };
-    let s = synth::generate(out, &builtin_synth_objects(), &cfg, mode, &|| {})
+    let s = synth::generate(out, &recipe.objects, &cfg, mode, &|| {})
         .with_context(|| format!("synthesising the {split} split in {}", out.display()))?;
     println!(
         "  {split}: {} frames, {} objects annotated",
@@ -124,16 +215,22 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             .with_context(|| format!("removing {}", args.out.display()))?;
     }
     let device = args.runtime.apply()?;
+    let recipe = Recipe::new(args)?;
     let data = args.out.join("data");
     println!(
-        "1/5 synthesising the built-in objects ({}x{}) -> {}",
-        DEMO_SIZE.0,
-        DEMO_SIZE.1,
+        "1/5 synthesising {} objects ({}) at {}x{} -> {}",
+        recipe.objects.len(),
+        match args.objects {
+            DemoObjects::Builtin => "built-in",
+            DemoObjects::Ycbv => "textured YCB-Video meshes",
+        },
+        recipe.synth.width,
+        recipe.synth.height,
         data.display()
     );
-    synth_split(&data, "train", DEMO_TRAIN, args.seed, false)?;
-    synth_split(&data, "val", DEMO_VAL, args.seed + 2_000, true)?;
-    synth_split(&data, "test", DEMO_TEST, args.seed + 1_000, true)?;
+    synth_split(&recipe, &data, "train", recipe.train, args.seed, false)?;
+    synth_split(&recipe, &data, "val", recipe.val, args.seed + 2_000, true)?;
+    synth_split(&recipe, &data, "test", recipe.test, args.seed + 1_000, true)?;
 
     let spent = started.elapsed().as_secs_f64() / 60.0;
     let training = args.minutes - DEMO_RESERVE_MINUTES - spent;
@@ -208,57 +305,49 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     println!("4/5 segmenting the test split, inference and evaluation (segmented and GT masks)");
     let segmenter = Segmenter::load(&seg_dir, device)?;
-    let test = Dataset::open(&data, None, "test", None)?;
-    let labels = args.out.join("seg_labels");
-    let seg_report = super::seg::segment_to_label_folder(&segmenter, &test, &labels)?;
-    drop(segmenter);
-    println!(
-        "  test mIoU {} ({:.0} ms per frame) -> {}",
-        seg_report
-            .miou
-            .map_or("-".into(), |m| format!("{:.1} %", m * 100.0)),
-        seg_report.ms_per_frame,
-        labels.display()
-    );
     let est = Estimator::load(&run_dir, device)?;
     let crop = preset.default_crop();
-    let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));
-    println!(
-        "  {:<20} {:>11} {:>12} {:>9} {:>10} {:>12}  ms/image",
-        "", "ADD(-S) AUC", "ADD(-S)<2cm", "ADD-S AUC", "ADD-S<2cm", "ADD(-S)<0.1d"
-    );
-    let mut refined = Vec::new();
-    for (name, refine) in [("estimator", 0usize), ("refined", 2)] {
-        for (masks_name, masks) in [
-            ("segmented", MaskInput::LabelDir(labels.clone())),
-            ("gt", MaskInput::Gt),
-        ] {
-            let out = infer_dataset(&est, test.clone(), &masks, crop, refine, &mut |_, _| {})?;
-            let tag = format!("{name}_{masks_name}");
-            let csv = args.out.join(format!("results_{tag}.csv"));
-            cfpose_data::results::write_bop19_csv(&csv, &out.estimates)?;
-            let ev = eval::evaluate(&test, &out.estimates, &csv, &EvalConfig::default())?;
-            let (report, _) = write_report(&ev, &args.out.join(format!("eval_{tag}")))?;
-            let s = &report.overall;
+    let test = Dataset::open(&data, None, "test", None)?;
+    let refined = score_split(&segmenter, &est, crop, &test, &args.out, "")?;
+    let real = match &recipe.real {
+        Some(root) => {
+            let real = Dataset::open(root, None, "test", None)
+                .with_context(|| format!("opening the real frames in {}", root.display()))?;
             println!(
-                "  {:<20} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
-                format!("{name}, {masks_name} masks"),
-                f(s.ad_auc),
-                f(s.ad_lt_2cm),
-                f(s.adi_auc),
-                f(s.adi_lt_2cm),
-                f(s.ad_lt_01d),
-                out.mean_image_s * 1e3,
+                "  real frames: {} ({} frames, {} objects annotated)",
+                root.display(),
+                real.frames.len(),
+                real.frames.iter().map(|f| f.instances.len()).sum::<usize>()
             );
-            if refine > 0 && masks_name == "segmented" {
-                refined = out.estimates;
-            }
+            let out = args.out.join("real");
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let refined = score_split(&segmenter, &est, crop, &real, &out, "real ")?;
+            Some((real, refined, out))
+        }
+        None => None,
+    };
+    drop(segmenter);
+    println!("  reports: {}/**/eval_*/report.md", args.out.display());
+
+    println!("5/5 overlays (refined poses)");
+    let mut overlays =
+        super::overlays::write_overlays(&test, &refined.segmented, &args.out, DEMO_OVERLAYS)?;
+    if let Some((real, refined, out)) = &real {
+        // Every real frame, from segmented masks and (in gt_masks/) from GT masks: a frame
+        // the segmenter found nothing in still shows the estimator's poses.
+        for (poses, dir) in [
+            (&refined.segmented, out.clone()),
+            (&refined.gt, out.join("gt_masks")),
+        ] {
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            overlays.extend(super::overlays::write_overlays(
+                real,
+                poses,
+                &dir,
+                real.frames.len(),
+            )?);
         }
     }
-    println!("  reports: {}/eval_*/report.md", args.out.display());
-
-    println!("5/5 overlays (refined poses from segmented masks)");
-    let overlays = super::overlays::write_overlays(&test, &refined, &args.out, DEMO_OVERLAYS)?;
     for p in &overlays {
         println!("  {}", p.display());
     }
@@ -271,4 +360,158 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         run_dir.display()
     );
     Ok(())
+}
+
+/// The 21 textured YCB-Video meshes of `meshes` (one folder per class, `to_ycbv_frame.txt`
+/// beside them) as a BOP model set in `out/models` (checked and repaired, moved into the
+/// YCB-Video model frame, ids in the YCB-Video class order, BOP's symmetric objects), loaded
+/// for synthesis.
+fn ycbv_objects(meshes: &Path, out: &Path) -> anyhow::Result<Vec<synth::SynthObject>> {
+    if !meshes.is_dir() {
+        bail!(
+            "--meshes {}: not a folder; --objects ycbv needs the textured YCB-Video meshes \
+             (one folder per class with textured.obj, and to_ycbv_frame.txt)",
+            meshes.display()
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let ids = out.join("ycbv_classes.txt");
+    let mut classes = cfpose_data::dataset::ycbv::YCBV_CLASSES.join("\n");
+    classes.push('\n');
+    cfpose_data::io::write_atomic(&ids, classes.as_bytes())?;
+    let transforms = meshes.join("to_ycbv_frame.txt");
+    let cfg = ModelSetConfig {
+        source: meshes.to_path_buf(),
+        transforms: transforms.is_file().then_some(transforms),
+        ids: Some(ids),
+        unit: UnitChoice::Auto,
+        symmetric_obj_ids: None,
+        overwrite: false,
+    };
+    let models = out.join("models");
+    let summary = build_model_set(&cfg, &models)
+        .with_context(|| format!("building the YCB-Video model set from {}", meshes.display()))?;
+    println!(
+        "0/5 model set: {} objects from {} ({} textured, {} symmetric) -> {}",
+        summary.models.len(),
+        meshes.display(),
+        summary.models.iter().filter(|m| m.textured).count(),
+        summary
+            .models
+            .iter()
+            .filter(|m| m.symmetry != SymmetryFit::None)
+            .count(),
+        models.display()
+    );
+    synth::load_object_dir(&models, LengthUnit::Millimetre)
+        .with_context(|| format!("loading the model set {}", models.display()))
+}
+
+/// Refined poses of one split, from segmented and from GT masks.
+#[derive(Debug, Default)]
+struct Refined {
+    segmented: Vec<cfpose_data::Estimate>,
+    gt: Vec<cfpose_data::Estimate>,
+}
+
+/// Segments `dataset` into `out/seg_labels`, infers from the segmented and from the GT masks,
+/// with and without refinement, writes `out/results_*.csv` and `out/eval_*/`, prints the
+/// paper's metrics first (rows prefixed with `what`) and the per-object table of the refined
+/// poses, and returns the refined poses.
+fn score_split(
+    segmenter: &Segmenter,
+    est: &Estimator,
+    crop: CropMode,
+    dataset: &Dataset,
+    out: &Path,
+    what: &str,
+) -> anyhow::Result<Refined> {
+    let labels = out.join("seg_labels");
+    let seg_report = super::seg::segment_to_label_folder(segmenter, dataset, &labels)?;
+    println!(
+        "  {what}test mIoU {} ({:.0} ms per frame) -> {}",
+        seg_report
+            .miou
+            .map_or("-".into(), |m| format!("{:.1} %", m * 100.0)),
+        seg_report.ms_per_frame,
+        labels.display()
+    );
+    let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));
+    println!(
+        "  {:<25} {:>11} {:>12} {:>9} {:>10} {:>12}  ms/image",
+        "", "ADD(-S) AUC", "ADD(-S)<2cm", "ADD-S AUC", "ADD-S<2cm", "ADD(-S)<0.1d"
+    );
+    let mut refined = Refined::default();
+    let mut per_object = Vec::new();
+    for (name, refine) in [("estimator", 0usize), ("refined", 2)] {
+        for (masks_name, masks) in [
+            ("segmented", MaskInput::LabelDir(labels.clone())),
+            ("gt", MaskInput::Gt),
+        ] {
+            let inferred =
+                infer_dataset(est, dataset.clone(), &masks, crop, refine, &mut |_, _| {})?;
+            let tag = format!("{name}_{masks_name}");
+            let csv = out.join(format!("results_{tag}.csv"));
+            cfpose_data::results::write_bop19_csv(&csv, &inferred.estimates)?;
+            let ev = eval::evaluate(dataset, &inferred.estimates, &csv, &EvalConfig::default())?;
+            let (report, _) = write_report(&ev, &out.join(format!("eval_{tag}")))?;
+            let s = &report.overall;
+            println!(
+                "  {:<25} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
+                format!("{what}{name}, {masks_name} masks"),
+                f(s.ad_auc),
+                f(s.ad_lt_2cm),
+                f(s.adi_auc),
+                f(s.adi_lt_2cm),
+                f(s.ad_lt_01d),
+                inferred.mean_image_s * 1e3,
+            );
+            if refine > 0 {
+                per_object.push((masks_name, report));
+                if masks_name == "segmented" {
+                    refined.segmented = inferred.estimates;
+                } else {
+                    refined.gt = inferred.estimates;
+                }
+            }
+        }
+    }
+    if !what.is_empty() {
+        // The per-object table, for the few real frames (refined poses): the mean errors, as
+        // an AUC over one or two instances says little.
+        println!(
+            "  {what}per object (refined): mean ADD(-S) / ADD-S in cm, ADD-S<2cm %; segmented | GT masks"
+        );
+        let Some((_, gt)) = per_object.iter().find(|(m, _)| *m == "gt") else {
+            return Ok(refined);
+        };
+        let seg = per_object
+            .iter()
+            .find(|(m, _)| *m == "segmented")
+            .map(|(_, r)| r);
+        let cm = |v: Option<f64>| v.map_or("-".into(), |x| format!("{:.1}", x * 100.0));
+        for (id, g) in &gt.objects {
+            let (name, symmetric) = gt
+                .object_names
+                .get(id)
+                .map_or(("", false), |(n, s)| (n.as_str(), *s));
+            let cell = |s: Option<&Stats>| {
+                s.map_or("-".to_string(), |s| {
+                    let ad = if symmetric {
+                        s.adi_mean_m
+                    } else {
+                        s.add_mean_m
+                    };
+                    format!("{} / {} / {}", cm(ad), cm(s.adi_mean_m), f(s.adi_lt_2cm))
+                })
+            };
+            println!(
+                "    {id:>3} {name:<24} n={:<2} {:>20} | {}",
+                g.count,
+                cell(seg.and_then(|r| r.objects.get(id))),
+                cell(Some(g))
+            );
+        }
+    }
+    Ok(refined)
 }
