@@ -31,7 +31,8 @@ pub fn make_dataset_sized(dir: &Path, width: u32, height: u32, train_scenes: u32
             objects_per_frame: (3, 3),
             distractors: (0, 0),
             distance_m: (0.4, 0.5),
-            ..SynthConfig::default()
+            // The plain look (no domain randomisation) the tests' margins were set on.
+            ..SynthConfig::plain()
         };
         let mode = if split == "train" {
             OutputMode::Create

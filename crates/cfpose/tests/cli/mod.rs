@@ -34,7 +34,8 @@ pub fn fails(args: &[&str]) -> String {
     text
 }
 
-/// `cfpose synth` of one 320x240 scene of the built-in objects into `data`'s `split`.
+/// `cfpose synth` of one 320x240 scene of the built-in objects into `data`'s `split`, in the
+/// plain look (no domain randomisation) the tests' margins were set on.
 pub fn synth(data: &Path, split: &str, frames: &str, seed: &str, append: bool) {
     let mut a = vec![
         "synth",
@@ -50,6 +51,7 @@ pub fn synth(data: &Path, split: &str, frames: &str, seed: &str, append: bool) {
         "320x240",
         "--seed",
         seed,
+        "--plain",
     ];
     if append {
         a.push("--append");
