@@ -41,6 +41,11 @@ fn config(compression: PngCompression, parallel: bool) -> SynthConfig {
 
 /// Frames per second of one generator run on `threads` threads.
 fn fps(threads: usize, cfg: &SynthConfig) -> f64 {
+    generate_once(threads, cfg).frames_per_second()
+}
+
+/// One generator run of the built-in objects on `threads` threads into a temporary folder.
+fn generate_once(threads: usize, cfg: &SynthConfig) -> synth::SynthSummary {
     let objects = builtin_synth_objects();
     let dir = tempfile::tempdir().unwrap();
     let pool = rayon::ThreadPoolBuilder::new()
@@ -48,10 +53,8 @@ fn fps(threads: usize, cfg: &SynthConfig) -> f64 {
         .build()
         .unwrap();
     let out = dir.path().join("ds");
-    let s = pool
-        .install(|| synth::generate(&out, &objects, cfg, OutputMode::Create, &|| {}))
-        .unwrap();
-    s.frames_per_second()
+    pool.install(|| synth::generate(&out, &objects, cfg, OutputMode::Create, &|| {}))
+        .unwrap()
 }
 
 /// Plain, all on, and all on but one element, interleaved; prints a Markdown table.
@@ -139,16 +142,7 @@ fn realism_ablation(threads: usize) {
 }
 
 fn run(label: &str, threads: usize, cfg: &SynthConfig) {
-    let objects = builtin_synth_objects();
-    let dir = tempfile::tempdir().unwrap();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap();
-    let out = dir.path().join("ds");
-    let s = pool
-        .install(|| synth::generate(&out, &objects, cfg, OutputMode::Create, &|| {}))
-        .unwrap();
+    let s = generate_once(threads, cfg);
     println!(
         "{label:<44} {threads} thread(s): {:>3} frames in {:6.2} s = {:6.1} frames/s (mean visib {:.2})",
         s.frames,

@@ -187,15 +187,7 @@ impl SynthConfig {
             specular: None,
             procedural_background: false,
             intrinsics_jitter: None,
-            sensor: SensorConfig {
-                white_balance: 0.0,
-                exposure_jitter_ev: 0.0,
-                gamma_jitter: 0.0,
-                dark_hole_luma: 0.0,
-                specular_hole_level: 0.0,
-                hole_dropout: 0.0,
-                ..self.sensor
-            },
+            sensor: self.sensor.without_randomisation(),
             ..self
         }
     }

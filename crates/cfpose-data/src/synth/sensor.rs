@@ -102,6 +102,20 @@ impl SensorConfig {
         }
     }
 
+    /// This sensor without the issue-13 elements: no colour errors, no material-dependent
+    /// holes.
+    pub fn without_randomisation(self) -> Self {
+        Self {
+            white_balance: 0.0,
+            exposure_jitter_ev: 0.0,
+            gamma_jitter: 0.0,
+            dark_hole_luma: 0.0,
+            specular_hole_level: 0.0,
+            hole_dropout: 0.0,
+            ..self
+        }
+    }
+
     /// Whether [`surface_holes`] has anything to do (and the renderer must return
     /// [`SurfaceMaps`]).
     pub fn surface_holes_enabled(&self) -> bool {
