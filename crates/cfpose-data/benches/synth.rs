@@ -156,7 +156,8 @@ fn render_only() {
     let objects = builtin_synth_objects();
     let cfg = config(PngCompression::Fast, false);
     let mut rng = rng_for(cfg.seed, 0, None);
-    let scene = synth::scene::sample_scene(&mut rng, &objects, &cfg);
+    let resting = synth::scene::resting_poses_of(&objects, &cfg);
+    let scene = synth::scene::sample_scene(&mut rng, &objects, &resting, &cfg);
     let view = synth::scene::sample_view(&mut rng, &scene, &cfg);
     let camera = Camera {
         intrinsics: cfg.intrinsics,

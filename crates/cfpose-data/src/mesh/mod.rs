@@ -72,6 +72,7 @@ pub struct Mesh {
 
 pub mod obj;
 pub mod ply;
+pub mod resting;
 mod xyz;
 pub use obj::load_obj;
 pub use ply::{PlyEncoding, load_ply, parse_ply, write_ply, write_ply_textured};

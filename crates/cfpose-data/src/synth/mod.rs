@@ -65,8 +65,15 @@ const SCENES_PER_BATCH: usize = 16;
 /// How objects are posed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Placement {
-    /// Resting on the table: a random box face down, a random turn about the up axis.
+    /// Resting on the table in one of the mesh's stable resting poses
+    /// ([`crate::mesh::resting`]: a facet of its convex hull under its centre of mass, drawn
+    /// by how likely a dropped object ends on it; half the time the one nearest the model's
+    /// -z, the natural upright of BOP and YCB-Video models), a random turn about the up axis.
     #[default]
+    Resting,
+    /// Resting on the table on a random face of its bounding box (half the time model -z),
+    /// a random turn about the up axis: the placement before stable poses, kept by
+    /// [`SynthConfig::plain`].
     Table,
     /// Random rotation, floating above the table.
     FreeFloating,
@@ -151,7 +158,7 @@ impl Default for SynthConfig {
             split: "train".into(),
             objects_per_frame: (4, 7),
             distractors: (1, 4),
-            placement: Placement::Table,
+            placement: Placement::Resting,
             scene_radius_m: 0.2,
             elevation_deg: (15.0, 70.0),
             distance_m: (0.5, 0.9),
@@ -180,9 +187,13 @@ impl SynthConfig {
     }
 
     /// This configuration with every issue-13 element switched off (camera, sizes and counts
-    /// kept).
+    /// kept; stable resting poses become box faces again, free floating stays).
     pub fn without_randomisation(self) -> Self {
         Self {
+            placement: match self.placement {
+                Placement::Resting => Placement::Table,
+                other => other,
+            },
             lights: None,
             specular: None,
             procedural_background: false,
@@ -743,7 +754,8 @@ pub fn example_frame(width: u32, height: u32, objects: usize, seed: u64) -> Resu
         ..SynthConfig::plain()
     };
     let mut rng = rng_for(seed, 0, None);
-    let scene = scene::sample_scene(&mut rng, &synth_objects, &cfg);
+    let resting = scene::resting_poses_of(&synth_objects, &cfg);
+    let scene = scene::sample_scene(&mut rng, &synth_objects, &resting, &cfg);
     let mut rng = rng_for(seed, 0, Some(0));
     let view = scene::sample_view(&mut rng, &scene, &cfg);
     let fr = frame::render_frame(
@@ -947,6 +959,7 @@ pub fn generate(
     let last_scene = first_scene + cfg.scenes - 1;
     let gauss = sensor::GaussTable::new();
 
+    let resting = scene::resting_poses_of(objects, cfg);
     // Render in batches of scenes; frames of a batch run in parallel.
     let mut frames: Vec<FrameInfo> = Vec::new();
     let mut sheet_tiles: Vec<RgbImage> = Vec::new();
@@ -956,7 +969,7 @@ pub fn generate(
         // the time (procedural textures make a scene cost a few frames' worth).
         let sample = |&s: &u32| {
             let mut rng = rng_for(cfg.seed, s, None);
-            (s, scene::sample_scene(&mut rng, objects, cfg))
+            (s, scene::sample_scene(&mut rng, objects, &resting, cfg))
         };
         let scenes: Vec<(u32, scene::Scene)> = if cfg.parallel_frames {
             batch.par_iter().map(sample).collect()

@@ -1,6 +1,6 @@
 //! Scene sampling: a textured table plane at world `z = 0` (z up), objects resting on it in
-//! random stable-ish poses (a random box face down, a random turn about the up axis) or
-//! floating above it, non-overlapping footprints, random primitive distractors, per surface a
+//! their stable resting poses ([`crate::mesh::resting`]; or on a random box face, the plain
+//! placement) with a random turn about the up axis, or floating above it, non-overlapping footprints, random primitive distractors, per surface a
 //! random highlight, and per frame a camera on a hemisphere looking at the scene centre, its
 //! (jittered) intrinsics, the lights and a colour gain.
 //!
@@ -17,6 +17,7 @@ use rand::seq::SliceRandom;
 use super::realism::{jitter_intrinsics, sample_lighting, sample_specular};
 use super::{Placement, SynthConfig, SynthObject};
 use crate::mesh::Mesh;
+use crate::mesh::resting::{RestingPose, resting_poses};
 use crate::objects::shapes::{grid_box, lathe};
 use crate::objects::texture::{self, random_color};
 use crate::render::{Light, Lighting, Specular};
@@ -25,8 +26,12 @@ use crate::render::{Light, Lighting, Specular};
 const PLACEMENT_TRIES: u32 = 60;
 /// Gap between footprints, metres.
 const FOOTPRINT_GAP_M: f64 = 0.005;
-/// Probability of the natural resting face (model -z down) among the six box faces.
+/// Probability of the natural resting face (model -z down) among the six box faces, and of
+/// the stable pose nearest to it among the resting poses.
 const NATURAL_FACE_PROBABILITY: f64 = 0.5;
+/// A stable pose is the natural one only when its down direction is within this cosine
+/// (30 degrees) of model -z.
+const NATURAL_POSE_MIN_COS: f64 = 0.866;
 /// Height range of free-floating objects above the table, metres.
 const FLOAT_HEIGHT_M: (f64, f64) = (0.02, 0.25);
 /// Side of the square table, metres.
@@ -130,26 +135,70 @@ fn rotated_extent(r: &Matrix3<f64>, vertices: &[Vec3]) -> (Vector3<f64>, Vector3
     (lo, hi)
 }
 
+/// Rotation that turns the model direction `down` (unit) to world down (-z).
+fn turn_down(down: Vec3) -> Matrix3<f64> {
+    let d = Vector3::from(down);
+    let world_down = -Vector3::z();
+    match nalgebra::Rotation3::rotation_between(&d, &world_down) {
+        Some(r) => *r.matrix(),
+        // `down` is +z: half a turn about x.
+        None => face_down(4),
+    }
+}
+
+/// A stable resting pose: the natural one (nearest model -z) with
+/// [`NATURAL_FACE_PROBABILITY`] when there is one, else one drawn by its probability.
+fn sample_resting(rng: &mut impl Rng, poses: &[RestingPose]) -> Option<Matrix3<f64>> {
+    let natural = poses
+        .iter()
+        .min_by(|a, b| a.down[2].total_cmp(&b.down[2]))
+        .filter(|p| -p.down[2] >= NATURAL_POSE_MIN_COS);
+    let draw: f64 = rng.random();
+    if let Some(p) = natural.filter(|_| draw < NATURAL_FACE_PROBABILITY) {
+        return Some(turn_down(p.down));
+    }
+    let mut u = rng.random::<f64>() * poses.iter().map(|p| p.probability).sum::<f64>();
+    for p in poses {
+        if u < p.probability {
+            return Some(turn_down(p.down));
+        }
+        u -= p.probability;
+    }
+    poses.last().map(|p| turn_down(p.down))
+}
+
+/// A random box face down, model -z with [`NATURAL_FACE_PROBABILITY`].
+fn sample_box_face(rng: &mut impl Rng) -> Matrix3<f64> {
+    let face = if rng.random::<f64>() < NATURAL_FACE_PROBABILITY {
+        5
+    } else {
+        rng.random_range(0..6)
+    };
+    face_down(face)
+}
+
 /// Places meshes with rejection sampling in the disc of `radius_m`; returns the world poses
-/// of those that fit, in input order.
+/// of those that fit, in input order. `resting` holds each mesh's stable poses for
+/// [`Placement::Resting`] (a mesh without any falls back to box faces).
 fn place_all(
     rng: &mut impl Rng,
-    meshes: &[&Mesh],
+    meshes: &[(&Mesh, &[RestingPose])],
     radius_m: f64,
     placement: Placement,
     taken: &mut Vec<(f64, f64, f64, f64)>,
 ) -> Vec<Option<Pose>> {
     let mut out = Vec::with_capacity(meshes.len());
-    for mesh in meshes {
+    for &(mesh, resting) in meshes {
         let r = match placement {
-            Placement::Table => {
-                let face = if rng.random::<f64>() < NATURAL_FACE_PROBABILITY {
-                    5
-                } else {
-                    rng.random_range(0..6)
-                };
+            Placement::Resting => {
+                let down = sample_resting(rng, resting).unwrap_or_else(|| sample_box_face(rng));
                 let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-                axis_angle([0.0, 0.0, 1.0], yaw) * face_down(face)
+                axis_angle([0.0, 0.0, 1.0], yaw) * down
+            }
+            Placement::Table => {
+                let down = sample_box_face(rng);
+                let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+                axis_angle([0.0, 0.0, 1.0], yaw) * down
             }
             Placement::FreeFloating => random_rotation(rng),
         };
@@ -162,7 +211,7 @@ fn place_all(
             let ang = rng.random_range(0.0..std::f64::consts::TAU);
             let (x, y) = (rad * ang.cos(), rad * ang.sin());
             let base = match placement {
-                Placement::Table => 0.0,
+                Placement::Table | Placement::Resting => 0.0,
                 Placement::FreeFloating => uniform(rng, FLOAT_HEIGHT_M),
             };
             let z_lo = base;
@@ -236,8 +285,26 @@ fn table_mesh() -> Mesh {
     }
 }
 
-/// Samples the fixed part of a scene.
-pub fn sample_scene(rng: &mut impl Rng, objects: &[SynthObject], cfg: &SynthConfig) -> Scene {
+/// Each object's stable resting poses when `cfg` places objects on them, else none (computed
+/// once per dataset: a hull per mesh).
+pub fn resting_poses_of(objects: &[SynthObject], cfg: &SynthConfig) -> Vec<Vec<RestingPose>> {
+    objects
+        .iter()
+        .map(|o| match cfg.placement {
+            Placement::Resting => resting_poses(&o.mesh.vertices_m, &o.mesh.faces),
+            Placement::Table | Placement::FreeFloating => Vec::new(),
+        })
+        .collect()
+}
+
+/// Samples the fixed part of a scene. `resting` is [`resting_poses_of`] the objects (or empty:
+/// box faces).
+pub fn sample_scene(
+    rng: &mut impl Rng,
+    objects: &[SynthObject],
+    resting: &[Vec<RestingPose>],
+    cfg: &SynthConfig,
+) -> Scene {
     let (lo, hi) = cfg.objects_per_frame;
     let count = rng.random_range(lo.min(hi)..=hi.max(lo));
     // Without replacement while the set lasts, then repeated instances.
@@ -253,7 +320,15 @@ pub fn sample_scene(rng: &mut impl Rng, objects: &[SynthObject], cfg: &SynthConf
         })
         .filter(|&i| i < objects.len())
         .collect();
-    let meshes: Vec<&Mesh> = chosen.iter().map(|&i| &objects[i].mesh).collect();
+    let meshes: Vec<(&Mesh, &[RestingPose])> = chosen
+        .iter()
+        .map(|&i| {
+            (
+                &objects[i].mesh,
+                resting.get(i).map_or(&[][..], Vec::as_slice),
+            )
+        })
+        .collect();
     let mut taken = Vec::new();
     let poses = place_all(rng, &meshes, cfg.scene_radius_m, cfg.placement, &mut taken);
     let placed: Vec<Placed> = chosen
@@ -270,7 +345,18 @@ pub fn sample_scene(rng: &mut impl Rng, objects: &[SynthObject], cfg: &SynthConf
     let (dlo, dhi) = cfg.distractors;
     let n_d = rng.random_range(dlo.min(dhi)..=dhi.max(dlo));
     let d_meshes: Vec<Mesh> = (0..n_d).map(|_| distractor_mesh(rng)).collect();
-    let d_refs: Vec<&Mesh> = d_meshes.iter().collect();
+    let d_resting: Vec<Vec<RestingPose>> = d_meshes
+        .iter()
+        .map(|m| match cfg.placement {
+            Placement::Resting => resting_poses(&m.vertices_m, &m.faces),
+            Placement::Table | Placement::FreeFloating => Vec::new(),
+        })
+        .collect();
+    let d_refs: Vec<(&Mesh, &[RestingPose])> = d_meshes
+        .iter()
+        .zip(&d_resting)
+        .map(|(m, r)| (m, r.as_slice()))
+        .collect();
     let d_poses = place_all(
         rng,
         &d_refs,
@@ -407,5 +493,57 @@ mod tests {
                 "face {f}"
             );
         }
+    }
+
+    #[test]
+    fn resting_placement_puts_each_object_on_a_stable_facet_of_its_hull() {
+        use rand::SeedableRng;
+        let objects = super::super::builtin_synth_objects();
+        let cfg = SynthConfig::default();
+        assert_eq!(cfg.placement, Placement::Resting);
+        let resting = resting_poses_of(&objects, &cfg);
+        assert!(
+            resting.iter().all(|r| !r.is_empty()),
+            "every built-in object has poses"
+        );
+        let mut upright = 0;
+        let mut placed = 0;
+        for seed in 0..40u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let scene = sample_scene(&mut rng, &objects, &resting, &cfg);
+            for p in &scene.objects {
+                let mesh = &objects[p.index].mesh;
+                let world: Vec<Vector3<f64>> = mesh
+                    .vertices_m
+                    .iter()
+                    .map(|v| Vector3::from(p.world_from_model.transform(v)))
+                    .collect();
+                let lowest = world.iter().map(|v| v.z).fold(f64::INFINITY, f64::min);
+                assert!(
+                    lowest.abs() < 1e-9,
+                    "object {} floats or sinks: {lowest}",
+                    p.index
+                );
+                // The model direction now pointing down is one of the object's stable poses.
+                let down_model = p.world_from_model.r.transpose() * -Vector3::z();
+                let pose = resting[p.index]
+                    .iter()
+                    .find(|r| Vector3::from(r.down).dot(&down_model) > 1.0 - 1e-9)
+                    .unwrap_or_else(|| panic!("object {} rests on no stable facet", p.index));
+                // ...with its centre of mass at that pose's height above the table.
+                assert!(pose.com_height_m > 0.0);
+                placed += 1;
+                if down_model.z < -0.98 {
+                    upright += 1;
+                }
+            }
+        }
+        // Half of the objects take their natural pose (model -z down), plus the draws that
+        // land on it: well over a third stand upright, and not all of them.
+        let share = f64::from(upright) / f64::from(placed);
+        assert!(
+            placed > 100 && share > 0.4 && share < 0.9,
+            "{upright}/{placed}"
+        );
     }
 }

@@ -56,6 +56,9 @@ pub enum Element {
     SensorColor,
     /// Missing depth on dark and specular surfaces.
     DepthHoles,
+    /// Stable resting poses from each mesh's hull and centre of mass (off: a random box face
+    /// down).
+    RestingPoses,
 }
 
 #[derive(Debug, Args)]
@@ -96,12 +99,13 @@ pub struct SynthArgs {
     #[arg(long, value_parser = parse_distance)]
     pub distance: Option<(f64, f64)>,
     /// Switch off all domain randomisation (lights, highlights, procedural backgrounds,
-    /// intrinsics jitter, sensor colour errors, depth holes): the plain look, byte-identical
-    /// to the generator before issue 13.
+    /// intrinsics jitter, sensor colour errors, depth holes, stable resting poses): the plain
+    /// look, byte-identical to the generator before issue 13.
     #[arg(long)]
     pub plain: bool,
     /// Switch off some domain-randomisation elements, comma-separated (for ablations):
-    /// lights, specular, background, intrinsics-jitter, sensor-color, depth-holes.
+    /// lights, specular, background, intrinsics-jitter, sensor-color, depth-holes,
+    /// resting-poses.
     #[arg(long, value_enum, value_delimiter = ',')]
     pub disable: Vec<Element>,
     /// Annotated objects per scene, `N` or `MIN-MAX`.
@@ -212,6 +216,13 @@ fn disable(cfg: SynthConfig, elements: &[Element]) -> SynthConfig {
             },
             ..cfg
         },
+        Element::RestingPoses => SynthConfig {
+            placement: match cfg.placement {
+                Placement::Resting => Placement::Table,
+                other => other,
+            },
+            ..cfg
+        },
     })
 }
 
@@ -271,7 +282,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         placement: if args.free_floating {
             Placement::FreeFloating
         } else {
-            Placement::Table
+            Placement::Resting
         },
         sensor,
         ..base
