@@ -171,11 +171,13 @@ fn convex_hull(points: &[V3], eps: f64) -> Option<Vec<[usize; 3]>> {
             .filter(|(_, v)| **v)
             .flat_map(|(f, _)| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])])
             .collect();
-        let horizon: Vec<(usize, usize)> = lit
+        let mut horizon: Vec<(usize, usize)> = lit
             .iter()
             .filter(|(a, b)| !lit.contains(&(*b, *a)))
             .copied()
             .collect();
+        // A set's order changes from run to run; the hull's face order must not.
+        horizon.sort_unstable();
         let mut next: Vec<[usize; 3]> = faces
             .iter()
             .zip(&visible)
@@ -316,6 +318,7 @@ fn facet_poses(hull: &[[V3; 3]], com: &V3, size: f64) -> Vec<RestingPose> {
             probability: w / total,
         })
         .collect();
+    // Stable sort: equally likely poses keep the (deterministic) facet order.
     poses.sort_by(|a, b| b.probability.total_cmp(&a.probability));
     poses
 }
@@ -408,6 +411,20 @@ mod tests {
         // Open mesh: same poses from the hull.
         let open = resting_poses(&m.vertices_m, &[]);
         assert_eq!(open.len(), poses.len());
+    }
+
+    #[test]
+    fn the_poses_are_the_same_bits_every_run() {
+        // Sets inside the hull must not leak their per-process order into the result.
+        let m = lathe(
+            &[(0.0, 0.0), (0.04, 0.01), (0.03, 0.08), (0.0, 0.09)],
+            20,
+            &flat,
+        );
+        let first = resting_poses(&m.vertices_m, &m.faces);
+        for _ in 0..5 {
+            assert_eq!(resting_poses(&m.vertices_m, &m.faces), first);
+        }
     }
 
     #[test]

@@ -110,7 +110,10 @@ pub fn render_frame(
         list.push(RenderObject {
             mesh: &d.mesh,
             pose: cam_from_world.compose(&d.world_from_model),
-            shading: Shading::Flat(d.color),
+            shading: match &d.texture {
+                Some(t) => Shading::Texture(t),
+                None => Shading::Flat(d.color),
+            },
             instance_id: list.len() as u16 + 1,
         });
     }

@@ -125,8 +125,9 @@ pub struct SynthConfig {
     pub lights: Option<LightsConfig>,
     /// Random Blinn–Phong highlights per surface; `None`: Lambert shading only.
     pub specular: Option<SpecularConfig>,
-    /// Random procedural textures (noise, stripes, checker, wood) on the table and the far
-    /// background; false: the plain table textures and a noisy gradient behind.
+    /// Random procedural textures (noise, stripes, checker, wood) on the table, the far
+    /// background and most distractors; false: the plain table textures, a noisy gradient
+    /// behind and flat-coloured distractors.
     pub procedural_background: bool,
     /// Per-frame jitter of `intrinsics`, written per frame to `scene_camera.json`; `None`:
     /// every frame uses `intrinsics`.

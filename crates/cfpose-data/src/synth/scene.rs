@@ -42,6 +42,13 @@ const PROCEDURAL_TABLE_PX: u32 = 256;
 const DISTRACTOR_SIZE_M: (f64, f64) = (0.03, 0.12);
 /// Segments of round distractors.
 const DISTRACTOR_SEGMENTS: u32 = 24;
+/// Share of distractors that get a procedural texture instead of a flat colour, when
+/// procedural backgrounds are on.
+const DISTRACTOR_TEXTURE_PROBABILITY: f64 = 0.7;
+/// Side of a distractor's procedural texture, pixels.
+const DISTRACTOR_TEXTURE_PX: u32 = 64;
+/// Texture repeats per metre on distractors (one tile per 5 cm).
+const DISTRACTOR_TILES_PER_M: f64 = 20.0;
 
 /// One object placed in the world (table frame, metres).
 #[derive(Debug, Clone)]
@@ -52,11 +59,15 @@ pub struct Placed {
     pub world_from_model: Pose,
 }
 
-/// A distractor: a random primitive with a flat random colour, not annotated.
+/// A distractor: a random primitive with a flat random colour or a procedural texture, not
+/// annotated.
 #[derive(Debug, Clone)]
 pub struct Distractor {
     pub mesh: Mesh,
     pub color: [u8; 3],
+    /// Procedural texture on the mesh's UVs (with [`SynthConfig::procedural_background`]);
+    /// `None`: the flat `color`.
+    pub texture: Option<RgbImage>,
     pub world_from_model: Pose,
 }
 
@@ -274,6 +285,31 @@ fn distractor_mesh(rng: &mut impl Rng) -> Mesh {
     m
 }
 
+/// Gives `d` a procedural texture through a planar projection along a random direction
+/// (seamless; faces along the direction get the texture stretched, as on a real print).
+fn texture_distractor(rng: &mut impl Rng, d: &mut Distractor) {
+    let axis = random_rotation(rng);
+    let (a, b) = (axis.column(0).into_owned(), axis.column(1).into_owned());
+    let uvs = d
+        .mesh
+        .vertices_m
+        .iter()
+        .map(|v| {
+            let p = Vector3::from(*v);
+            [
+                (a.dot(&p) * DISTRACTOR_TILES_PER_M) as f32,
+                (b.dot(&p) * DISTRACTOR_TILES_PER_M) as f32,
+            ]
+        })
+        .collect();
+    d.mesh.uvs = Some(uvs);
+    d.texture = Some(texture::procedural(
+        rng,
+        DISTRACTOR_TEXTURE_PX,
+        DISTRACTOR_TEXTURE_PX,
+    ));
+}
+
 /// The table: one textured square at world z = 0, facing up.
 fn table_mesh() -> Mesh {
     let h = TABLE_SIDE_M / 2.0;
@@ -371,6 +407,7 @@ pub fn sample_scene(
             p.map(|world_from_model| Distractor {
                 mesh,
                 color: random_color(rng, 10, 245),
+                texture: None,
                 world_from_model,
             })
         })
@@ -392,6 +429,14 @@ pub fn sample_scene(
         Some(sp) => (0..surfaces).map(|_| sample_specular(rng, sp)).collect(),
         None => Vec::new(),
     };
+    let mut distractors = distractors;
+    if cfg.procedural_background {
+        for d in &mut distractors {
+            if rng.random::<f64>() < DISTRACTOR_TEXTURE_PROBABILITY {
+                texture_distractor(rng, d);
+            }
+        }
+    }
     Scene {
         objects: placed,
         distractors,
@@ -545,5 +590,47 @@ mod tests {
             placed > 100 && share > 0.4 && share < 0.9,
             "{upright}/{placed}"
         );
+    }
+
+    #[test]
+    fn most_distractors_are_textured_only_with_procedural_backgrounds() {
+        use rand::SeedableRng;
+        let objects = super::super::builtin_synth_objects();
+        let count = |cfg: &SynthConfig| {
+            let resting = resting_poses_of(&objects, cfg);
+            let (mut textured, mut all) = (0, 0);
+            for seed in 0..20u64 {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+                let scene = sample_scene(&mut rng, &objects, &resting, cfg);
+                for d in &scene.distractors {
+                    all += 1;
+                    if let Some(t) = &d.texture {
+                        textured += 1;
+                        let uvs = d.mesh.uvs.as_ref().expect("a textured distractor has UVs");
+                        assert_eq!(uvs.len(), d.mesh.vertices_m.len());
+                        assert!(uvs.iter().flatten().all(|c| c.is_finite()));
+                        assert_eq!(
+                            t.dimensions(),
+                            (DISTRACTOR_TEXTURE_PX, DISTRACTOR_TEXTURE_PX)
+                        );
+                    }
+                }
+            }
+            (textured, all)
+        };
+        let cfg = SynthConfig {
+            distractors: (3, 3),
+            ..SynthConfig::default()
+        };
+        let (textured, all) = count(&cfg);
+        assert!(
+            all > 30 && textured * 2 > all && textured < all,
+            "{textured}/{all}"
+        );
+        let plain = SynthConfig {
+            distractors: (3, 3),
+            ..SynthConfig::plain()
+        };
+        assert_eq!(count(&plain).0, 0);
     }
 }

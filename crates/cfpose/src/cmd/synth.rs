@@ -47,8 +47,8 @@ pub enum Element {
     Lights,
     /// Random Blinn-Phong highlights per surface (off: Lambert only).
     Specular,
-    /// Procedural table and far-background textures (off: the plain table textures and a
-    /// gradient background).
+    /// Procedural table, far-background and distractor textures (off: the plain table
+    /// textures, a gradient background and flat-coloured distractors).
     Background,
     /// Per-frame jitter of the intrinsics, 1 % focal, 3 px principal point.
     IntrinsicsJitter,
