@@ -9,6 +9,11 @@
 //! the same run, so other load on the machine cancels out).
 //!
 //! `cargo bench -p cfpose-data --bench synth` — target: >= 25 frames/s on 2 cores.
+//!
+//! `cargo bench -p cfpose-data --bench synth -- profile plain|all FRAMES` runs one
+//! configuration once on one thread (one scene of FRAMES frames) and nothing else: the run to
+//! put under `valgrind --tool=callgrind`, whose instruction counts do not depend on the
+//! machine's load.
 
 // A benchmark may stop at the first broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
@@ -119,6 +124,13 @@ fn realism_ablation(threads: usize) {
                 ..all.clone()
             },
         ),
+        (
+            "all on but stable resting poses (box faces)",
+            SynthConfig {
+                placement: synth::Placement::Table,
+                ..all.clone()
+            },
+        ),
     ];
     let mut runs: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
     for _ in 0..ABLATION_ROUNDS {
@@ -194,7 +206,28 @@ fn render_only() {
     }
 }
 
+/// `profile plain|all FRAMES`: one configuration, one thread, one scene.
+fn profile(which: &str, frames: u32) {
+    let all = SynthConfig {
+        scenes: 1,
+        frames_per_scene: frames,
+        ..config(PngCompression::Fast, false)
+    };
+    let cfg = match which {
+        "plain" => all.without_randomisation(),
+        _ => all,
+    };
+    run(&format!("profile {which}"), 1, &cfg);
+}
+
 fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "profile") {
+        let which = args.get(i + 1).map_or("all", String::as_str);
+        let frames = args.get(i + 2).and_then(|f| f.parse().ok()).unwrap_or(4);
+        profile(which, frames);
+        return;
+    }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "synth pipeline, 640x480, {OBJECTS} objects, {SCENES} scenes x {FRAMES_PER_SCENE} frames, {cores} cores"

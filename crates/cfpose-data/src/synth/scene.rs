@@ -38,6 +38,8 @@ const FLOAT_HEIGHT_M: (f64, f64) = (0.02, 0.25);
 const TABLE_SIDE_M: f64 = 1.4;
 /// Side of a procedural table texture, pixels (5.5 mm per pixel on the 1.4 m table).
 const PROCEDURAL_TABLE_PX: u32 = 256;
+/// Procedural far backgrounds are drawn at this fraction of the image size and scaled up.
+const BACKGROUND_DOWNSCALE: u32 = 2;
 /// Side lengths of random distractor primitives, metres.
 const DISTRACTOR_SIZE_M: (f64, f64) = (0.03, 0.12);
 /// Segments of round distractors.
@@ -310,6 +312,19 @@ fn texture_distractor(rng: &mut impl Rng, d: &mut Distractor) {
     ));
 }
 
+/// A far background of `width x height`: a procedural texture at
+/// 1/[`BACKGROUND_DOWNSCALE`] of the size, scaled up bilinearly. The far background is out of
+/// focus in a real camera anyway, and the noise octaves per pixel were a third of the cost of a
+/// scene.
+fn procedural_background(rng: &mut impl Rng, width: u32, height: u32) -> RgbImage {
+    let small = texture::procedural(
+        rng,
+        width.div_ceil(BACKGROUND_DOWNSCALE).max(1),
+        height.div_ceil(BACKGROUND_DOWNSCALE).max(1),
+    );
+    image::imageops::resize(&small, width, height, image::imageops::FilterType::Triangle)
+}
+
 /// The table: one textured square at world z = 0, facing up.
 fn table_mesh() -> Mesh {
     let h = TABLE_SIDE_M / 2.0;
@@ -415,7 +430,7 @@ pub fn sample_scene(
     let (table_texture, background) = if cfg.procedural_background {
         (
             texture::procedural(rng, PROCEDURAL_TABLE_PX, PROCEDURAL_TABLE_PX),
-            texture::procedural(rng, cfg.width, cfg.height),
+            procedural_background(rng, cfg.width, cfg.height),
         )
     } else {
         (

@@ -338,7 +338,7 @@ pub fn sensor_depth(
             } else {
                 z
             };
-            let units = (noisy * MM_PER_M / depth_scale_mm).round();
+            let units = round_f64(noisy * MM_PER_M / depth_scale_mm);
             if units >= 1.0 && units <= max_raw {
                 raw[i] = units as u16;
             }
@@ -451,11 +451,40 @@ pub fn degrade_rgb(
     if sigma > 0.0 {
         let s = sigma as f32;
         for v in img.iter_mut() {
-            *v = (f32::from(*v) + s * gauss.sample(rng))
-                .round()
-                .clamp(0.0, 255.0) as u8;
+            *v = round_to_u8(f32::from(*v) + s * gauss.sample(rng));
         }
     }
+}
+
+/// `x.round()` (half away from zero), bit for bit for |x| < 2^52, without the libm call that
+/// `round` is on the baseline x86-64 target (no SSE4.1): it was a third of the sensor model's
+/// time, once per pixel and channel.
+#[inline]
+fn round_f64(x: f64) -> f64 {
+    const EXACT_BELOW: f64 = 4_503_599_627_370_496.0; // 2^52: every f64 beyond is an integer.
+    if x.abs() < EXACT_BELOW {
+        // Truncation by the integer conversion; the fraction `x - t` is exact.
+        let t = x as i64 as f64;
+        let f = x - t;
+        if f >= 0.5 {
+            t + 1.0
+        } else if f <= -0.5 {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x.round()
+    }
+}
+
+/// `x.round().clamp(0.0, 255.0) as u8`, bit for bit, as a branch-free select the compiler can
+/// vectorise. After the clamp, `floor(c + 0.5)` is exact except at `c = 0.5 - 2^-25`, where
+/// the sum rounds up to 1: hence the `c < 0.5` test.
+#[inline]
+fn round_to_u8(x: f32) -> u8 {
+    let c = x.clamp(0.0, 255.0);
+    if c < 0.5 { 0 } else { (c + 0.5) as u8 }
 }
 
 fn blur_121(img: &mut RgbImage) {
@@ -463,25 +492,30 @@ fn blur_121(img: &mut RgbImage) {
     if w == 0 || h == 0 {
         return;
     }
-    let src: Vec<u16> = img.iter().map(|&v| u16::from(v)).collect();
-    let mut tmp = vec![0u16; src.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            for c in 0..3 {
-                let at = |xx: usize| src[(y * w + xx) * 3 + c];
-                tmp[(y * w + x) * 3 + c] = at(l) + 2 * at(x) + at(r);
-            }
+    let row_len = 3 * w;
+    // Horizontal pass into u16 sums (at most 4 * 255), edges clamped; rows as slices so the
+    // inner loops carry no bounds checks.
+    let mut tmp = vec![0u16; row_len * h];
+    for (src, dst) in img
+        .as_raw()
+        .chunks_exact(row_len)
+        .zip(tmp.chunks_exact_mut(row_len))
+    {
+        for i in 0..row_len {
+            let l = if i >= 3 { i - 3 } else { i };
+            let r = if i + 3 < row_len { i + 3 } else { i };
+            dst[i] = u16::from(src[l]) + 2 * u16::from(src[i]) + u16::from(src[r]);
         }
     }
+    // Vertical pass, rounded: (up + 2 centre + down + 8) / 16.
     let out = img.as_mut();
-    for y in 0..h {
+    for (y, dst) in out.chunks_exact_mut(row_len).enumerate() {
         let (u, d) = (y.saturating_sub(1), (y + 1).min(h - 1));
-        for x in 0..w {
-            for c in 0..3 {
-                let at = |yy: usize| u32::from(tmp[(yy * w + x) * 3 + c]);
-                out[(y * w + x) * 3 + c] = ((at(u) + 2 * at(y) + at(d) + 8) / 16) as u8;
-            }
+        let up = &tmp[u * row_len..(u + 1) * row_len];
+        let mid = &tmp[y * row_len..(y + 1) * row_len];
+        let down = &tmp[d * row_len..(d + 1) * row_len];
+        for (((o, &a), &b), &c) in dst.iter_mut().zip(up).zip(mid).zip(down) {
+            *o = ((u32::from(a) + 2 * u32::from(b) + u32::from(c) + 8) / 16) as u8;
         }
     }
 }
@@ -705,5 +739,53 @@ mod tests {
         blur_121(&mut step);
         assert_eq!(step.get_pixel(3, 0).0[0], 40);
         assert_eq!(step.get_pixel(4, 0).0[0], 120);
+    }
+
+    #[test]
+    fn the_inline_roundings_equal_round() {
+        let mut cases: Vec<f64> = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -2.5,
+            0.49999999999999994,
+            254.5,
+            255.49,
+            1e15 + 0.5,
+            4_503_599_627_370_495.5,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        cases.extend((0..20_000).map(|_| rng.random_range(-300.0..70_000.0)));
+        for x in cases {
+            assert_eq!(round_f64(x), x.round(), "{x}");
+            let y = x as f32;
+            assert_eq!(round_to_u8(y), y.round().clamp(0.0, 255.0) as u8, "{y}");
+        }
+        assert!(round_f64(f64::NAN).is_nan());
+        assert_eq!(round_to_u8(f32::NAN), 0);
+        // Halfway and one ulp either side, where `floor(x + 0.5)` alone goes wrong.
+        for k in -2..258 {
+            let h = k as f32 + 0.5;
+            for y in [
+                h,
+                f32::from_bits(h.to_bits() - 1),
+                f32::from_bits(h.to_bits() + 1),
+            ] {
+                assert_eq!(round_to_u8(y), y.round().clamp(0.0, 255.0) as u8, "{y}");
+            }
+        }
+        // Every f32 in [0, 2): the binades where c + 0.5 can round.
+        let mut y = 0.0f32;
+        while y < 2.0 {
+            assert_eq!(round_to_u8(y), y.round().clamp(0.0, 255.0) as u8, "{y}");
+            y = f32::from_bits(y.to_bits() + 97);
+        }
     }
 }
