@@ -474,6 +474,15 @@ fn normalize3(v: [f32; 3]) -> Option<[f32; 3]> {
     (n > 0.0 && n.is_finite()).then(|| [v[0] / n, v[1] / n, v[2] / n])
 }
 
+/// `x.floor()` for the texel coordinates (|x| < 2^31 or NaN, where it gives 0 and the lookup
+/// is NaN either way), without the libm call `floor` is on the baseline x86-64 target: it was
+/// one call per channel-pixel of every textured surface.
+#[inline]
+fn floor_f32(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t > x { t - 1.0 } else { t }
+}
+
 /// Bilinear lookup at OBJ texture coordinates (u right, v up); UVs outside `[0, 1]` repeat,
 /// neighbours clamp at the border. Returns RGB in 0..255.
 fn sample_texture(img: &RgbImage, uv: [f32; 2]) -> [f32; 3] {
@@ -490,7 +499,7 @@ fn sample_texture(img: &RgbImage, uv: [f32; 2]) -> [f32; 3] {
     };
     let x = wrap(uv[0]) * w as f32 - 0.5;
     let y = (1.0 - wrap(uv[1])) * h as f32 - 0.5;
-    let (x0, y0) = (x.floor(), y.floor());
+    let (x0, y0) = (floor_f32(x), floor_f32(y));
     let (fx, fy) = (x - x0, y - y0);
     let clamp = |c: f32, n: u32| (c.max(0.0) as u32).min(n - 1);
     let (xa, xb) = (clamp(x0, w), clamp(x0 + 1.0, w));
@@ -762,5 +771,31 @@ fn shade_pixel(
         rgb,
         albedo_luma: (luma + 0.5) as u8,
         specular: (peak + 0.5) as u8,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floor_f32_equals_floor_on_texel_coordinates() {
+        let mut x = -3.0f32;
+        while x < 3.0 {
+            assert_eq!(floor_f32(x), x.floor(), "{x}");
+            x += 0.001_37;
+        }
+        for x in [
+            -0.5,
+            -0.0,
+            0.0,
+            1.0,
+            -1.0,
+            1023.5,
+            2_000_000.25,
+            -2_000_000.25,
+        ] {
+            assert_eq!(floor_f32(x), x.floor(), "{x}");
+        }
     }
 }
