@@ -10,7 +10,7 @@
 //!
 //! `cargo bench -p cfpose-data --bench synth` — target: >= 25 frames/s on 2 cores.
 //!
-//! `cargo bench -p cfpose-data --bench synth -- profile plain|all FRAMES` runs one
+//! `cargo bench -p cfpose-data --bench synth -- profile plain|all|no-specular|no-lights FRAMES` runs one
 //! configuration once on one thread (one scene of FRAMES frames) and nothing else: the run to
 //! put under `valgrind --tool=callgrind`, whose instruction counts do not depend on the
 //! machine's load.
@@ -215,6 +215,14 @@ fn profile(which: &str, frames: u32) {
     };
     let cfg = match which {
         "plain" => all.without_randomisation(),
+        "no-specular" => SynthConfig {
+            specular: None,
+            ..all
+        },
+        "no-lights" => SynthConfig {
+            lights: None,
+            ..all
+        },
         _ => all,
     };
     run(&format!("profile {which}"), 1, &cfg);
