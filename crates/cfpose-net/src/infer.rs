@@ -16,10 +16,11 @@
 //! The crate docs hold a runnable example of [`Estimator::estimate`].
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cfpose_data::masks::InstanceMask;
+use cfpose_data::poses_file::{FrameRecord, LostRecord, ObjectRecord, StageTimesMs};
 use cfpose_data::sample::{
     CropMode, LostSample, ObjectInput, Sample, SampleConfig, SampleId, SampleOutcome, SampleSet,
     SampleSetConfig, build_sample, set::MaskSource,
@@ -100,6 +101,56 @@ pub struct FramePoses {
     pub timings: FrameTimings,
 }
 
+impl ObjectPose {
+    /// The pose as `poses.json` records it ([`cfpose_data::poses_file::ObjectRecord`]).
+    pub fn record(&self) -> ObjectRecord {
+        ObjectRecord {
+            obj_id: self.obj_id,
+            name: self.name.clone(),
+            pose: (&self.pose).into(),
+            confidence: self.confidence,
+            refine_iterations: self.refine_iterations,
+            unrefined: (&self.unrefined).into(),
+        }
+    }
+}
+
+impl FrameTimings {
+    /// The stage times as `poses.json` records them (milliseconds, `None` for a stage that
+    /// did not run).
+    pub fn to_ms(&self) -> StageTimesMs {
+        StageTimesMs::from_seconds(
+            self.segmentation_s,
+            self.sampling_s,
+            self.estimator_s,
+            self.refiner_s,
+            self.total_s,
+        )
+    }
+}
+
+impl FramePoses {
+    /// The frame as `poses.json` records it: `name`, ids and the RGB file say which frame.
+    pub fn record(&self, name: String, scene_id: u32, im_id: u32, rgb: PathBuf) -> FrameRecord {
+        FrameRecord {
+            name,
+            scene_id,
+            im_id,
+            rgb,
+            objects: self.poses.iter().map(ObjectPose::record).collect(),
+            lost: self
+                .lost
+                .iter()
+                .map(|l| LostRecord {
+                    obj_id: l.obj_id,
+                    reason: l.reason.clone(),
+                })
+                .collect(),
+            timings_ms: self.timings.to_ms(),
+        }
+    }
+}
+
 /// How [`Estimator::estimate`] runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EstimateOptions {
@@ -134,6 +185,14 @@ impl Default for EstimateOptions {
         }
     }
 }
+
+/// Where `cfpose predict` and the Python package look for segmentation weights inside a
+/// weights folder.
+pub const DEFAULT_SEG_DIR: &str = "segmentation";
+
+/// Refiner iterations at evaluation (the reference's YCB-Video setting): the default of
+/// `cfpose predict`, `cfpose infer` and the Python package's `Estimator`.
+pub const DEFAULT_REFINE_ITERATIONS: usize = 2;
 
 /// Default of [`EstimateOptions::votes`].
 pub const DEFAULT_VOTES: usize = 1;
@@ -552,7 +611,7 @@ pub enum MaskInput {
     Gt,
     /// Label PNGs `DIR/SSSSSS/IIIIII.png` (scene, image id), pixel value = object id (what
     /// `cfpose predict` and a segmentation network write).
-    LabelDir(std::path::PathBuf),
+    LabelDir(PathBuf),
 }
 
 /// What [`infer_dataset`] returns.

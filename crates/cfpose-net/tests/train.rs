@@ -168,3 +168,46 @@ fn a_diverging_run_stops_and_keeps_its_last_good_checkpoint() {
         cfpose_net::checkpoint::Bundle::load(&dir.join(train::CHECKPOINT_DIR), Device::Cpu).is_ok()
     );
 }
+
+/// Stops the run after `after` steps, as a Ctrl-C handler would.
+struct InterruptAfter {
+    after: u64,
+    seen: u64,
+}
+
+impl train::TrainObserver for InterruptAfter {
+    fn event(&mut self, event: train::TrainEvent<'_>) {
+        if let train::TrainEvent::Step(_) = event {
+            self.seen += 1;
+        }
+    }
+
+    fn interrupted(&mut self) -> bool {
+        self.seen >= self.after
+    }
+}
+
+#[test]
+fn an_interrupted_run_keeps_its_checkpoint_and_resumes() {
+    let _rng = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let cfg = run_config(&data, 1);
+    let dir = tmp.path().join("run");
+    let mut t = Trainer::create(&dir, cfg, Device::Cpu).unwrap();
+    let mut obs = InterruptAfter { after: 1, seen: 0 };
+    let s = t.run(&mut obs).unwrap();
+    drop(t);
+    assert_eq!(s.stopped_by, train::StopReason::Interrupted);
+    assert_eq!((s.steps, s.epochs), (1, 0));
+    // The checkpoint holds the interrupted step: the resumed run starts after it.
+    let mut t = Trainer::resume(&dir, Device::Cpu).unwrap();
+    assert_eq!(t.state().step, 1);
+    let done = t.run(&mut LogObserver).unwrap();
+    assert_eq!(done.stopped_by, train::StopReason::Epochs);
+    assert_eq!(done.epochs, 1);
+    assert!(done.steps > 1);
+}

@@ -6,7 +6,8 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use serde::{Deserialize, Serialize};
 
-use crate::model::ModelConfig;
+use crate::model::{Fusion, ModelConfig};
+use crate::preset::Preset;
 use crate::{NetError, Result};
 
 /// Adam's learning rate (§11).
@@ -99,6 +100,11 @@ impl Default for TrainConfig {
     }
 }
 
+/// The split a run trains on unless told otherwise.
+pub const DEFAULT_TRAIN_SPLIT: &str = "train";
+/// The split a run validates on unless told otherwise (the reference uses its test set).
+pub const DEFAULT_VAL_SPLIT: &str = "test";
+
 /// Where the samples come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -126,6 +132,25 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
+    /// A run of `preset`'s network with `fusion` on `dataset` (format detected, training on
+    /// `train`, validating on `test`, the preset's crop), with the default schedule: what
+    /// `cfpose train` starts from before its flags.
+    pub fn from_preset(preset: Preset, fusion: Fusion, dataset: PathBuf) -> Self {
+        Self {
+            preset: preset.as_str().into(),
+            model: preset.model_config().with_fusion(fusion),
+            train: TrainConfig::default(),
+            data: DataConfig {
+                dataset,
+                format: None,
+                train_split: DEFAULT_TRAIN_SPLIT.into(),
+                val_split: DEFAULT_VAL_SPLIT.into(),
+                crop: preset.default_crop(),
+                replace_background: false,
+            },
+        }
+    }
+
     /// Checks the numbers a run cannot start with.
     pub fn validate(&self) -> Result<()> {
         let t = &self.train;

@@ -115,6 +115,24 @@ pub struct EpochRecord {
     pub elapsed_s: f64,
 }
 
+impl EpochRecord {
+    /// The one-line summary progress displays print at the end of an epoch (`cfpose train`'s
+    /// bars, the Python package's stderr).
+    pub fn summary_line(&self) -> String {
+        format!(
+            "epoch {:>3} {:<9} train dis {:6.2} cm | val dis {:6.2} cm (estimator {:6.2}) | \
+             {:5.1} samples/s, {:>4.1}% waiting for data",
+            self.epoch + 1,
+            self.phase.name(),
+            self.train_dis_m * 100.0,
+            self.val_dis_m * 100.0,
+            self.val_dis_estimator_m * 100.0,
+            self.samples_per_s,
+            self.data_wait_share * 100.0
+        )
+    }
+}
+
 /// One step's figures, as reported to an observer and logged.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepRecord {
@@ -151,6 +169,14 @@ pub enum TrainEvent<'a> {
 /// Receives [`TrainEvent`]s.
 pub trait TrainObserver {
     fn event(&mut self, event: TrainEvent<'_>);
+
+    /// Asked after every step: `true` stops the run there (the trainer writes a checkpoint
+    /// first, so `Trainer::resume` continues from that step) with
+    /// [`StopReason::Interrupted`]. A Ctrl-C handler (the Python package's) answers here; the
+    /// default never stops.
+    fn interrupted(&mut self) -> bool {
+        false
+    }
 }
 
 /// An observer that logs through `tracing`.

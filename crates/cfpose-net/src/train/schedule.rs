@@ -21,7 +21,8 @@ pub fn cosine_anneal(lr: f64, floor: f64, progress: f64) -> f64 {
     lr * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
 }
 
-/// Why a run stopped. Serialised (and displayed) as `epochs`, `steps` or `budget`.
+/// Why a run stopped. Serialised (and displayed) as `epochs`, `steps`, `budget` or
+/// `interrupted`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StopReason {
@@ -31,6 +32,8 @@ pub enum StopReason {
     Steps,
     /// The wall-clock budget was spent.
     Budget,
+    /// The observer asked to stop ([`super::TrainObserver::interrupted`], e.g. Ctrl-C).
+    Interrupted,
 }
 
 impl StopReason {
@@ -40,6 +43,7 @@ impl StopReason {
             Self::Epochs => "epochs",
             Self::Steps => "steps",
             Self::Budget => "budget",
+            Self::Interrupted => "interrupted",
         }
     }
 }
@@ -263,6 +267,7 @@ mod tests {
             (StopReason::Epochs, "epochs"),
             (StopReason::Steps, "steps"),
             (StopReason::Budget, "budget"),
+            (StopReason::Interrupted, "interrupted"),
         ] {
             assert_eq!(r.to_string(), name);
             assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{name}\""));

@@ -305,6 +305,11 @@ impl Trainer {
                     stopped_by = StopReason::Steps;
                     break 'epochs;
                 }
+                if obs.interrupted() {
+                    self.write_checkpoint()?;
+                    stopped_by = StopReason::Interrupted;
+                    break 'epochs;
+                }
                 if budget.spent(elapsed) {
                     stopped_by = StopReason::Budget;
                     break;

@@ -11,8 +11,7 @@ use cfpose_net::infer::{EstimateOptions, Estimator, infer_dataset};
 use cfpose_net::mask_source::MaskSource;
 use clap::Args;
 
-/// Refiner iterations at evaluation (the reference's YCB-Video setting).
-pub const DEFAULT_REFINE_ITERATIONS: usize = 2;
+pub use cfpose_net::infer::DEFAULT_REFINE_ITERATIONS;
 
 #[derive(Debug, Args)]
 pub struct InferArgs {

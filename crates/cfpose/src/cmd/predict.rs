@@ -8,14 +8,12 @@ use anyhow::{Context, bail};
 use cfpose_data::frame_io::{self, CameraFile, DEFAULT_DEPTH_SCALE_MM};
 use cfpose_data::masks::InstanceSplit;
 use cfpose_data::overlay::{OverlayObject, OverlayStyle, write_overlay};
-use cfpose_data::poses_file::{
-    FrameRecord, LostRecord, ObjectRecord, POSES_UNITS, PosesFile, StageTimesMs,
-};
+use cfpose_data::poses_file::{POSES_UNITS, PosesFile};
 use cfpose_data::{DatasetFormat, Estimate, FrameInfo, RgbdFrame};
 use cfpose_geom::Intrinsics;
 use cfpose_net::infer::{
     DEFAULT_MIN_FRACTION_OF_LARGEST, DEFAULT_MIN_MASK_PIXELS, EstimateOptions, Estimator,
-    FramePoses, ObjectPose,
+    FramePoses,
 };
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
@@ -28,7 +26,7 @@ pub const RESULTS_CSV: &str = "results.csv";
 pub const OVERLAY_PNG: &str = "overlay.png";
 pub const OVERLAY_DIR: &str = "overlays";
 /// Where `predict` looks for segmentation weights inside the weights folder.
-pub const DEFAULT_SEG_DIR: &str = "segmentation";
+pub use cfpose_net::infer::DEFAULT_SEG_DIR;
 
 #[derive(Debug, Args)]
 pub struct PredictArgs {
@@ -112,27 +110,6 @@ struct Job {
     expected_size: Option<(u32, u32)>,
     /// The dataset's annotations, for `--masks gt`.
     info: Option<FrameInfo>,
-}
-
-fn object_record(p: &ObjectPose) -> ObjectRecord {
-    ObjectRecord {
-        obj_id: p.obj_id,
-        name: p.name.clone(),
-        pose: (&p.pose).into(),
-        confidence: p.confidence,
-        refine_iterations: p.refine_iterations,
-        unrefined: (&p.unrefined).into(),
-    }
-}
-
-fn stage_times_ms(t: &cfpose_net::infer::FrameTimings) -> StageTimesMs {
-    StageTimesMs::from_seconds(
-        t.segmentation_s,
-        t.sampling_s,
-        t.estimator_s,
-        t.refiner_s,
-        t.total_s,
-    )
 }
 
 pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
@@ -233,22 +210,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             },
             out.timings.total_s * 1e3
         );
-        frames_json.push(FrameRecord {
-            name: job.name.clone(),
-            scene_id: job.scene_id,
-            im_id: job.im_id,
-            rgb: job.rgb.clone(),
-            objects: out.poses.iter().map(object_record).collect(),
-            lost: out
-                .lost
-                .iter()
-                .map(|l| LostRecord {
-                    obj_id: l.obj_id,
-                    reason: l.reason.clone(),
-                })
-                .collect(),
-            timings_ms: stage_times_ms(&out.timings),
-        });
+        frames_json.push(out.record(job.name.clone(), job.scene_id, job.im_id, job.rgb.clone()));
     }
     let poses = PosesFile {
         weights: args.weights.clone(),

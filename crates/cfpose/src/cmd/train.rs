@@ -7,9 +7,7 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
-use cfpose_net::train::{
-    DataConfig, EpochRecord, Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer,
-};
+use cfpose_net::train::{Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer};
 use clap::Args;
 
 use super::args::{BUDGET_ALIASES, PresetArg, RuntimeArgs};
@@ -127,14 +125,14 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
         bail!("--dataset is required for a new run (or pass --resume)");
     };
     let preset = Preset::from(args.preset);
-    let mut model = preset.model_config().with_fusion(args.fusion);
+    let mut cfg = RunConfig::from_preset(preset, args.fusion, dataset);
     if let Some(c) = args.centre_points {
-        model.centre_points = c;
+        cfg.model.centre_points = c;
     }
-    let mut train = match &args.config {
-        Some(p) => read_train_config(p)?,
-        None => TrainConfig::default(),
-    };
+    if let Some(p) = &args.config {
+        cfg.train = read_train_config(p)?;
+    }
+    let train = &mut cfg.train;
     let set = |dst: &mut f64, v: Option<f64>| {
         if let Some(v) = v {
             *dst = v;
@@ -171,20 +169,14 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if let Some(s) = args.seed {
         train.seed = s;
     }
-    let crop = args.crop.unwrap_or(preset.default_crop());
-    Ok(RunConfig {
-        preset: preset.as_str().into(),
-        model,
-        train,
-        data: DataConfig {
-            dataset,
-            format: args.format,
-            train_split: args.train_split.clone(),
-            val_split: args.val_split.clone(),
-            crop,
-            replace_background: args.replace_background,
-        },
-    })
+    if let Some(crop) = args.crop {
+        cfg.data.crop = crop;
+    }
+    cfg.data.format = args.format;
+    cfg.data.train_split.clone_from(&args.train_split);
+    cfg.data.val_split.clone_from(&args.val_split);
+    cfg.data.replace_background = args.replace_background;
+    Ok(cfg)
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
@@ -258,22 +250,8 @@ impl TrainObserver for Bars {
                 self.0
                     .update(None, format!("validating on {samples} samples"));
             }
-            TrainEvent::Epoch(r) => self.0.finish(&epoch_line(r)),
+            TrainEvent::Epoch(r) => self.0.finish(&r.summary_line()),
             TrainEvent::Note(s) => self.0.note(&s),
         }
     }
-}
-
-fn epoch_line(r: &EpochRecord) -> String {
-    format!(
-        "epoch {:>3} {:<9} train dis {:6.2} cm | val dis {:6.2} cm (estimator {:6.2}) | {:5.1} \
-         samples/s, {:>4.1}% waiting for data",
-        r.epoch + 1,
-        format!("{:?}", r.phase).to_lowercase(),
-        r.train_dis_m * 100.0,
-        r.val_dis_m * 100.0,
-        r.val_dis_estimator_m * 100.0,
-        r.samples_per_s,
-        r.data_wait_share * 100.0
-    )
 }
