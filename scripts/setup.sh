@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Sets cfpose up on a fresh machine: finds or installs libtorch 2.11.0 (the version tch 0.24
 # wants), records the environment the build and the binary need in target/cfpose-env.sh, and
-# builds the release binary (skip with --no-build).
+# builds the release binary (skip with --no-build); with --python, also builds and installs the
+# Python package (python/, `import cfpose`) into that Python.
 #
 #   LIBTORCH=/path/to/libtorch scripts/setup.sh   # use an unpacked libtorch
 #   scripts/setup.sh                              # else: a Python torch==2.11.0, or install one
 #                                                 #       into .venv from PyPI
+#   scripts/setup.sh --python                     # and `pip install` the Python package
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -13,10 +15,15 @@ TORCH_VERSION="2.11.0"
 VENV="$ROOT/.venv"
 ENV_FILE="$ROOT/target/cfpose-env.sh"
 BUILD=1
+PYTHON_PACKAGE=0
+# What building and testing the Python package needs, pinned (pip installs them into the
+# Python that has torch; scripts/test.sh installs them too).
+PYTHON_REQUIREMENTS=("maturin==1.16.0" "numpy==2.4.6" "pytest==9.2.0" "pillow==13.0.0")
 for arg in "$@"; do
   case "$arg" in
     --no-build) BUILD=0 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    --python) PYTHON_PACKAGE=1 ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     *) echo "setup: unknown argument $arg" >&2; exit 2 ;;
   esac
 done
@@ -74,6 +81,9 @@ else
   fi
 fi
 echo "export CFPOSE_TORCH_LIB='$TORCH_LIB'" >> "$ENV_FILE.tmp"
+# The Python with torch (the one the package installs into); empty with a bare LIBTORCH.
+echo "export CFPOSE_PYTHON='${PY:-}'" >> "$ENV_FILE.tmp"
+echo "export CFPOSE_PYTHON_REQUIREMENTS='${PYTHON_REQUIREMENTS[*]}'" >> "$ENV_FILE.tmp"
 echo "export LD_LIBRARY_PATH='$TORCH_LIB'\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}" >> "$ENV_FILE.tmp"
 mv "$ENV_FILE.tmp" "$ENV_FILE"
 say "libtorch: $TORCH_LIB"
@@ -90,4 +100,19 @@ if [[ "$BUILD" == 1 ]]; then
   say "building the release binary (cargo build --release -p cfpose); a few minutes the first time"
   cargo build --release -p cfpose "${FEATURES[@]}"
   say "done: run ./cfpose --help"
+fi
+
+if [[ "$PYTHON_PACKAGE" == 1 ]]; then
+  # shellcheck disable=SC1090
+  source "$ENV_FILE"
+  if [[ -z "${CFPOSE_PYTHON:-}" ]]; then
+    echo "setup: --python needs torch==$TORCH_VERSION in a Python (not a bare LIBTORCH)" >&2
+    exit 1
+  fi
+  say "installing ${PYTHON_REQUIREMENTS[*]} into $CFPOSE_PYTHON"
+  "$CFPOSE_PYTHON" -m pip install --disable-pip-version-check -q "${PYTHON_REQUIREMENTS[@]}"
+  say "building and installing the Python package (pip install --no-build-isolation ./python)"
+  "$CFPOSE_PYTHON" -m pip install --disable-pip-version-check --no-build-isolation --no-deps \
+    --force-reinstall "$ROOT/python"
+  say "done: $CFPOSE_PYTHON -c 'import cfpose'"
 fi

@@ -10,6 +10,12 @@
 # suite that runs in under a minute after the build (`cargo test --workspace -- --skip slow_`).
 # A plain `cargo test` runs everything, like this script without --fast.
 # Extra arguments go to `cargo test`.
+#
+# Then the Python package: it is built with the dev profile (which has the test profile's
+# settings, so the dependencies `cargo test` built are reused), installed into the Python
+# that has torch (pinned maturin, numpy, pytest, Pillow beside it), and its pytest suite
+# (python/tests) runs against the `cfpose` binary `cargo test` built. --fast skips its
+# `slow` tests too. CFPOSE_SKIP_PYTHON=1 skips this part.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 fast=0
@@ -36,3 +42,27 @@ source "$ROOT/target/cfpose-env.sh"
 cd "$ROOT"
 echo "[test] cargo test --workspace ${args[*]+"${args[*]}"}"
 cargo test --workspace "${args[@]+"${args[@]}"}"
+if [[ "${CFPOSE_SKIP_PYTHON:-0}" == 1 ]]; then
+    echo "[test] CFPOSE_SKIP_PYTHON=1: the Python package is not tested"
+    exit 0
+fi
+PY="${CFPOSE_PYTHON:-}"
+if [[ -z "$PY" ]]; then
+    echo "[test] no Python with torch (LIBTORCH is a bare libtorch): the Python package is not tested" >&2
+    [[ "${CI:-}" == "true" ]] && exit 1
+    exit 0
+fi
+TARGET="${CARGO_TARGET_DIR:-$ROOT/target}"
+# shellcheck disable=SC2086
+"$PY" -m pip install --disable-pip-version-check -q $CFPOSE_PYTHON_REQUIREMENTS
+echo "[test] building and installing the Python package (dev profile) into $PY"
+started=$SECONDS
+MATURIN_PEP517_ARGS="--profile dev" "$PY" -m pip install --disable-pip-version-check -q \
+    --no-build-isolation --no-deps --force-reinstall "$ROOT/python"
+echo "[test] Python package installed in $((SECONDS - started)) s"
+pytest_args=()
+((fast)) && pytest_args+=(-m "not slow")
+echo "[test] pytest python/tests ${pytest_args[*]+"${pytest_args[*]}"}"
+# From the tests folder: `import cfpose` must find the installed package, not python/cfpose.
+cd "$ROOT/python/tests"
+CFPOSE_BIN="$TARGET/debug/cfpose" "$PY" -m pytest -p no:cacheprovider "${pytest_args[@]+"${pytest_args[@]}"}" .
