@@ -140,3 +140,32 @@ def test_synth_writes_what_the_cli_writes(tmp_path, cfpose_bin):
         cfpose.synth(tmp_path / "py", scenes=1, frames=1, size=(160, 120))
     with pytest.raises(ValueError, match="camera"):
         cfpose.synth(tmp_path / "x", camera="fisheye")
+
+
+def test_ycbv_sample_frames_and_poses_equal_cli_predict(tmp_path, shared_data, cfpose_bin):
+    root = shared_data / "ycbv_sample"
+    ds = cfpose.Dataset(root)
+    assert ds.format == "ycbv" and len(ds) == 2
+    f = ds[1]
+    raw, depth = f.depth_raw, f.depth
+    # factor_depth 10000: 0.1 mm per raw unit.
+    assert f.depth_scale == pytest.approx(0.1)
+    np.testing.assert_allclose(depth, raw * 1e-4, rtol=1e-6)
+    labels = np.asarray(Image.open(root / "data" / "000002-label.png"))
+    assert [g.obj_id for g in f.gt] == [1, 3, 9, 11]
+    for (obj_id, m), g in zip(f.masks, f.gt):
+        assert obj_id == g.obj_id
+        np.testing.assert_array_equal(m, labels == obj_id)
+    # Untrained weights for the 21 classes; the CLI and the package on the real frames.
+    weights = cfpose.init_weights(tmp_path / "w", dataset=ds)
+    run_cli(cfpose_bin, "predict", "--weights", weights, "--frames", root, "--masks", "gt",
+            "--no-overlay", "--out", tmp_path / "out")
+    cli = json.loads((tmp_path / "out" / "poses.json").read_text())["frames"]
+    est = cfpose.Estimator(weights)
+    for frame, c in zip(ds, cli):
+        out = est.estimate(frame.rgb, frame.depth_raw, frame.K, frame.masks, depth_scale=frame.depth_scale)
+        py = out.to_dict()["objects"]
+        assert [o["obj_id"] for o in py] == [o["obj_id"] for o in c["objects"]] and py
+        for a, b in zip(py, c["objects"]):
+            np.testing.assert_allclose(a["t_m"], b["t_m"], atol=1e-6)
+            np.testing.assert_allclose(a["R"], b["R"], atol=1e-6)

@@ -236,3 +236,33 @@ def test_estimate_releases_the_gil(dataset, estimator):
     # With the GIL held the counter would stall for the whole call (at most a switch or two).
     assert elapsed > 0.01
     assert during > 10, f"{during} ticks in {elapsed:.3f} s"
+
+
+@pytest.mark.slow
+def test_segmenter_and_boxes_equal_cli_predict(tmp_path, cfpose_bin, dataset, weights):
+    seg = tmp_path / "seg"
+    run_cli(
+        cfpose_bin, "train-seg", "--dataset", dataset.root, "--train-split", "test",
+        "--val-split", "test", "--epochs", "1", "--out", seg,
+    )
+    est = cfpose.Estimator(weights, seg=seg)
+    assert est.has_segmenter
+    frame = dataset[0]
+    cam = camera_json(tmp_path / "camera.json", frame.K, frame.depth_scale)
+    boxes = [{"obj_id": g.obj_id, "bbox": list(g.bbox_visib)} for g in frame.gt]
+    (tmp_path / "boxes.json").write_text(json.dumps(boxes))
+    found = {}
+    for label, cli_masks, py_masks in (("seg", "seg", None), ("boxes", tmp_path / "boxes.json", boxes)):
+        out_dir = tmp_path / label
+        run_cli(
+            cfpose_bin, "predict", "--weights", weights, "--seg", seg, "--rgb", frame.rgb_path,
+            "--depth", frame.depth_path, "--camera", cam, "--masks", cli_masks, "--no-overlay",
+            "--out", out_dir,
+        )
+        cli = json.loads((out_dir / "poses.json").read_text())["frames"][0]
+        out = est.estimate(frame.rgb, frame.depth_raw, frame.K, py_masks, depth_scale=frame.depth_scale)
+        assert_same_objects(cli["objects"], out.to_dict()["objects"])
+        assert out.timings_ms["segmentation"] > 0
+        found[label] = len(out)
+    # One box per object: each gets a mask (the box's pixels with depth at worst).
+    assert found["boxes"] == len(boxes)
