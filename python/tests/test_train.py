@@ -17,7 +17,8 @@ from conftest import run_cli
 
 # Long enough that the interrupt lands mid-run.
 MANY_EPOCHS = 1000
-INTERRUPT_TIMEOUT_S = 120
+# Generous: on a machine busy with builds, checkpoint fsyncs alone can take seconds.
+INTERRUPT_TIMEOUT_S = 300
 
 
 def tiny_config(root: Path, epochs: int = 1) -> dict:
@@ -92,6 +93,8 @@ cfpose.train(cfg, sys.argv[2])
 def test_ctrl_c_keeps_the_last_checkpoint_and_resumes(tmp_path, synth_root):
     out = tmp_path / "run"
     cfg = tiny_config(synth_root, epochs=MANY_EPOCHS)
+    # No periodic checkpoints: the one on disk afterwards is the one the interrupt wrote.
+    cfg["train"]["checkpoint_every"] = 1_000_000
     proc = subprocess.Popen(
         [sys.executable, "-c", SCRIPT, json.dumps(cfg), str(out)],
         stderr=subprocess.PIPE, text=True,
@@ -103,7 +106,12 @@ def test_ctrl_c_keeps_the_last_checkpoint_and_resumes(tmp_path, synth_root):
         assert time.monotonic() < deadline, "no training step logged"
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=INTERRUPT_TIMEOUT_S)
+    try:
+        _, err = proc.communicate(timeout=INTERRUPT_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        pytest.fail(f"no exit {INTERRUPT_TIMEOUT_S} s after SIGINT; stderr:\n{err[-4000:]}")
     assert proc.returncode != 0
     assert "KeyboardInterrupt" in err and "interrupted after step" in err, err
     assert (out / "checkpoint").is_dir()
