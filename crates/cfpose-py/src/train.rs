@@ -297,7 +297,7 @@ pub fn py_synth<'py>(
         placement: if free_floating {
             Placement::FreeFloating
         } else {
-            Placement::Table
+            Placement::Resting
         },
         sensor: if ideal_sensor {
             SensorConfig::ideal()
