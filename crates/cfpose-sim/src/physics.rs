@@ -1,0 +1,498 @@
+//! The rapier3d world of a trial (issue 14, "Scene" and "Execution"): a fixed table whose top
+//! is z = 0, the object as a dynamic body with a convex collision shape and a mass from a
+//! density, settling under gravity, and a two-finger gripper (a kinematic palm, two pads on
+//! prismatic joints driven by force-limited motors) that approaches, closes, lifts and holds.
+
+use cfpose_data::mesh::Mesh;
+use cfpose_geom::Pose;
+use nalgebra::{Matrix3, Vector3};
+use rapier3d::prelude::{
+    ColliderBuilder, ColliderHandle, ImpulseJointHandle, JointAxis, PhysicsWorld,
+    PrismaticJointBuilder, RigidBodyBuilder, RigidBodyHandle, SharedShape, Vector,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, SimError};
+use crate::grasp::{ChosenGrasp, GripperGeometry, pvec, to_parry};
+
+/// Half extents of the table slab, metres (its top is z = 0).
+pub const TABLE_HALF_EXTENTS_M: [f64; 3] = [0.6, 0.6, 0.05];
+/// Consecutive quiet steps after which the object counts as at rest.
+const SETTLE_QUIET_STEPS: usize = 15;
+
+/// How the object's mesh becomes a collision shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionShape {
+    /// The convex hull of the vertices (fast; fills concavities such as a banana's bend).
+    #[default]
+    Hull,
+    /// V-HACD convex decomposition (closer to concave shapes; slower to build).
+    Decomposition,
+}
+
+impl std::str::FromStr for CollisionShape {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "hull" => Ok(Self::Hull),
+            "decomposition" => Ok(Self::Decomposition),
+            _ => Err(format!(
+                "unknown collision shape {s:?}; expected hull or decomposition"
+            )),
+        }
+    }
+}
+
+/// The object's collision shape, built once.
+pub fn collision_shape(mesh: &Mesh, name: &str, kind: CollisionShape) -> Result<SharedShape> {
+    let verts: Vec<Vector> = mesh.vertices_m.iter().map(|v| pvec(*v)).collect();
+    match kind {
+        CollisionShape::Hull => SharedShape::convex_hull(&verts).ok_or_else(|| SimError::Mesh {
+            name: name.to_string(),
+            field: "vertices",
+            reason: "no convex hull (flat or degenerate)".into(),
+        }),
+        CollisionShape::Decomposition => {
+            if mesh.faces.is_empty() {
+                return Err(SimError::Mesh {
+                    name: name.to_string(),
+                    field: "faces",
+                    reason: "convex decomposition needs faces".into(),
+                });
+            }
+            Ok(SharedShape::convex_decomposition(&verts, &mesh.faces))
+        }
+    }
+}
+
+/// Physics and motion settings; SI units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PhysicsConfig {
+    pub dt_s: f64,
+    pub solver_iterations: usize,
+    pub gravity_m_s2: f64,
+    /// Object density (mass = density x collision-shape volume).
+    pub density_kg_m3: f64,
+    /// Friction coefficients per material; rapier combines a pair by their average.
+    pub friction_object: f64,
+    pub friction_pad: f64,
+    pub friction_table: f64,
+    /// Most force each finger motor applies, newtons.
+    pub grip_force_n: f64,
+    /// Closing speed of each pad.
+    pub close_speed_m_s: f64,
+    pub pad_mass_kg: f64,
+    /// The hand starts this far back along the approach.
+    pub approach_distance_m: f64,
+    pub approach_time_s: f64,
+    pub close_time_s: f64,
+    pub lift_m: f64,
+    pub lift_time_s: f64,
+    pub hold_time_s: f64,
+    /// The drop: the object's lowest point starts this high above the table.
+    pub drop_height_m: f64,
+    /// Longest settle; at rest when slower than these for a few steps.
+    pub settle_max_s: f64,
+    pub settle_speed_m_s: f64,
+    pub settle_angular_rad_s: f64,
+    /// Success needs the object's lowest point this high above the table at the end of the
+    /// hold (it may hang at an angle between the pads, but it is off the table).
+    pub lift_clearance_m: f64,
+    /// The approach "collided" when it moved the object more than this before closing.
+    pub collide_displacement_m: f64,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            dt_s: 1.0 / 120.0,
+            solver_iterations: 8,
+            gravity_m_s2: 9.81,
+            density_kg_m3: 500.0,
+            friction_object: 0.6,
+            friction_pad: 1.2,
+            friction_table: 0.5,
+            grip_force_n: 40.0,
+            close_speed_m_s: 0.15,
+            pad_mass_kg: 0.05,
+            approach_distance_m: 0.1,
+            approach_time_s: 0.5,
+            close_time_s: 0.5,
+            lift_m: 0.15,
+            lift_time_s: 1.0,
+            hold_time_s: 2.0,
+            drop_height_m: 0.02,
+            settle_max_s: 3.0,
+            settle_speed_m_s: 0.005,
+            settle_angular_rad_s: 0.05,
+            lift_clearance_m: 0.05,
+            collide_displacement_m: 0.01,
+        }
+    }
+}
+
+impl PhysicsConfig {
+    /// Checks the values a trial divides by or steps with.
+    pub fn validate(&self) -> Result<()> {
+        let positive = [
+            ("physics.dt_s", self.dt_s),
+            ("physics.density_kg_m3", self.density_kg_m3),
+            ("physics.grip_force_n", self.grip_force_n),
+            ("physics.pad_mass_kg", self.pad_mass_kg),
+            ("physics.lift_m", self.lift_m),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(SimError::Config {
+                    field,
+                    reason: format!("must be positive, got {v}"),
+                });
+            }
+        }
+        if self.solver_iterations == 0 {
+            return Err(SimError::Config {
+                field: "physics.solver_iterations",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+
+    fn steps(&self, seconds: f64) -> usize {
+        (seconds / self.dt_s).round().max(1.0) as usize
+    }
+}
+
+/// Why a grasp failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureReason {
+    /// The perception returned no pose (no mask, no usable sample).
+    NotDetected,
+    /// No grasp reachable from above and clear of the table under the estimated pose.
+    NoReachableGrasp,
+    /// The approach struck the object and moved it before the fingers closed.
+    Collided,
+    /// The fingers closed without holding the object.
+    Missed,
+    /// The object was held, then slid out during the lift or the hold.
+    Slipped,
+}
+
+impl FailureReason {
+    /// The name written in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::NotDetected => "not_detected",
+            Self::NoReachableGrasp => "no_reachable_grasp",
+            Self::Collided => "collided",
+            Self::Missed => "missed",
+            Self::Slipped => "slipped",
+        }
+    }
+}
+
+/// What the gripper did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ExecutionOutcome {
+    pub success: bool,
+    pub failure: Option<FailureReason>,
+    /// Object height gained at the end of the hold, metres.
+    pub lifted_m: f64,
+    /// Object height gained at the end of the lift.
+    pub lifted_after_lift_m: f64,
+    /// The object's lowest point above the table at the end of the hold.
+    pub clearance_m: f64,
+    /// How far the object moved in the hand's frame from the end of the closing to the end
+    /// of the hold (slip).
+    pub slip_m: f64,
+    /// Both pads touch the object at the end.
+    pub between_fingers: bool,
+    /// Object displacement caused by the approach.
+    pub approach_displacement_m: f64,
+    /// Lowest point any hand collider reached over the whole run (>= 0: never into the table).
+    pub min_hand_z_m: f64,
+    /// Object pose (model -> world) at the end, and the palm frame at the end.
+    pub final_world_t_obj: Pose,
+    pub final_world_t_gripper: Pose,
+    /// Pad half-opening at the end.
+    pub final_half_opening_m: f64,
+    pub steps: usize,
+}
+
+/// What settling did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SettleOutcome {
+    pub steps: usize,
+    /// False when the object was still moving after `settle_max_s`.
+    pub at_rest: bool,
+}
+
+/// A trial's world: table and object (the gripper is added by [`SimWorld::execute`]).
+pub struct SimWorld {
+    world: PhysicsWorld,
+    object: RigidBodyHandle,
+    object_collider: ColliderHandle,
+    cfg: PhysicsConfig,
+}
+
+impl std::fmt::Debug for SimWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimWorld")
+            .field("bodies", &self.world.bodies.len())
+            .finish_non_exhaustive()
+    }
+}
+
+pub(crate) fn to_pose(p: &rapier3d::math::Pose) -> Pose {
+    let q = p.rotation;
+    let t = p.translation;
+    let r = cfpose_geom::pose::quaternion_to_matrix([
+        f64::from(q.w),
+        f64::from(q.x),
+        f64::from(q.y),
+        f64::from(q.z),
+    ])
+    .unwrap_or_else(|_| Matrix3::identity());
+    Pose::new(
+        r,
+        Vector3::new(f64::from(t.x), f64::from(t.y), f64::from(t.z)),
+    )
+}
+
+impl SimWorld {
+    /// The table and the object (collision `shape`, model frame) at `world_t_obj`, at rest.
+    pub fn new(shape: &SharedShape, world_t_obj: &Pose, cfg: &PhysicsConfig) -> Result<Self> {
+        cfg.validate()?;
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -cfg.gravity_m_s2 as f32);
+        world.integration_parameters.dt = cfg.dt_s as f32;
+        world.integration_parameters.num_solver_iterations = cfg.solver_iterations;
+        let [hx, hy, hz] = TABLE_HALF_EXTENTS_M.map(|v| v as f32);
+        world.insert(
+            RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)),
+            ColliderBuilder::cuboid(hx, hy, hz).friction(cfg.friction_table as f32),
+        );
+        let (object, object_collider) = world.insert(
+            RigidBodyBuilder::dynamic().pose(to_parry(world_t_obj)),
+            ColliderBuilder::new(shape.clone())
+                .density(cfg.density_kg_m3 as f32)
+                .friction(cfg.friction_object as f32),
+        );
+        Ok(Self {
+            world,
+            object,
+            object_collider,
+            cfg: *cfg,
+        })
+    }
+
+    /// The object's pose, model -> world.
+    pub fn object_pose(&self) -> Pose {
+        to_pose(self.world.bodies[self.object].position())
+    }
+
+    /// The object's mass, kilograms.
+    pub fn object_mass_kg(&self) -> f64 {
+        f64::from(self.world.bodies[self.object].mass())
+    }
+
+    /// Steps until the object is at rest (or `settle_max_s`).
+    pub fn settle(&mut self) -> SettleOutcome {
+        let max = self.cfg.steps(self.cfg.settle_max_s);
+        let mut quiet = 0;
+        for step in 1..=max {
+            self.world.step();
+            let b = &self.world.bodies[self.object];
+            let slow = f64::from(b.linvel().length()) < self.cfg.settle_speed_m_s
+                && f64::from(b.angvel().length()) < self.cfg.settle_angular_rad_s;
+            quiet = if slow || b.is_sleeping() {
+                quiet + 1
+            } else {
+                0
+            };
+            if quiet >= SETTLE_QUIET_STEPS {
+                return SettleOutcome {
+                    steps: step,
+                    at_rest: true,
+                };
+            }
+        }
+        SettleOutcome {
+            steps: max,
+            at_rest: false,
+        }
+    }
+
+    /// Runs the grasp `chosen` (planned under some pose) on the object where it really is:
+    /// the hand starts `approach_distance_m` back along the approach with the pads open,
+    /// moves in, closes with force-limited motors, lifts `lift_m` straight up and holds.
+    pub fn execute(&mut self, chosen: &ChosenGrasp, g: &GripperGeometry) -> ExecutionOutcome {
+        let cfg = self.cfg;
+        let rest = self.object_pose();
+        let grasp_pose = chosen.world_t_gripper;
+        let approach = grasp_pose.r.column(2).into_owned();
+        let pre = Pose::new(
+            grasp_pose.r,
+            grasp_pose.t - approach * cfg.approach_distance_m,
+        );
+        let s_max = g.max_half_opening_m();
+        let q_open = (s_max - chosen.half_opening_m).max(0.0);
+
+        let palm_box = g.palm();
+        let palm = self
+            .world
+            .insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_parry(&pre)));
+        let palm_collider = self.world.insert_collider(
+            ColliderBuilder::cuboid(
+                palm_box.half_extents_m[0] as f32,
+                palm_box.half_extents_m[1] as f32,
+                palm_box.half_extents_m[2] as f32,
+            )
+            .translation(pvec(palm_box.centre_m))
+            .friction(cfg.friction_pad as f32),
+            Some(palm),
+        );
+        let mut pads = Vec::new();
+        for side in [-1.0, 1.0] {
+            let b = g.finger(side, chosen.half_opening_m);
+            let at = pre.compose(&Pose::new(Matrix3::identity(), Vector3::from(b.centre_m)));
+            let body = self.world.insert_body(
+                RigidBodyBuilder::dynamic()
+                    .pose(to_parry(&at))
+                    .can_sleep(false),
+            );
+            let volume = 8.0 * b.half_extents_m.iter().product::<f64>();
+            let collider = self.world.insert_collider(
+                ColliderBuilder::cuboid(
+                    b.half_extents_m[0] as f32,
+                    b.half_extents_m[1] as f32,
+                    b.half_extents_m[2] as f32,
+                )
+                .density((cfg.pad_mass_kg / volume) as f32)
+                .friction(cfg.friction_pad as f32),
+                Some(body),
+            );
+            // Joint coordinate q: how far the pad has moved in from fully open.
+            let open_x = side * (s_max + g.finger_thickness_m / 2.0);
+            let joint = PrismaticJointBuilder::new(Vector::new(-side as f32, 0.0, 0.0))
+                .local_anchor1(pvec([open_x, 0.0, 0.0]))
+                .local_anchor2(Vector::ZERO)
+                .limits([0.0, s_max as f32])
+                .contacts_enabled(false)
+                .motor_max_force(cfg.grip_force_n as f32)
+                .motor_position(q_open as f32, 1000.0, 100.0);
+            let j = self.world.insert_impulse_joint(palm, body, joint);
+            pads.push((body, collider, j));
+        }
+        let hand_colliders = [palm_collider, pads[0].1, pads[1].1];
+        let mut min_z = f64::INFINITY;
+        let mut steps = 0usize;
+        let mut step = |w: &mut PhysicsWorld, palm_pose: Option<&Pose>| {
+            if let Some(p) = palm_pose {
+                w.bodies[palm].set_next_kinematic_position(to_parry(p));
+            }
+            w.step();
+            steps += 1;
+            for h in hand_colliders {
+                min_z = min_z.min(f64::from(w.colliders[h].compute_aabb().mins.z));
+            }
+        };
+
+        // Approach.
+        let n = cfg.steps(cfg.approach_time_s);
+        for i in 1..=n {
+            let f = i as f64 / n as f64;
+            let p = Pose::new(grasp_pose.r, pre.t + (grasp_pose.t - pre.t) * f);
+            step(&mut self.world, Some(&p));
+        }
+        let after = self.object_pose();
+        let approach_displacement_m = (after.t - rest.t).norm();
+        let collided = approach_displacement_m > cfg.collide_displacement_m;
+
+        // Close.
+        for (_, _, j) in &pads {
+            set_closing(&mut self.world, *j, &cfg);
+        }
+        for _ in 0..cfg.steps(cfg.close_time_s) {
+            step(&mut self.world, Some(&grasp_pose));
+        }
+        let in_hand = |w: &PhysicsWorld, obj: RigidBodyHandle| {
+            let palm_pose = to_pose(w.bodies[palm].position());
+            palm_pose
+                .inverse()
+                .compose(&to_pose(w.bodies[obj].position()))
+                .t
+        };
+        let held_at = in_hand(&self.world, self.object);
+
+        // Lift straight up, then hold.
+        let n = cfg.steps(cfg.lift_time_s);
+        let mut top = grasp_pose;
+        for i in 1..=n {
+            let f = i as f64 / n as f64;
+            top = Pose::new(grasp_pose.r, grasp_pose.t + Vector3::z() * (cfg.lift_m * f));
+            step(&mut self.world, Some(&top));
+        }
+        let lifted_after_lift_m = self.object_pose().t.z - rest.t.z;
+        for _ in 0..cfg.steps(cfg.hold_time_s) {
+            step(&mut self.world, Some(&top));
+        }
+        let end = self.object_pose();
+        let lifted_m = end.t.z - rest.t.z;
+        let touching = |w: &PhysicsWorld, c: ColliderHandle| {
+            w.contact_pair(c, self.object_collider)
+                .is_some_and(|p| p.has_any_active_contact())
+        };
+        let between_fingers = pads.iter().all(|(_, c, _)| touching(&self.world, *c));
+        let clearance_m = f64::from(
+            self.world.colliders[self.object_collider]
+                .compute_aabb()
+                .mins
+                .z,
+        );
+        let slip_m = (in_hand(&self.world, self.object) - held_at).norm();
+        let success = between_fingers && clearance_m >= cfg.lift_clearance_m;
+        let failure = if success {
+            None
+        } else if collided {
+            Some(FailureReason::Collided)
+        } else if lifted_after_lift_m >= cfg.lift_clearance_m || between_fingers {
+            Some(FailureReason::Slipped)
+        } else {
+            Some(FailureReason::Missed)
+        };
+        let palm_end = to_pose(self.world.bodies[palm].position());
+        let pad_end = to_pose(self.world.bodies[pads[1].0].position());
+        let final_half_opening_m = (palm_end.inverse().transform(&pad_end.t_array())[0]
+            - g.finger_thickness_m / 2.0)
+            .abs();
+        ExecutionOutcome {
+            success,
+            failure,
+            lifted_m,
+            lifted_after_lift_m,
+            clearance_m,
+            slip_m,
+            between_fingers,
+            approach_displacement_m,
+            min_hand_z_m: min_z,
+            final_world_t_obj: end,
+            final_world_t_gripper: palm_end,
+            final_half_opening_m,
+            steps,
+        }
+    }
+}
+
+/// Switches a pad's motor from holding open to closing at `close_speed_m_s` with the force
+/// limit.
+fn set_closing(world: &mut PhysicsWorld, j: ImpulseJointHandle, cfg: &PhysicsConfig) {
+    if let Some(joint) = world.impulse_joints.get_mut(j, true) {
+        joint
+            .data
+            .set_motor_velocity(JointAxis::LinX, cfg.close_speed_m_s as f32, 1000.0)
+            .set_motor_max_force(JointAxis::LinX, cfg.grip_force_n as f32);
+    }
+}

@@ -1,0 +1,220 @@
+//! End-to-end trials on the built-in objects (issue 14, "Tests"): ground-truth grasps succeed
+//! on a can and a box, a pose 5 cm off fails, a trial repeats bit for bit, and the hand never
+//! goes into the table.
+
+use cfpose_data::objects::builtin_objects;
+use cfpose_geom::Pose;
+use cfpose_sim::grasp::{PlannerConfig, plan_grasps};
+use cfpose_sim::physics::{CollisionShape, FailureReason};
+use cfpose_sim::trial::{
+    GroundTruth, InjectedError, Observation, Perception, SimObject, TrialConfig, TrialRecord,
+    protocol_placements, run_trial, run_trials, trial_seed,
+};
+use nalgebra::Vector3;
+
+const SEED: u64 = 7;
+
+fn object(name: &str) -> SimObject {
+    let o = builtin_objects()
+        .into_iter()
+        .find(|o| o.name == name)
+        .unwrap_or_else(|| panic!("no built-in {name}"));
+    let grasps = plan_grasps(&o.mesh, o.obj_id, o.name, &PlannerConfig::default()).unwrap();
+    let symmetric = !o.symmetries.discrete.is_empty() || !o.symmetries.continuous.is_empty();
+    SimObject::new(
+        o.obj_id,
+        o.name,
+        o.mesh,
+        o.texture,
+        symmetric,
+        CollisionShape::Hull,
+        grasps,
+    )
+    .unwrap()
+}
+
+/// The true pose shifted 5 cm sideways on the table, across the object's narrowest horizontal
+/// extent (along its long side a 5 cm shift may still land on the object, as it would on a
+/// real robot).
+struct FiveCmOff {
+    world_t_cam: Pose,
+    vertices: Vec<[f64; 3]>,
+}
+
+impl FiveCmOff {
+    fn narrowest_horizontal(&self, world_t_obj: &Pose) -> Vector3<f64> {
+        let pts: Vec<[f64; 3]> = self
+            .vertices
+            .iter()
+            .map(|p| world_t_obj.transform(p))
+            .collect();
+        (0..180)
+            .map(|deg| {
+                let a = f64::from(deg).to_radians();
+                let d = Vector3::new(a.cos(), a.sin(), 0.0);
+                let (lo, hi) = pts.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+                    let x = d.dot(&Vector3::from(*p));
+                    (lo.min(x), hi.max(x))
+                });
+                (hi - lo, d)
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, d)| d)
+            .unwrap()
+    }
+}
+
+impl Perception for FiveCmOff {
+    fn name(&self) -> String {
+        "gt+5cm_x".into()
+    }
+    fn needs_frame(&self) -> bool {
+        false
+    }
+    fn estimate(&self, obs: &Observation<'_>) -> cfpose_sim::Result<Option<Pose>> {
+        let world = self.world_t_cam.compose(&obs.cam_t_obj_true);
+        let dir = self.narrowest_horizontal(&world);
+        let off = Pose::new(world.r, world.t + dir * 0.05);
+        Ok(Some(self.world_t_cam.inverse().compose(&off)))
+    }
+}
+
+fn summary(records: &[TrialRecord]) -> String {
+    records
+        .iter()
+        .map(|r| {
+            format!(
+                "#{} ok={} {:?} lifted={:.3} clear={:.3} slip={:.3} mass={:.3} tilt={:.0}",
+                r.trial,
+                r.success,
+                r.failure,
+                r.execution.map_or(f64::NAN, |e| e.lifted_m),
+                r.execution.map_or(f64::NAN, |e| e.clearance_m),
+                r.execution.map_or(f64::NAN, |e| e.slip_m),
+                r.mass_kg,
+                r.grasp.map_or(f64::NAN, |g| g.tilt_rad.to_degrees())
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+fn gt_trials(name: &str) -> Vec<TrialRecord> {
+    let obj = object(name);
+    let cfg = TrialConfig::default();
+    let placements = protocol_placements(3, 4, cfg.region_half_m, SEED, obj.obj_id);
+    run_trials(&obj, &placements, SEED, &cfg, &GroundTruth)
+        .unwrap()
+        .into_iter()
+        .map(|o| o.record)
+        .collect()
+}
+
+fn assert_gt_grasps_succeed(name: &str) {
+    let records = gt_trials(name);
+    let ok = records.iter().filter(|r| r.success).count();
+    // 12 trials: at most one failure (>= 95 % over the full protocol is the CLI's check).
+    assert!(
+        ok + 1 >= records.len(),
+        "{name}: {ok}/{}\n{}",
+        records.len(),
+        summary(&records)
+    );
+    for r in &records {
+        assert!(r.settle.at_rest, "{name}: trial {} did not settle", r.trial);
+        // At rest on the table: the true pose's lowest vertex is on z = 0 (within the contact
+        // tolerance and the hull's rounding).
+        if let Some(e) = r.execution {
+            assert!(
+                e.min_hand_z_m > -0.002,
+                "{name}: hand into the table: {e:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn gt_pose_grasps_succeed_on_a_can() {
+    assert_gt_grasps_succeed("can");
+}
+
+#[test]
+fn gt_pose_grasps_succeed_on_a_box() {
+    assert_gt_grasps_succeed("printed_box");
+}
+
+#[test]
+fn a_pose_5_cm_off_fails() {
+    for name in ["can", "printed_box"] {
+        let obj = object(name);
+        let cfg = TrialConfig::default();
+        let placements = protocol_placements(2, 3, cfg.region_half_m, SEED, obj.obj_id);
+        let p = FiveCmOff {
+            world_t_cam: cfg.camera.world_t_cam(),
+            vertices: obj.mesh.vertices_m.clone(),
+        };
+        let records: Vec<TrialRecord> = run_trials(&obj, &placements, SEED, &cfg, &p)
+            .unwrap()
+            .into_iter()
+            .map(|o| o.record)
+            .collect();
+        assert!(
+            records.iter().all(|r| !r.success),
+            "{name}:\n{}",
+            summary(&records)
+        );
+        for r in &records {
+            assert!(
+                (r.te_m.unwrap() - 0.05).abs() < 1e-9,
+                "the estimate is 5 cm off: {:?}",
+                r.te_m
+            );
+            assert!(
+                matches!(
+                    r.failure,
+                    Some(
+                        FailureReason::Missed
+                            | FailureReason::Collided
+                            | FailureReason::NoReachableGrasp
+                    )
+                ),
+                "{:?}",
+                r.failure
+            );
+            if let Some(e) = r.execution {
+                assert!(
+                    e.min_hand_z_m > -0.002,
+                    "{name}: hand into the table: {e:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_trial_repeats_bit_for_bit() {
+    let obj = object("printed_box");
+    let mut cfg = TrialConfig::default();
+    cfg.always_render = true;
+    let placements = protocol_placements(1, 2, cfg.region_half_m, SEED, obj.obj_id);
+    let perception = InjectedError {
+        translation_m: 0.01,
+        rotation_rad: 0.1,
+    };
+    let seed = trial_seed(SEED, obj.obj_id, 1);
+    let a = run_trial(&obj, &placements[1], 1, seed, &cfg, &perception).unwrap();
+    let b = run_trial(&obj, &placements[1], 1, seed, &cfg, &perception).unwrap();
+    let strip = |r: &TrialRecord| TrialRecord {
+        timings: Default::default(),
+        ..r.clone()
+    };
+    assert_eq!(strip(&a.record), strip(&b.record));
+    let json = |r: &TrialRecord| serde_json::to_string(&strip(r)).unwrap();
+    assert_eq!(json(&a.record), json(&b.record));
+    let (fa, fb) = (a.frame.unwrap(), b.frame.unwrap());
+    assert_eq!(fa.rgb, fb.rgb);
+    assert_eq!(fa.depth_m, fb.depth_m);
+    // Another seed draws another error direction, so another estimate.
+    let c = run_trial(&obj, &placements[1], 1, seed + 1, &cfg, &perception).unwrap();
+    assert_ne!(c.record.world_t_obj_est, a.record.world_t_obj_est);
+}
