@@ -13,12 +13,13 @@ use cfpose_geom::{Pose, Vec3};
 use nalgebra::{Matrix3, Vector3};
 use parry3d::math::{Pose as PPose, Vector as PVec};
 use parry3d::query::{Ray, RayCast, intersection_test};
-use parry3d::shape::{ConvexPolyhedron, Cuboid, TriMesh};
+use parry3d::shape::{Cuboid, Shape, TriMesh};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
+use crate::physics::CollisionShape;
 
 /// File name of a model set's stored grasps.
 pub const GRASPS_FILE: &str = "grasps.json";
@@ -34,8 +35,12 @@ const RAY_START_OFFSET_M: f32 = 1e-4;
 const MIN_WIDTH_M: f64 = 0.005;
 /// A contact pair must leave at least this much free opening on each side.
 const MIN_SIDE_CLEARANCE_M: f64 = 0.003;
-/// Positions along the approach at which the open gripper is checked against the object.
-const APPROACH_CHECKS: usize = 4;
+/// Positions between the deepest and the shallowest hand placement at which the open hand is
+/// checked against the object.
+const DEPTH_CHECKS: usize = 6;
+/// Farther back along the approach path, the hand is also checked at these distances beyond
+/// the shallowest placement.
+const APPROACH_PATH_CHECKS_M: [f64; 2] = [0.03, 0.08];
 
 /// The two-finger gripper's shape, metres. The default opens 120 mm (between a Robotiq
 /// 2F-85 and a 2F-140), wide enough for a 10 cm box lying flat.
@@ -64,7 +69,7 @@ impl Default for GripperGeometry {
     fn default() -> Self {
         Self {
             max_opening_m: 0.12,
-            finger_length_m: 0.05,
+            finger_length_m: 0.08,
             finger_width_m: 0.022,
             finger_thickness_m: 0.01,
             palm_height_m: 0.02,
@@ -169,6 +174,10 @@ pub struct Grasp {
     pub approach: Vec3,
     /// Distance between the contacts.
     pub width_m: f64,
+    /// The hand may slide this far back along the approach or farther (up to
+    /// [`GripperGeometry::max_depth_offset_m`]) without touching the object, on the way in
+    /// included.
+    pub min_depth_offset_m: f64,
     /// How far inside the friction cone the worse contact normal is, 0 (on its edge) to 1.
     pub cone_margin: f64,
     /// Robustness in [0, 1]: the cone margin and the closeness of the grasp axis to the
@@ -190,6 +199,8 @@ pub struct PlannerConfig {
     /// Grasps kept (best first).
     pub max_grasps: usize,
     pub seed: u64,
+    /// The object's collision shape in the physics, which the open hand must clear.
+    pub collision: CollisionShape,
 }
 
 impl Default for PlannerConfig {
@@ -201,6 +212,7 @@ impl Default for PlannerConfig {
             approach_angles: 8,
             max_grasps: 400,
             seed: 14,
+            collision: CollisionShape::Auto,
         }
     }
 }
@@ -315,9 +327,16 @@ pub fn volume_centroid(mesh: &Mesh) -> Vec3 {
 /// the opposite surface. The pair is antipodal when both normals lie within the friction
 /// cone of the line joining them, and grippable when it is narrower than the opening. Each
 /// pair is tried with [`PlannerConfig::approach_angles`] approaches around its axis; an
-/// approach is kept when the open hand, at the contact and slid back along the approach,
-/// stays clear of the object's convex hull (so the fingers do not land on it).
-pub fn plan_grasps(mesh: &Mesh, obj_id: u32, name: &str, cfg: &PlannerConfig) -> Result<GraspSet> {
+/// approach is kept when the open hand, at the contact or slid back along the approach, and on
+/// its way in, stays clear of `shape` (the object's collision shape in the physics, model
+/// frame), so the fingers do not land on it.
+pub fn plan_grasps(
+    mesh: &Mesh,
+    obj_id: u32,
+    name: &str,
+    shape: &dyn Shape,
+    cfg: &PlannerConfig,
+) -> Result<GraspSet> {
     cfg.gripper.validate()?;
     let mesh_err = |field, reason: String| SimError::Mesh {
         name: name.to_string(),
@@ -330,8 +349,6 @@ pub fn plan_grasps(mesh: &Mesh, obj_id: u32, name: &str, cfg: &PlannerConfig) ->
     let verts: Vec<PVec> = mesh.vertices_m.iter().map(|v| pvec(*v)).collect();
     let trimesh = TriMesh::new(verts.clone(), mesh.faces.clone())
         .map_err(|e| mesh_err("faces", format!("not a usable triangle mesh: {e:?}")))?;
-    let hull = ConvexPolyhedron::from_convex_hull(&verts)
-        .ok_or_else(|| mesh_err("vertices", "no convex hull (flat or degenerate)".into()))?;
     let com = v3(volume_centroid(mesh));
     let radius = mesh
         .vertices_m
@@ -429,15 +446,17 @@ pub fn plan_grasps(mesh: &Mesh, obj_id: u32, name: &str, cfg: &PlannerConfig) ->
         for k in 0..cfg.approach_angles {
             let phi = 2.0 * std::f64::consts::PI * k as f64 / cfg.approach_angles as f64;
             let approach = e1 * phi.cos() + e2 * phi.sin();
-            let grasp = Grasp {
+            let mut grasp = Grasp {
                 centre_m: [centre.x, centre.y, centre.z],
                 axis: [axis.x, axis.y, axis.z],
                 approach: [approach.x, approach.y, approach.z],
                 width_m: width,
+                min_depth_offset_m: 0.0,
                 cone_margin,
                 score,
             };
-            if hand_clear_of(&grasp, g, &hull) {
+            if let Some(d) = min_clear_depth(&grasp, g, shape) {
+                grasp.min_depth_offset_m = d;
                 grasps.push(grasp);
             }
         }
@@ -484,22 +503,35 @@ fn cuboid(b: &HandBox) -> Cuboid {
     Cuboid::new(pvec(b.half_extents_m))
 }
 
-/// True when the open hand clears the hull at the contact and along the first part of the
-/// approach.
-fn hand_clear_of(grasp: &Grasp, g: &GripperGeometry, hull: &ConvexPolyhedron) -> bool {
+/// The smallest slide-back (from 0 to [`GripperGeometry::max_depth_offset_m`]) at which the
+/// open hand, and the hand on its way in from farther back, clears the object's shape;
+/// `None` when even the shallowest placement touches it.
+fn min_clear_depth(grasp: &Grasp, g: &GripperGeometry, shape: &dyn Shape) -> Option<f64> {
     let s = g.open_half_width_m(grasp.width_m);
     let boxes = g.boxes(s);
     let identity = PPose::IDENTITY;
-    (0..APPROACH_CHECKS).all(|i| {
-        let back = g.max_depth_offset_m() * i as f64 / (APPROACH_CHECKS - 1) as f64;
+    let clear_at = |back: f64| {
         let frame = grasp_frame(grasp, back);
         boxes.iter().all(|b| {
             let at = frame.compose(&Pose::new(Matrix3::identity(), v3(b.centre_m)));
-            !intersection_test(&to_parry(&at), &cuboid(b), &identity, hull)
+            !intersection_test(&to_parry(&at), &cuboid(b), &identity, shape)
                 .map(|r| r.intersecting)
                 .unwrap_or(true)
         })
-    })
+    };
+    let max = g.max_depth_offset_m();
+    if !APPROACH_PATH_CHECKS_M.iter().all(|d| clear_at(max + d)) {
+        return None;
+    }
+    let mut deepest = None;
+    for i in (0..DEPTH_CHECKS).rev() {
+        let back = max * i as f64 / (DEPTH_CHECKS - 1) as f64;
+        if !clear_at(back) {
+            break;
+        }
+        deepest = Some(back);
+    }
+    deepest
 }
 
 /// The grasp chosen at a trial, in the world frame.
@@ -557,7 +589,7 @@ pub fn choose_grasp(set: &GraspSet, world_t_obj: &Pose, max_tilt_rad: f64) -> Op
         let s = g.open_half_width_m(grasp.width_m);
         let at_contact = world_t_obj.compose(&grasp_frame(grasp, 0.0));
         let low = hand_lowest_z(&at_contact, g, s);
-        let depth = ((g.table_clearance_m - low) / cos_down).max(0.0);
+        let depth = ((g.table_clearance_m - low) / cos_down).max(grasp.min_depth_offset_m);
         if depth > g.max_depth_offset_m() {
             continue;
         }
@@ -584,7 +616,13 @@ pub fn choose_grasp(set: &GraspSet, world_t_obj: &Pose, max_tilt_rad: f64) -> Op
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::physics::collision_shape;
     use cfpose_data::objects::builtin_objects;
+
+    fn plan(mesh: &Mesh, obj_id: u32, name: &str, cfg: &PlannerConfig) -> GraspSet {
+        let shape = collision_shape(mesh, name, cfg.collision).unwrap();
+        plan_grasps(mesh, obj_id, name, shape.as_ref(), cfg).unwrap()
+    }
 
     fn builtin(name: &str) -> cfpose_data::objects::BuiltinObject {
         builtin_objects()
@@ -603,7 +641,7 @@ mod tests {
     #[test]
     fn can_grasps_are_antipodal_and_fit_the_hand() {
         let can = builtin("can");
-        let set = plan_grasps(&can.mesh, 1, "can", &PlannerConfig::default()).unwrap();
+        let set = plan(&can.mesh, 1, "can", &PlannerConfig::default());
         assert!(set.graspable(), "{:?}", set.ungraspable_reason);
         let g = GripperGeometry::default();
         for gr in &set.grasps {
@@ -635,7 +673,7 @@ mod tests {
         big.vertices_m
             .iter_mut()
             .for_each(|p| *p = p.map(|c| c * 3.0));
-        let set = plan_grasps(&big, 1, "big_can", &PlannerConfig::default()).unwrap();
+        let set = plan(&big, 1, "big_can", &PlannerConfig::default());
         assert!(!set.graspable());
         assert!(
             set.ungraspable_reason
@@ -649,7 +687,7 @@ mod tests {
     #[test]
     fn choice_keeps_the_hand_above_the_table_and_comes_from_above() {
         let b = builtin("printed_box");
-        let set = plan_grasps(&b.mesh, 2, "printed_box", &PlannerConfig::default()).unwrap();
+        let set = plan(&b.mesh, 2, "printed_box", &PlannerConfig::default());
         let low_z = b
             .mesh
             .vertices_m
@@ -677,7 +715,7 @@ mod tests {
         let can = builtin("can");
         let mut cfg = PlannerConfig::default();
         cfg.surface_samples = 40;
-        let set = plan_grasps(&can.mesh, 1, "can", &cfg).unwrap();
+        let set = plan(&can.mesh, 1, "can", &cfg);
         let file = GraspFile {
             format_version: GRASPS_FORMAT_VERSION,
             objects: vec![set],

@@ -6,6 +6,7 @@
 use cfpose_data::mesh::Mesh;
 use cfpose_geom::Pose;
 use nalgebra::{Matrix3, Vector3};
+use parry3d::transformation::vhacd::VHACDParameters;
 use rapier3d::prelude::{
     ColliderBuilder, ColliderHandle, ImpulseJointHandle, JointAxis, PhysicsWorld,
     PrismaticJointBuilder, RigidBodyBuilder, RigidBodyHandle, SharedShape, Vector,
@@ -17,17 +18,30 @@ use crate::grasp::{ChosenGrasp, GripperGeometry, pvec, to_parry};
 
 /// Half extents of the table slab, metres (its top is z = 0).
 pub const TABLE_HALF_EXTENTS_M: [f64; 3] = [0.6, 0.6, 0.05];
+/// A contact point farther apart than this is not a touch, metres.
+const TOUCH_DISTANCE_M: f64 = 0.002;
+/// A contact pressing with less impulse per step than this is not a touch (newton-seconds).
+const CONTACT_IMPULSE_N_S: f64 = 1e-6;
 /// Consecutive quiet steps after which the object counts as at rest.
 const SETTLE_QUIET_STEPS: usize = 15;
+
+/// Most convex parts of a decomposition (V-HACD): enough for a banana's bend or a mug's
+/// handle, few enough that a trial stays fast.
+pub const MAX_CONVEX_PARTS: u32 = 16;
+/// [`CollisionShape::Auto`] keeps the hull when the mesh fills at least this share of it.
+pub const HULL_FILL_FOR_AUTO: f64 = 0.9;
 
 /// How the object's mesh becomes a collision shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionShape {
-    /// The convex hull of the vertices (fast; fills concavities such as a banana's bend).
+    /// The hull when the mesh fills [`HULL_FILL_FOR_AUTO`] of it, else the decomposition.
     #[default]
+    Auto,
+    /// The convex hull of the vertices (fast; fills concavities such as a banana's bend).
     Hull,
-    /// V-HACD convex decomposition (closer to concave shapes; slower to build).
+    /// V-HACD convex decomposition into at most [`MAX_CONVEX_PARTS`] parts (closer to
+    /// concave shapes; slower to build and to simulate).
     Decomposition,
 }
 
@@ -35,24 +49,51 @@ impl std::str::FromStr for CollisionShape {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
         match s {
+            "auto" => Ok(Self::Auto),
             "hull" => Ok(Self::Hull),
             "decomposition" => Ok(Self::Decomposition),
             _ => Err(format!(
-                "unknown collision shape {s:?}; expected hull or decomposition"
+                "unknown collision shape {s:?}; expected auto, hull or decomposition"
             )),
         }
     }
 }
 
+/// Volume enclosed by a closed mesh (signed tetrahedra), cubic metres.
+pub fn mesh_volume_m3(mesh: &Mesh) -> f64 {
+    mesh.faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| Vector3::from(mesh.vertices_m[i as usize]));
+            a.dot(&b.cross(&c)) / 6.0
+        })
+        .sum::<f64>()
+        .abs()
+}
+
 /// The object's collision shape, built once.
 pub fn collision_shape(mesh: &Mesh, name: &str, kind: CollisionShape) -> Result<SharedShape> {
     let verts: Vec<Vector> = mesh.vertices_m.iter().map(|v| pvec(*v)).collect();
-    match kind {
-        CollisionShape::Hull => SharedShape::convex_hull(&verts).ok_or_else(|| SimError::Mesh {
+    let hull = || {
+        SharedShape::convex_hull(&verts).ok_or_else(|| SimError::Mesh {
             name: name.to_string(),
             field: "vertices",
             reason: "no convex hull (flat or degenerate)".into(),
-        }),
+        })
+    };
+    match kind {
+        CollisionShape::Hull => hull(),
+        CollisionShape::Auto => {
+            let h = hull()?;
+            let hull_volume = f64::from(h.mass_properties(1.0).mass());
+            let fill = mesh_volume_m3(mesh) / hull_volume.max(f64::MIN_POSITIVE);
+            if mesh.faces.is_empty() || fill >= HULL_FILL_FOR_AUTO {
+                Ok(h)
+            } else {
+                tracing::debug!(name, fill, "concave: convex decomposition");
+                collision_shape(mesh, name, CollisionShape::Decomposition)
+            }
+        }
         CollisionShape::Decomposition => {
             if mesh.faces.is_empty() {
                 return Err(SimError::Mesh {
@@ -61,7 +102,15 @@ pub fn collision_shape(mesh: &Mesh, name: &str, kind: CollisionShape) -> Result<
                     reason: "convex decomposition needs faces".into(),
                 });
             }
-            Ok(SharedShape::convex_decomposition(&verts, &mesh.faces))
+            let params = VHACDParameters {
+                max_convex_hulls: MAX_CONVEX_PARTS,
+                ..VHACDParameters::default()
+            };
+            Ok(SharedShape::convex_decomposition_with_params(
+                &verts,
+                &mesh.faces,
+                &params,
+            ))
         }
     }
 }
@@ -99,7 +148,11 @@ pub struct PhysicsConfig {
     /// Success needs the object's lowest point this high above the table at the end of the
     /// hold (it may hang at an angle between the pads, but it is off the table).
     pub lift_clearance_m: f64,
-    /// The approach "collided" when it moved the object more than this before closing.
+    /// Stop when the hand runs into the object head-on on the way in (a pad landing on it; a
+    /// real arm's collision detection): the trial fails as collided. When false, the hand goes on, and the
+    /// approach counts as collided only when it moved the object more than
+    /// `collide_displacement_m`.
+    pub stop_on_approach_contact: bool,
     pub collide_displacement_m: f64,
 }
 
@@ -123,10 +176,11 @@ impl Default for PhysicsConfig {
             lift_time_s: 1.0,
             hold_time_s: 2.0,
             drop_height_m: 0.02,
-            settle_max_s: 3.0,
+            settle_max_s: 4.0,
             settle_speed_m_s: 0.005,
             settle_angular_rad_s: 0.05,
-            lift_clearance_m: 0.05,
+            lift_clearance_m: 0.01,
+            stop_on_approach_contact: true,
             collide_displacement_m: 0.01,
         }
     }
@@ -402,20 +456,30 @@ impl SimWorld {
 
         // Approach.
         let n = cfg.steps(cfg.approach_time_s);
+        let mut touched = false;
         for i in 1..=n {
             let f = i as f64 / n as f64;
             let p = Pose::new(grasp_pose.r, pre.t + (grasp_pose.t - pre.t) * f);
             step(&mut self.world, Some(&p));
+            touched |= hand_colliders
+                .iter()
+                .any(|h| landed_on(&self.world, *h, self.object_collider, &approach));
         }
         let after = self.object_pose();
         let approach_displacement_m = (after.t - rest.t).norm();
-        let collided = approach_displacement_m > cfg.collide_displacement_m;
+        let collided = touched
+            && (cfg.stop_on_approach_contact
+                || approach_displacement_m > cfg.collide_displacement_m);
+        let go_on = !(collided && cfg.stop_on_approach_contact);
 
         // Close.
-        for (_, _, j) in &pads {
-            set_closing(&mut self.world, *j, &cfg);
+        if go_on {
+            for (_, _, j) in &pads {
+                set_closing(&mut self.world, *j, &cfg);
+            }
         }
-        for _ in 0..cfg.steps(cfg.close_time_s) {
+        let phase = |seconds: f64| if go_on { cfg.steps(seconds) } else { 0 };
+        for _ in 0..phase(cfg.close_time_s) {
             step(&mut self.world, Some(&grasp_pose));
         }
         let in_hand = |w: &PhysicsWorld, obj: RigidBodyHandle| {
@@ -428,7 +492,7 @@ impl SimWorld {
         let held_at = in_hand(&self.world, self.object);
 
         // Lift straight up, then hold.
-        let n = cfg.steps(cfg.lift_time_s);
+        let n = phase(cfg.lift_time_s);
         let mut top = grasp_pose;
         for i in 1..=n {
             let f = i as f64 / n as f64;
@@ -436,16 +500,16 @@ impl SimWorld {
             step(&mut self.world, Some(&top));
         }
         let lifted_after_lift_m = self.object_pose().t.z - rest.t.z;
-        for _ in 0..cfg.steps(cfg.hold_time_s) {
+        for _ in 0..phase(cfg.hold_time_s) {
             step(&mut self.world, Some(&top));
         }
         let end = self.object_pose();
         let lifted_m = end.t.z - rest.t.z;
-        let touching = |w: &PhysicsWorld, c: ColliderHandle| {
-            w.contact_pair(c, self.object_collider)
+        let between_fingers = pads.iter().all(|(_, c, _)| {
+            self.world
+                .contact_pair(*c, self.object_collider)
                 .is_some_and(|p| p.has_any_active_contact())
-        };
-        let between_fingers = pads.iter().all(|(_, c, _)| touching(&self.world, *c));
+        });
         let clearance_m = f64::from(
             self.world.colliders[self.object_collider]
                 .compute_aabb()
@@ -453,7 +517,7 @@ impl SimWorld {
                 .z,
         );
         let slip_m = (in_hand(&self.world, self.object) - held_at).norm();
-        let success = between_fingers && clearance_m >= cfg.lift_clearance_m;
+        let success = go_on && between_fingers && clearance_m >= cfg.lift_clearance_m;
         let failure = if success {
             None
         } else if collided {
@@ -484,6 +548,33 @@ impl SimWorld {
             steps,
         }
     }
+}
+
+/// True when collider `c` presses on `obj` (within [`TOUCH_DISTANCE_M`]) through a contact
+/// whose normal lies within 45 degrees of `approach`: the hand ran into the object head-on
+/// (a pad landing on it), not a pad brushing its side.
+// Rapier also pushes on speculative contacts up to the prediction distance away (measured:
+// 12-16 mm from a pad moving past the object), so a touch needs a near contact point.
+fn landed_on(
+    w: &PhysicsWorld,
+    c: ColliderHandle,
+    obj: ColliderHandle,
+    approach: &Vector3<f64>,
+) -> bool {
+    w.contact_pair(c, obj).is_some_and(|p| {
+        p.manifolds().iter().any(|m| {
+            let n = m.data.normal;
+            let along = (f64::from(n.x) * approach.x
+                + f64::from(n.y) * approach.y
+                + f64::from(n.z) * approach.z)
+                .abs();
+            along >= std::f64::consts::FRAC_1_SQRT_2
+                && m.points.iter().any(|pt| {
+                    f64::from(pt.dist) <= TOUCH_DISTANCE_M
+                        && f64::from(pt.data.impulse) > CONTACT_IMPULSE_N_S
+                })
+        })
+    })
 }
 
 /// Switches a pad's motor from holding open to closing at `close_speed_m_s` with the force

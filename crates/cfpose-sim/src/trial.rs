@@ -23,7 +23,9 @@ use rapier3d::prelude::SharedShape;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
-use crate::grasp::{ChosenGrasp, DEFAULT_MAX_TILT_RAD, GraspSet, choose_grasp};
+use crate::grasp::{
+    ChosenGrasp, DEFAULT_MAX_TILT_RAD, GraspSet, PlannerConfig, choose_grasp, plan_grasps,
+};
 use crate::physics::{
     CollisionShape, ExecutionOutcome, FailureReason, PhysicsConfig, SettleOutcome, SimWorld,
     TABLE_HALF_EXTENTS_M, collision_shape,
@@ -67,17 +69,23 @@ impl std::fmt::Debug for SimObject {
 }
 
 impl SimObject {
-    /// Builds the collision shape and the model points of `mesh`.
+    /// Builds the collision shape (`planner.collision`) and the model points of `mesh`, and
+    /// plans its grasps unless `grasps` (stored ones, planned with `planner`) are given.
     pub fn new(
         obj_id: u32,
         name: &str,
         mesh: Mesh,
         texture: Option<RgbImage>,
         symmetric: bool,
-        collision: CollisionShape,
-        grasps: GraspSet,
+        planner: &PlannerConfig,
+        grasps: Option<GraspSet>,
     ) -> Result<Self> {
+        let collision = planner.collision;
         let shape = collision_shape(&mesh, name, collision)?;
+        let grasps = match grasps {
+            Some(g) => g,
+            None => plan_grasps(&mesh, obj_id, name, shape.as_ref(), planner)?,
+        };
         let stride = mesh.vertices_m.len().div_ceil(ERROR_MODEL_POINTS).max(1);
         let points: Vec<Vec3> = mesh.vertices_m.iter().step_by(stride).copied().collect();
         let model_points = ModelPoints::new(points, None).map_err(|e| SimError::Mesh {

@@ -4,8 +4,8 @@
 
 use cfpose_data::objects::builtin_objects;
 use cfpose_geom::Pose;
-use cfpose_sim::grasp::{PlannerConfig, plan_grasps};
-use cfpose_sim::physics::{CollisionShape, FailureReason};
+use cfpose_sim::grasp::PlannerConfig;
+use cfpose_sim::physics::FailureReason;
 use cfpose_sim::trial::{
     GroundTruth, InjectedError, Observation, Perception, SimObject, TrialConfig, TrialRecord,
     protocol_placements, run_trial, run_trials, trial_seed,
@@ -19,7 +19,6 @@ fn object(name: &str) -> SimObject {
         .into_iter()
         .find(|o| o.name == name)
         .unwrap_or_else(|| panic!("no built-in {name}"));
-    let grasps = plan_grasps(&o.mesh, o.obj_id, o.name, &PlannerConfig::default()).unwrap();
     let symmetric = !o.symmetries.discrete.is_empty() || !o.symmetries.continuous.is_empty();
     SimObject::new(
         o.obj_id,
@@ -27,8 +26,8 @@ fn object(name: &str) -> SimObject {
         o.mesh,
         o.texture,
         symmetric,
-        CollisionShape::Hull,
-        grasps,
+        &PlannerConfig::default(),
+        None,
     )
     .unwrap()
 }
