@@ -87,6 +87,8 @@ pub struct Sweep {
     /// `translation` or `rotation`.
     pub kind: String,
     pub points: Vec<SweepPoint>,
+    /// Every trial of the sweep, one row per level.
+    pub rows: Vec<Row>,
 }
 
 /// The whole report.

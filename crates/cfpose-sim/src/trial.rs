@@ -206,11 +206,12 @@ pub struct CameraRig {
 }
 
 impl Default for CameraRig {
-    /// The YCB-Video camera 70 cm from the table centre, 50 degrees down.
+    /// The YCB-Video camera 95 cm from a point 5 cm above the table centre, 50 degrees
+    /// down (the drop region and the lifted object stay in view).
     fn default() -> Self {
         Self {
-            eye_m: [0.0, -0.45, 0.54],
-            target_m: [0.0, 0.0, 0.0],
+            eye_m: [0.0, -0.6, 0.78],
+            target_m: [0.0, 0.0, 0.05],
             intrinsics: YCBV_INTRINSICS,
             width: YCBV_SIZE.0,
             height: YCBV_SIZE.1,

@@ -37,6 +37,9 @@ enum Command {
     EvalSeg(cmd::seg::EvalSegArgs),
     /// Convert DenseFusion's released PyTorch checkpoints (.pth) into a cfpose weights folder.
     ImportDensefusion(cmd::import::ImportArgs),
+    /// The paper's grasp experiment (Table IV) in simulation: settled objects, rendered
+    /// frames, estimated poses, antipodal grasps, a two-finger gripper (rapier3d).
+    Grasp(cmd::grasp::GraspArgs),
     /// Run trained weights over a dataset split and write BOP19 results.
     Infer(cmd::infer::InferArgs),
     /// Show what the linked libtorch provides (threads, CUDA devices).
@@ -73,6 +76,7 @@ fn main() -> std::process::ExitCode {
         Command::Demo(args) => cmd::demo::run(&args),
         Command::Eval(args) => cmd::eval::run(&args),
         Command::EvalSeg(args) => cmd::seg::eval(&args),
+        Command::Grasp(args) => cmd::grasp::run(&args),
         Command::ImportDensefusion(args) => cmd::import::run(&args),
         Command::Infer(args) => cmd::infer::run(&args),
         Command::Info => cmd::info::run(),

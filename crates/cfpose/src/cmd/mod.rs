@@ -5,6 +5,7 @@ pub mod args;
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod grasp;
 pub mod import;
 pub mod infer;
 pub mod info;
