@@ -48,6 +48,8 @@ fn grasp_writes_the_table_the_trials_the_curves_and_the_strip() {
         "--weights",
         &w_arg,
         "--gt-masks",
+        "--collision",
+        "hull",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -66,9 +68,18 @@ fn grasp_writes_the_table_the_trials_the_curves_and_the_strip() {
         table.contains("| gt | 100.0 (4/4) | 100.0 (4/4) | ungraspable |"),
         "{table}"
     );
-    assert!(table.contains("| fresh, gt masks |"), "{table}");
+    // Fresh weights carry a refiner: a row with it and one without.
+    assert!(
+        table.contains("| fresh (refiner x2), gt masks |"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| fresh (no refiner), gt masks |"),
+        "{table}"
+    );
+    assert!(!text.contains("sanity"), "{text}");
     let report = read_report(&out.join("grasp_report.json")).unwrap();
-    assert_eq!(report.rows.len(), 2);
+    assert_eq!(report.rows.len(), 3);
     let gt = &report.rows[0];
     for o in gt.objects.iter().filter(|o| o.graspable) {
         for t in &o.trials {
@@ -76,17 +87,18 @@ fn grasp_writes_the_table_the_trials_the_curves_and_the_strip() {
             assert!(t.add_m.unwrap() < 1e-9 && t.grasp.is_some());
         }
     }
-    // The bowl is wider than the hand: reported, not run.
+    // No grasp of the bowl's hull fits the hand: reported, not run.
     let bowl = &gt.objects[2];
     assert!(!bowl.graspable && bowl.trials.is_empty() && bowl.ungraspable_reason.is_some());
     // Fresh weights estimate from the rendered frame: every trial has an estimate and an
     // error (no accuracy asked of untrained weights).
-    let net = &report.rows[1];
-    for o in net.objects.iter().filter(|o| o.graspable) {
-        assert_eq!(o.trials.len(), 4);
-        for t in &o.trials {
-            assert!(t.world_t_obj_est.is_some() == t.adds_m.is_some());
-            assert!(t.timings.render_s > 0.0 && t.timings.estimate_s > 0.0);
+    for net in &report.rows[1..] {
+        for o in net.objects.iter().filter(|o| o.graspable) {
+            assert_eq!(o.trials.len(), 4);
+            for t in &o.trials {
+                assert!(t.world_t_obj_est.is_some() == t.adds_m.is_some());
+                assert!(t.timings.render_s > 0.0 && t.timings.estimate_s > 0.0);
+            }
         }
     }
     // The sweeps: no error grasps like the ground truth, 6 cm and 60 degrees fail more.
@@ -117,6 +129,8 @@ fn grasp_writes_the_table_the_trials_the_curves_and_the_strip() {
         "",
         "--sweep-rotation-deg",
         "",
+        "--collision",
+        "hull",
         "--out",
         again.to_str().unwrap(),
     ]);
@@ -143,6 +157,6 @@ fn grasp_names_the_bad_input() {
     assert!(text.contains("/nonexistent/models"), "{text}");
     let text = fails(&["grasp", "--collision", "voxels", "--out", o]);
     assert!(text.contains("voxels"), "{text}");
-    let text = fails(&["grasp", "--density", "-1", "--out", o]);
+    let text = fails(&["grasp", "--density=-1", "--out", o]);
     assert!(text.contains("density"), "{text}");
 }

@@ -42,6 +42,9 @@ const BUILTIN: &str = "builtin";
 pub const REPORT_FILE: &str = "grasp_report.json";
 pub const TABLE_FILE: &str = "table.md";
 pub const STRIP_FILE: &str = "strip.png";
+/// Ground-truth grasps of an object the hand can hold must succeed this often (percent), or
+/// the simulation is wrong for it (issue 14's sanity row); below it, a line says so.
+pub const GT_SANITY_PCT: f64 = 95.0;
 
 #[derive(Debug, Args)]
 pub struct GraspArgs {
@@ -451,7 +454,21 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
 
     let mut rows = Vec::new();
     if !args.no_gt {
-        rows.push(run_row(args, &cfg, &objects, &GroundTruth)?);
+        let gt = run_row(args, &cfg, &objects, &GroundTruth)?;
+        for o in &gt.objects {
+            if let Some(p) = o
+                .success_pct()
+                .filter(|p| o.graspable && *p < GT_SANITY_PCT)
+            {
+                println!(
+                    "sanity: ground-truth grasps of {} succeed on {p:.1} % < {GT_SANITY_PCT} % \
+                     of trials (failures: {:?})",
+                    o.name,
+                    o.failure_counts()
+                );
+            }
+        }
+        rows.push(gt);
     }
     if !args.weights.is_empty() {
         let device = args.runtime.apply()?;
