@@ -713,8 +713,10 @@ mod tests {
     #[test]
     fn grasp_file_round_trips() {
         let can = builtin("can");
-        let mut cfg = PlannerConfig::default();
-        cfg.surface_samples = 40;
+        let cfg = PlannerConfig {
+            surface_samples: 40,
+            ..PlannerConfig::default()
+        };
         let set = plan(&can.mesh, 1, "can", &cfg);
         let file = GraspFile {
             format_version: GRASPS_FORMAT_VERSION,

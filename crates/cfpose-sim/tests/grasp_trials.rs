@@ -2,6 +2,8 @@
 //! on a can and a box, a pose 5 cm off fails, a trial repeats bit for bit, and the hand never
 //! goes into the table.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use cfpose_data::objects::builtin_objects;
 use cfpose_geom::Pose;
 use cfpose_sim::grasp::PlannerConfig;
@@ -193,8 +195,10 @@ fn a_pose_5_cm_off_fails() {
 #[test]
 fn a_trial_repeats_bit_for_bit() {
     let obj = object("printed_box");
-    let mut cfg = TrialConfig::default();
-    cfg.always_render = true;
+    let cfg = TrialConfig {
+        always_render: true,
+        ..TrialConfig::default()
+    };
     let placements = protocol_placements(1, 2, cfg.region_half_m, SEED, obj.obj_id);
     let perception = InjectedError {
         translation_m: 0.01,
