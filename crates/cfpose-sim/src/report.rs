@@ -107,7 +107,12 @@ pub fn format_table(rows: &[Row]) -> String {
     };
     let mut s = String::from("| success % (n) |");
     for o in &first.objects {
-        s.push_str(&format!(" {:03}_{} |", o.obj_id, o.name));
+        // YCB names carry their own number (`005_tomato_soup_can`); others get the id.
+        if o.name.starts_with(|c: char| c.is_ascii_digit()) {
+            s.push_str(&format!(" {} |", o.name));
+        } else {
+            s.push_str(&format!(" {:03}_{} |", o.obj_id, o.name));
+        }
     }
     s.push_str(" all |\n|---|");
     s.push_str(&"---|".repeat(first.objects.len() + 1));
