@@ -221,3 +221,59 @@ fn a_trial_repeats_bit_for_bit() {
     let c = run_trial(&obj, &placements[1], 1, seed + 1, &cfg, &perception).unwrap();
     assert_ne!(c.record.world_t_obj_est, a.record.world_t_obj_est);
 }
+
+#[test]
+fn gt_pose_grasps_succeed_on_the_ycb_soup_can() {
+    use cfpose_data::model_set::{ModelSetConfig, UnitChoice, build_model_set};
+    let Some(ycb) = cfpose_testkit::shared_data("ycb_textured") else {
+        return;
+    };
+    let name = "005_tomato_soup_can";
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("src");
+    std::fs::create_dir_all(&src).unwrap();
+    std::os::unix::fs::symlink(ycb.join(name), src.join(name)).unwrap();
+    // The YCB-Video frame: only this object's line of to_ycbv_frame.txt.
+    let all = std::fs::read_to_string(ycb.join("to_ycbv_frame.txt")).unwrap();
+    let line: String = all.lines().filter(|l| l.starts_with(name)).collect();
+    let transforms = dir.path().join("t.txt");
+    std::fs::write(&transforms, line).unwrap();
+    let models = dir.path().join("models");
+    let cfg = ModelSetConfig {
+        source: src,
+        transforms: Some(transforms),
+        ids: None,
+        unit: UnitChoice::Auto,
+        symmetric_obj_ids: Some(Vec::new()),
+        overwrite: false,
+    };
+    build_model_set(&cfg, &models).unwrap();
+    let o = cfpose_data::synth::load_object_dir(&models, cfpose_data::mesh::LengthUnit::Millimetre)
+        .unwrap()
+        .remove(0);
+    let obj = SimObject::new(
+        o.obj_id,
+        &o.name,
+        o.mesh,
+        o.texture,
+        false,
+        &PlannerConfig::default(),
+        None,
+    )
+    .unwrap();
+    let cfg = TrialConfig::default();
+    let placements = protocol_placements(2, 2, cfg.region_half_m, SEED, obj.obj_id);
+    let records: Vec<TrialRecord> = run_trials(&obj, &placements, SEED, &cfg, &GroundTruth)
+        .unwrap()
+        .into_iter()
+        .map(|o| o.record)
+        .collect();
+    assert!(records.iter().all(|r| r.success), "{}", summary(&records));
+    // The soup can weighs 0.35 kg in reality; at the default 500 kg/m^3 its shape gives
+    // about half that (a plausible, not a measured, mass).
+    assert!(
+        (0.1..0.4).contains(&records[0].mass_kg),
+        "{}",
+        records[0].mass_kg
+    );
+}
