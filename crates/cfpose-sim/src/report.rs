@@ -100,6 +100,16 @@ pub struct GraspReport {
     pub sweeps: Vec<Sweep>,
 }
 
+/// An object's column or legend name: YCB names carry their own number
+/// (`005_tomato_soup_can`); others get the id (`001_can`).
+pub fn object_label(obj_id: u32, name: &str) -> String {
+    if name.starts_with(|c: char| c.is_ascii_digit()) {
+        name.to_string()
+    } else {
+        format!("{obj_id:03}_{name}")
+    }
+}
+
 /// The Markdown table: one row per variant, one column per object, and the total.
 pub fn format_table(rows: &[Row]) -> String {
     let Some(first) = rows.first() else {
@@ -107,12 +117,7 @@ pub fn format_table(rows: &[Row]) -> String {
     };
     let mut s = String::from("| success % (n) |");
     for o in &first.objects {
-        // YCB names carry their own number (`005_tomato_soup_can`); others get the id.
-        if o.name.starts_with(|c: char| c.is_ascii_digit()) {
-            s.push_str(&format!(" {} |", o.name));
-        } else {
-            s.push_str(&format!(" {:03}_{} |", o.obj_id, o.name));
-        }
+        s.push_str(&format!(" {} |", object_label(o.obj_id, &o.name)));
     }
     s.push_str(" all |\n|---|");
     s.push_str(&"---|".repeat(first.objects.len() + 1));
@@ -175,7 +180,7 @@ pub fn write_sweep_chart(path: &Path, sweep: &Sweep) -> Result<()> {
             if *n == 0 {
                 continue;
             }
-            let label = format!("{obj_id:03}_{name}");
+            let label = object_label(*obj_id, name);
             let pt = (p.level * scale, 100.0 * *ok as f64 / *n as f64);
             match series.iter_mut().find(|s| s.name == label) {
                 Some(s) => s.points.push(pt),
@@ -251,5 +256,9 @@ mod tests {
         let t = format_table(&rows);
         assert!(t.contains("| gt | - | ungraspable | - |"), "{t}");
         assert!(t.contains("001_can") && t.contains("003_bowl"), "{t}");
+        assert_eq!(
+            object_label(4, "005_tomato_soup_can"),
+            "005_tomato_soup_can"
+        );
     }
 }
