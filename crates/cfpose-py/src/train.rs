@@ -10,7 +10,7 @@ use cfpose_data::synth::{self, CameraPreset, OutputMode, Placement, SensorConfig
 use cfpose_net::checkpoint::{self, Bundle, ModelCard, ObjectEntry};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
-use cfpose_net::train::{Phase, RunConfig, StopReason, TrainEvent, TrainObserver, Trainer};
+use cfpose_net::train::{RunConfig, StopReason, TrainEvent, TrainObserver, Trainer};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -77,10 +77,7 @@ impl TrainObserver for StderrProgress {
                 phase,
             } => {
                 self.batches = batches;
-                let p = match phase {
-                    Phase::Estimator => "estimator",
-                    Phase::Refiner => "refiner",
-                };
+                let p = phase.name();
                 eprintln!("[cfpose] epoch {} {p}: {batches} batches", epoch + 1);
             }
             TrainEvent::Step(r) => {

@@ -7,7 +7,7 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
-use cfpose_net::train::{Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer};
+use cfpose_net::train::{RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer};
 use clap::Args;
 
 use super::args::{BUDGET_ALIASES, PresetArg, RuntimeArgs};
@@ -231,10 +231,7 @@ impl TrainObserver for Bars {
                 batches,
                 phase,
             } => {
-                let p = match phase {
-                    Phase::Estimator => "estimator",
-                    Phase::Refiner => "refiner",
-                };
+                let p = phase.name();
                 self.0.start(batches, format!("epoch {} {p}", epoch + 1));
             }
             TrainEvent::Step(r) => self.0.update(
