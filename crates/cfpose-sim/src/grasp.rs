@@ -13,7 +13,7 @@ use cfpose_geom::{Pose, Vec3};
 use nalgebra::{Matrix3, Vector3};
 use parry3d::math::{Pose as PPose, Vector as PVec};
 use parry3d::query::{Ray, RayCast, intersection_test};
-use parry3d::shape::{Cuboid, Shape, TriMesh};
+use parry3d::shape::{Cuboid, Shape, SharedShape, TriMesh};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -24,7 +24,7 @@ use crate::physics::CollisionShape;
 /// File name of a model set's stored grasps.
 pub const GRASPS_FILE: &str = "grasps.json";
 /// Version of the `grasps.json` layout; a file of another version is planned again.
-pub const GRASPS_FORMAT_VERSION: u32 = 2;
+pub const GRASPS_FORMAT_VERSION: u32 = 3;
 /// The approach may lean this far from straight down (a robot reaching from above).
 pub const DEFAULT_MAX_TILT_RAD: f64 = 60.0 * std::f64::consts::PI / 180.0;
 /// Weight of an upright approach against the grasp's own score when ranking under a pose.
@@ -79,7 +79,7 @@ impl Default for GripperGeometry {
             palm_height_m: 0.02,
             palm_width_m: 0.03,
             clearance_m: 0.01,
-            pad_margin_m: 0.008,
+            pad_margin_m: 0.005,
             table_clearance_m: 0.003,
         }
     }
@@ -626,6 +626,86 @@ pub fn hand_lowest_z(frame: &Pose, g: &GripperGeometry, half_opening_m: f64) -> 
 /// score plus [`TILT_WEIGHT`] times the approach's downward cosine. `None`: no grasp is
 /// reachable.
 pub fn choose_grasp(set: &GraspSet, world_t_obj: &Pose, max_tilt_rad: f64) -> Option<ChosenGrasp> {
+    choose_grasp_among(set, world_t_obj, max_tilt_rad, &[], 0.0)
+}
+
+/// A shape in the world that the hand must not run into (clutter around the target).
+#[derive(Clone)]
+pub struct Obstacle {
+    pub shape: SharedShape,
+    pub world_t_shape: Pose,
+}
+
+impl std::fmt::Debug for Obstacle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Obstacle")
+            .field("world_t_shape", &self.world_t_shape)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Positions along the approach (from `approach_distance_m` back to the grasp) at which the
+/// open hand is tested against the obstacles.
+const APPROACH_CHECKS: usize = 6;
+
+/// True when the open hand of `chosen`, somewhere on its straight approach from
+/// `approach_distance_m` back, or the closed hand at the grasp, overlaps an obstacle.
+pub fn hand_hits_any(
+    chosen: &ChosenGrasp,
+    g: &GripperGeometry,
+    approach_distance_m: f64,
+    obstacles: &[Obstacle],
+) -> bool {
+    !hand_clears(chosen, g, approach_distance_m, obstacles)
+}
+
+fn hand_clears(
+    chosen: &ChosenGrasp,
+    g: &GripperGeometry,
+    approach_distance_m: f64,
+    obstacles: &[Obstacle],
+) -> bool {
+    if obstacles.is_empty() {
+        return true;
+    }
+    let grasp = chosen.world_t_gripper;
+    let approach = grasp.r.column(2).into_owned();
+    let mut poses: Vec<(Pose, f64)> = (0..=APPROACH_CHECKS)
+        .map(|i| {
+            let back = approach_distance_m * (1.0 - i as f64 / APPROACH_CHECKS as f64);
+            (
+                Pose::new(grasp.r, grasp.t - approach * back),
+                chosen.half_opening_m,
+            )
+        })
+        .collect();
+    poses.push((grasp, 0.0));
+    poses.iter().all(|(hand, s)| {
+        g.boxes(*s).iter().all(|b| {
+            let at = hand.compose(&Pose::new(Matrix3::identity(), v3(b.centre_m)));
+            obstacles.iter().all(|o| {
+                !intersection_test(
+                    &to_parry(&at),
+                    &cuboid(b),
+                    &to_parry(&o.world_t_shape),
+                    o.shape.as_ref(),
+                )
+                .map(|r| r.intersecting)
+                .unwrap_or(true)
+            })
+        })
+    })
+}
+
+/// [`choose_grasp`] that also drops grasps whose hand would run into `obstacles` (see
+/// [`hand_hits_any`]; `approach_distance_m` is the execution's approach): the best clear grasp.
+pub fn choose_grasp_among(
+    set: &GraspSet,
+    world_t_obj: &Pose,
+    max_tilt_rad: f64,
+    obstacles: &[Obstacle],
+    approach_distance_m: f64,
+) -> Option<ChosenGrasp> {
     let g = &set.planner.gripper;
     let cos_max = max_tilt_rad.cos();
     let mut best: Option<(f64, ChosenGrasp)> = None;
@@ -646,18 +726,19 @@ pub fn choose_grasp(set: &GraspSet, world_t_obj: &Pose, max_tilt_rad: f64) -> Op
         if best.as_ref().is_some_and(|(r, _)| *r >= rank) {
             continue;
         }
-        best = Some((
-            rank,
-            ChosenGrasp {
-                index,
-                world_t_gripper: world_t_obj.compose(&grasp_frame(grasp, depth)),
-                depth_offset_m: depth,
-                half_opening_m: s,
-                tilt_rad: cos_down.clamp(-1.0, 1.0).acos(),
-                score: grasp.score,
-                width_m: grasp.width_m,
-            },
-        ));
+        let chosen = ChosenGrasp {
+            index,
+            world_t_gripper: world_t_obj.compose(&grasp_frame(grasp, depth)),
+            depth_offset_m: depth,
+            half_opening_m: s,
+            tilt_rad: cos_down.clamp(-1.0, 1.0).acos(),
+            score: grasp.score,
+            width_m: grasp.width_m,
+        };
+        if !hand_clears(&chosen, g, approach_distance_m, obstacles) {
+            continue;
+        }
+        best = Some((rank, chosen));
     }
     best.map(|(_, c)| c)
 }

@@ -27,6 +27,7 @@ pub use grasp::{ChosenGrasp, Grasp, GraspSet, GripperGeometry, PlannerConfig, pl
 pub use masses::{Masses, assign_masses, read_masses};
 pub use physics::{CollisionShape, ExecutionOutcome, FailureReason, PhysicsConfig};
 pub use trial::{
-    GroundTruth, InjectedError, Observation, Perception, Placement, SimObject, TrialConfig,
-    TrialOutput, TrialRecord, run_trial, run_trials,
+    ClutterConfig, ClutterRecord, GroundTruth, InjectedError, Observation, Perception, Placement,
+    SimObject, TrialConfig, TrialOutput, TrialRecord, run_trial, run_trial_among, run_trials,
+    run_trials_among,
 };

@@ -1,11 +1,15 @@
 //! The rapier3d world of a trial (issue 14, "Scene" and "Execution"): a fixed table whose top
 //! is z = 0, the object as a dynamic body with a convex collision shape and a mass from a
-//! density, settling under gravity, and a two-finger gripper (a kinematic palm, two pads on
-//! prismatic joints driven by force-limited motors) that approaches, closes, lifts and holds.
+//! density, optional clutter bodies around it, settling under gravity, and a two-finger
+//! gripper (a kinematic palm, two pads on prismatic joints driven by force-limited motors)
+//! that approaches, closes, lifts and holds.
+
+use std::collections::HashMap;
 
 use cfpose_data::mesh::Mesh;
 use cfpose_geom::Pose;
 use nalgebra::{Matrix3, Vector3};
+use parry3d::math::Pose as PPose;
 use parry3d::transformation::vhacd::VHACDParameters;
 use rapier3d::prelude::{
     ColliderBuilder, ColliderHandle, ImpulseJointHandle, JointAxis, MotorModel, PhysicsWorld,
@@ -106,13 +110,120 @@ pub fn collision_shape(mesh: &Mesh, name: &str, kind: CollisionShape) -> Result<
                 max_convex_hulls: MAX_CONVEX_PARTS,
                 ..VHACDParameters::default()
             };
-            Ok(SharedShape::convex_decomposition_with_params(
-                &verts,
-                &mesh.faces,
-                &params,
-            ))
+            let parts = mesh_components(mesh);
+            if parts.len() < 2 {
+                return Ok(SharedShape::convex_decomposition_with_params(
+                    &verts,
+                    &mesh.faces,
+                    &params,
+                ));
+            }
+            // A union of separate closed parts (the built-in objects are made so: a clamp of
+            // five overlapping boxes, a mug's body and handle): each convex part is its own
+            // exact hull, and only the concave ones are decomposed. V-HACD of the whole union
+            // voxelises it at 64 cells, which blurs the clamp's 10 mm lips.
+            let mut shapes = Vec::new();
+            for (part_verts, part_faces) in parts {
+                let Some(h) = SharedShape::convex_hull(&part_verts) else {
+                    continue; // a flat or degenerate piece holds no volume
+                };
+                let hull_volume = f64::from(h.mass_properties(1.0).mass());
+                let fill =
+                    faces_volume_m3(&part_verts, &part_faces) / hull_volume.max(f64::MIN_POSITIVE);
+                if fill >= HULL_FILL_FOR_AUTO {
+                    shapes.push((PPose::IDENTITY, h));
+                } else {
+                    let d = SharedShape::convex_decomposition_with_params(
+                        &part_verts,
+                        &part_faces,
+                        &params,
+                    );
+                    match d.as_compound() {
+                        Some(c) => shapes.extend(c.shapes().iter().cloned()),
+                        None => shapes.push((PPose::IDENTITY, d)),
+                    }
+                }
+            }
+            if shapes.is_empty() {
+                return Err(SimError::Mesh {
+                    name: name.to_string(),
+                    field: "faces",
+                    reason: "no part of the mesh encloses a volume".into(),
+                });
+            }
+            Ok(SharedShape::compound(shapes))
         }
     }
+}
+
+/// Volume enclosed by closed triangles (signed tetrahedra), cubic metres.
+fn faces_volume_m3(verts: &[Vector], faces: &[[u32; 3]]) -> f64 {
+    faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| verts[i as usize]);
+            f64::from(a.dot(b.cross(c))) / 6.0
+        })
+        .sum::<f64>()
+        .abs()
+}
+
+/// Vertices closer than this are one point when the mesh is split into its parts, metres
+/// (meshes repeat a vertex per face or per texture seam).
+const WELD_M: f64 = 1e-6;
+
+/// One connected part of a mesh: its vertices and its faces indexing them.
+pub type MeshPart = (Vec<Vector>, Vec<[u32; 3]>);
+
+/// The connected parts of a mesh, faces joined through shared vertex positions (welded at
+/// [`WELD_M`]), each with its own vertices and re-indexed faces, in first-face order.
+pub fn mesh_components(mesh: &Mesh) -> Vec<MeshPart> {
+    fn find(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    // One representative index per welded position.
+    let mut weld = HashMap::new();
+    let rep: Vec<usize> = mesh
+        .vertices_m
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let key = v.map(|c| (c / WELD_M).round() as i64);
+            *weld.entry(key).or_insert(i)
+        })
+        .collect();
+    let mut parent: Vec<usize> = (0..mesh.vertices_m.len()).collect();
+    for f in &mesh.faces {
+        let [a, b, c] = f.map(|i| find(&mut parent, rep[i as usize]));
+        parent[b] = a;
+        let c = find(&mut parent, c);
+        parent[c] = a;
+    }
+    let mut part_of_root = HashMap::new();
+    let mut parts: Vec<MeshPart> = Vec::new();
+    // Per part: mesh vertex index -> the part's own index.
+    let mut local: Vec<HashMap<u32, u32>> = Vec::new();
+    for f in &mesh.faces {
+        let root = find(&mut parent, rep[f[0] as usize]);
+        let k = *part_of_root.entry(root).or_insert_with(|| {
+            parts.push(Default::default());
+            local.push(HashMap::new());
+            parts.len() - 1
+        });
+        let (verts, faces) = &mut parts[k];
+        let tri = f.map(|i| {
+            *local[k].entry(i).or_insert_with(|| {
+                verts.push(pvec(mesh.vertices_m[i as usize]));
+                (verts.len() - 1) as u32
+            })
+        });
+        faces.push(tri);
+    }
+    parts
 }
 
 /// Physics and motion settings; SI units.
@@ -137,6 +248,10 @@ pub struct PhysicsConfig {
     /// deepest penetration over those trials is 2.8 mm.
     pub contact_hz: f64,
     pub pad_mass_kg: f64,
+    /// Angular damping of the object, 1/s: the rolling resistance rapier lacks. Without it a
+    /// round handle lying on the table (the built-in screwdriver) still rolled at 2-5 rad/s
+    /// after the 4 s settle, and moved 2 cm under the approaching hand.
+    pub angular_damping_per_s: f64,
     /// The hand starts this far back along the approach.
     pub approach_distance_m: f64,
     pub approach_time_s: f64,
@@ -175,6 +290,7 @@ impl Default for PhysicsConfig {
             close_speed_m_s: 0.15,
             contact_hz: 240.0,
             pad_mass_kg: 0.05,
+            angular_damping_per_s: 2.0,
             approach_distance_m: 0.1,
             approach_time_s: 0.5,
             close_time_s: 0.5,
@@ -211,6 +327,12 @@ impl PhysicsConfig {
                     reason: format!("must be positive, got {v}"),
                 });
             }
+        }
+        if !(self.angular_damping_per_s.is_finite() && self.angular_damping_per_s >= 0.0) {
+            return Err(SimError::Config {
+                field: "physics.angular_damping_per_s",
+                reason: format!("must be zero or more, got {}", self.angular_damping_per_s),
+            });
         }
         if self.solver_iterations == 0 {
             return Err(SimError::Config {
@@ -273,6 +395,9 @@ pub struct ExecutionOutcome {
     pub between_fingers: bool,
     /// Object displacement caused by the approach.
     pub approach_displacement_m: f64,
+    /// The hand ran into a clutter object on the way in (the trial then fails as collided).
+    #[serde(default)]
+    pub hit_clutter: bool,
     /// Lowest point any hand collider reached over the whole run (>= 0: never into the table).
     pub min_hand_z_m: f64,
     /// Mean normal force of the pads on the object over the hold, newtons (per pad; 0 when
@@ -301,6 +426,8 @@ pub struct SimWorld {
     world: PhysicsWorld,
     object: RigidBodyHandle,
     object_collider: ColliderHandle,
+    /// Other objects on the table (clutter), each dynamic like the target.
+    clutter: Vec<(RigidBodyHandle, ColliderHandle)>,
     cfg: PhysicsConfig,
 }
 
@@ -353,7 +480,9 @@ impl SimWorld {
             ColliderBuilder::cuboid(hx, hy, hz).friction(cfg.friction_table as f32),
         );
         let (object, object_collider) = world.insert(
-            RigidBodyBuilder::dynamic().pose(to_parry(world_t_obj)),
+            RigidBodyBuilder::dynamic()
+                .pose(to_parry(world_t_obj))
+                .angular_damping(cfg.angular_damping_per_s as f32),
             ColliderBuilder::new(shape.clone())
                 .density(cfg.density_kg_m3 as f32)
                 .friction(cfg.friction_object as f32),
@@ -362,8 +491,31 @@ impl SimWorld {
             world,
             object,
             object_collider,
+            clutter: Vec::new(),
             cfg: *cfg,
         })
+    }
+
+    /// Adds a clutter object (collision `shape`, model frame) at `world_t_obj` with
+    /// `density_kg_m3`; it settles with the target and the hand must not run into it.
+    pub fn add_clutter(&mut self, shape: &SharedShape, world_t_obj: &Pose, density_kg_m3: f64) {
+        let handles = self.world.insert(
+            RigidBodyBuilder::dynamic()
+                .pose(to_parry(world_t_obj))
+                .angular_damping(self.cfg.angular_damping_per_s as f32),
+            ColliderBuilder::new(shape.clone())
+                .density(density_kg_m3 as f32)
+                .friction(self.cfg.friction_object as f32),
+        );
+        self.clutter.push(handles);
+    }
+
+    /// The clutter objects' poses, model -> world, in the order they were added.
+    pub fn clutter_poses(&self) -> Vec<Pose> {
+        self.clutter
+            .iter()
+            .map(|(b, _)| to_pose(self.world.bodies[*b].position()))
+            .collect()
     }
 
     /// The object's pose, model -> world.
@@ -382,14 +534,15 @@ impl SimWorld {
         let mut quiet = 0;
         for step in 1..=max {
             self.world.step();
-            let b = &self.world.bodies[self.object];
-            let slow = f64::from(b.linvel().length()) < self.cfg.settle_speed_m_s
-                && f64::from(b.angvel().length()) < self.cfg.settle_angular_rad_s;
-            quiet = if slow || b.is_sleeping() {
-                quiet + 1
-            } else {
-                0
+            let cfg = &self.cfg;
+            let still = |h: RigidBodyHandle| {
+                let b = &self.world.bodies[h];
+                b.is_sleeping()
+                    || (f64::from(b.linvel().length()) < cfg.settle_speed_m_s
+                        && f64::from(b.angvel().length()) < cfg.settle_angular_rad_s)
             };
+            let slow = still(self.object) && self.clutter.iter().all(|(h, _)| still(*h));
+            quiet = if slow { quiet + 1 } else { 0 };
             if quiet >= SETTLE_QUIET_STEPS {
                 return SettleOutcome {
                     steps: step,
@@ -481,6 +634,7 @@ impl SimWorld {
         // Approach.
         let n = cfg.steps(cfg.approach_time_s);
         let mut touched = false;
+        let mut hit_clutter = false;
         for i in 1..=n {
             let f = i as f64 / n as f64;
             let p = Pose::new(grasp_pose.r, pre.t + (grasp_pose.t - pre.t) * f);
@@ -488,12 +642,19 @@ impl SimWorld {
             touched |= hand_colliders
                 .iter()
                 .any(|h| landed_on(&self.world, *h, self.object_collider, &approach));
+            hit_clutter |= hand_colliders.iter().any(|h| {
+                self.clutter
+                    .iter()
+                    .any(|(_, c)| touching(&self.world, *h, *c))
+            });
         }
         let after = self.object_pose();
         let approach_displacement_m = (after.t - rest.t).norm();
-        let collided = touched
-            && (cfg.stop_on_approach_contact
-                || approach_displacement_m > cfg.collide_displacement_m);
+        // Running into clutter on the way in is a collision whatever the target did.
+        let collided = hit_clutter
+            || touched
+                && (cfg.stop_on_approach_contact
+                    || approach_displacement_m > cfg.collide_displacement_m);
         let go_on = !(collided && cfg.stop_on_approach_contact);
 
         // Close.
@@ -587,6 +748,7 @@ impl SimWorld {
             slip_m,
             between_fingers,
             approach_displacement_m,
+            hit_clutter,
             min_hand_z_m: min_z,
             grip_force_n,
             pad_penetration_m,
@@ -621,6 +783,19 @@ fn landed_on(
                     f64::from(pt.dist) <= TOUCH_DISTANCE_M
                         && f64::from(pt.data.impulse) > CONTACT_IMPULSE_N_S
                 })
+        })
+    })
+}
+
+/// True when collider `c` presses on `other` through a contact point within
+/// [`TOUCH_DISTANCE_M`], in any direction.
+fn touching(w: &PhysicsWorld, c: ColliderHandle, other: ColliderHandle) -> bool {
+    w.contact_pair(c, other).is_some_and(|p| {
+        p.manifolds().iter().any(|m| {
+            m.points.iter().any(|pt| {
+                f64::from(pt.dist) <= TOUCH_DISTANCE_M
+                    && f64::from(pt.data.impulse) > CONTACT_IMPULSE_N_S
+            })
         })
     })
 }
@@ -664,5 +839,74 @@ fn set_closing(world: &mut PhysicsWorld, j: ImpulseJointHandle, cfg: &PhysicsCon
                 closing_damping(cfg) as f32,
             )
             .set_motor_max_force(JointAxis::LinX, cfg.grip_force_n as f32);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cfpose_data::objects::builtin_objects;
+
+    fn builtin_mesh(name: &str) -> Mesh {
+        builtin_objects()
+            .into_iter()
+            .find(|o| o.name == name)
+            .map(|o| o.mesh)
+            .unwrap_or_else(|| panic!("no built-in {name}"))
+    }
+
+    #[test]
+    fn a_union_of_boxes_becomes_one_exact_hull_per_box() {
+        // The built-in clamp: a base plate, two uprights and two jaw lips, overlapping boxes.
+        let mesh = builtin_mesh("clamp");
+        assert_eq!(mesh_components(&mesh).len(), 5);
+        let shape = collision_shape(&mesh, "clamp", CollisionShape::Auto).unwrap();
+        let parts = shape.as_compound().expect("a compound of parts").shapes();
+        assert_eq!(parts.len(), 5);
+        // The parts' volumes are the boxes' (overlaps counted twice): 120x40x10 mm, two of
+        // 16x38x52 mm and two of 18x30x10 mm.
+        let boxes = 0.12 * 0.04 * 0.01 + 2.0 * 0.016 * 0.038 * 0.052 + 2.0 * 0.018 * 0.03 * 0.01;
+        let volume = f64::from(shape.mass_properties(1.0).mass());
+        assert!(
+            (volume / boxes - 1.0).abs() < 0.01,
+            "{volume} against {boxes}"
+        );
+        // Exact where V-HACD at 64 voxels blurred: inside a 10 mm lip, and the free gap
+        // between a lip and the base plate.
+        let lo = mesh.vertices_m.iter().fold([f64::INFINITY; 3], |m, v| {
+            [m[0].min(v[0]), m[1].min(v[1]), m[2].min(v[2])]
+        });
+        // Model frame before centring: base z 0-10 mm, lips z 49-59 mm at x +-(28-46) mm.
+        let at = |x: f64, z: f64| pvec([x, 0.0, lo[2] + z]);
+        let pose = PPose::IDENTITY;
+        assert!(
+            shape.contains_point(&pose, at(0.037, 0.054)),
+            "inside a lip"
+        );
+        assert!(
+            shape.contains_point(&pose, at(-0.037, 0.054)),
+            "inside the other lip"
+        );
+        assert!(
+            !shape.contains_point(&pose, at(0.037, 0.03)),
+            "under a lip, over the base"
+        );
+        assert!(
+            !shape.contains_point(&pose, at(0.0, 0.054)),
+            "between the jaws"
+        );
+    }
+
+    #[test]
+    fn a_single_piece_is_decomposed_whole_and_parts_keep_their_faces() {
+        let bowl = builtin_mesh("bowl");
+        assert_eq!(
+            mesh_components(&bowl).len(),
+            1,
+            "a lathe is one welded piece"
+        );
+        let clamp = builtin_mesh("clamp");
+        let total: usize = mesh_components(&clamp).iter().map(|(_, f)| f.len()).sum();
+        assert_eq!(total, clamp.faces.len(), "every face lands in one part");
     }
 }

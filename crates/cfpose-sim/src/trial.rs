@@ -1,7 +1,7 @@
-//! One grasp trial (issue 14): drop the object at a placement and let it settle (its true
-//! pose), render the camera's RGB-D frame through the sensor model, ask the [`Perception`] for
-//! a pose, choose a grasp under that estimate, and run the gripper on the object where it
-//! really is. Deterministic for a seed: the same inputs give the same record, bit for bit
+//! One grasp trial (issue 14): drop the object at a placement (with optional clutter around
+//! it) and let it settle (its true pose), render the camera's RGB-D frame through the sensor
+//! model, ask the [`Perception`] for a pose, choose a grasp under that estimate, and run the
+//! gripper on the object where it really is. Deterministic for a seed: the same inputs give the same record, bit for bit
 //! (timings aside).
 
 use std::time::Instant;
@@ -24,7 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
 use crate::grasp::{
-    ChosenGrasp, DEFAULT_MAX_TILT_RAD, GraspSet, PlannerConfig, choose_grasp, plan_grasps,
+    ChosenGrasp, DEFAULT_MAX_TILT_RAD, GraspSet, Obstacle, PlannerConfig, choose_grasp_among,
+    plan_grasps,
 };
 use crate::physics::{
     CollisionShape, ExecutionOutcome, FailureReason, PhysicsConfig, SettleOutcome, SimWorld,
@@ -39,6 +40,8 @@ pub const DEPTH_SCALE_MM: f64 = 0.1;
 pub const TARGET_INSTANCE: u16 = 1;
 const TABLE_INSTANCE: u16 = 2;
 const HAND_INSTANCE: u16 = 3;
+/// Clutter object `k` is instance `CLUTTER_INSTANCE + k` in a rendered frame.
+const CLUTTER_INSTANCE: u16 = 10;
 const TABLE_COLOR: [u8; 3] = [150, 120, 90];
 const HAND_COLOR: [u8; 3] = [60, 60, 70];
 
@@ -386,7 +389,36 @@ pub struct TrialConfig {
     pub region_half_m: f64,
     /// Render the frame even when the perception does not need it (picture strips).
     pub always_render: bool,
+    /// Other objects dropped around the target.
+    #[serde(default)]
+    pub clutter: ClutterConfig,
 }
+
+/// Clutter (issue 14, "one target object plus optional clutter"): `count` other objects of
+/// the set dropped around the target, each clear of the target and of each other by a gap
+/// drawn between `gap_min_m` and `gap_max_m` (between bounding spheres about the model
+/// origins), settled with it. They occlude it in the frame, the planner keeps the hand clear
+/// of them (the robot's planning scene knows where they are), and the hand running into one
+/// fails the trial as collided.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ClutterConfig {
+    pub count: usize,
+    pub gap_min_m: f64,
+    pub gap_max_m: f64,
+}
+
+impl Default for ClutterConfig {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            gap_min_m: 0.005,
+            gap_max_m: 0.05,
+        }
+    }
+}
+
+/// Placement tries per clutter object before it is left out.
+const CLUTTER_TRIES: usize = 30;
 
 impl Default for TrialConfig {
     fn default() -> Self {
@@ -397,6 +429,7 @@ impl Default for TrialConfig {
             max_tilt_rad: DEFAULT_MAX_TILT_RAD,
             region_half_m: 0.12,
             always_render: false,
+            clutter: ClutterConfig::default(),
         }
     }
 }
@@ -438,6 +471,9 @@ pub struct TrialRecord {
     pub re_rad: Option<f64>,
     pub grasp: Option<ChosenGrasp>,
     pub execution: Option<ExecutionOutcome>,
+    /// The clutter around the target, where it rested.
+    #[serde(default)]
+    pub clutter: Vec<ClutterRecord>,
     pub success: bool,
     pub failure: Option<FailureReason>,
     pub timings: StageTimes,
@@ -448,6 +484,14 @@ impl TrialRecord {
     pub fn pose_error_m(&self, symmetric: bool) -> Option<f64> {
         if symmetric { self.adds_m } else { self.add_m }
     }
+}
+
+/// A clutter object of a trial: which, and where it rested (model -> world).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClutterRecord {
+    pub obj_id: u32,
+    pub name: String,
+    pub world_t_obj: Pose,
 }
 
 /// A record and, when it was rendered, the frame the perception saw.
@@ -511,12 +555,13 @@ pub struct ExtraBox {
     pub world_t_box: Pose,
 }
 
-/// Renders the table, the object at `world_t_obj` and `extra` boxes (the hand), then applies
-/// the sensor model (`sensor`, with `seed`) to depth and colour. Returns the frame and the
-/// object's visible mask.
+/// Renders the table, the object at `world_t_obj`, the `clutter` objects at their poses and
+/// `extra` boxes (the hand), then applies the sensor model (`sensor`, with `seed`) to depth
+/// and colour. Returns the frame and the object's visible mask.
 pub fn render_scene(
     obj: &SimObject,
     world_t_obj: &Pose,
+    clutter: &[(&SimObject, Pose)],
     rig: &CameraRig,
     sensor: Option<&SensorConfig>,
     extra: &[ExtraBox],
@@ -538,6 +583,14 @@ pub fn render_scene(
             instance_id: TABLE_INSTANCE,
         },
     ];
+    for (k, (c, world_t_c)) in clutter.iter().enumerate() {
+        objects.push(RenderObject {
+            mesh: &c.mesh,
+            pose: cam_t_world.compose(world_t_c),
+            shading: c.shading(),
+            instance_id: CLUTTER_INSTANCE.saturating_add(k as u16),
+        });
+    }
     for b in extra {
         objects.push(RenderObject {
             mesh: &b.mesh,
@@ -615,9 +668,81 @@ pub fn drop_pose(obj: &SimObject, placement: &Placement, drop_height_m: f64) -> 
     ))
 }
 
-/// One trial of `obj` at `placement` with `perception`.
+/// Largest distance of a vertex from the model origin, metres.
+fn bounding_radius_m(obj: &SimObject) -> f64 {
+    obj.mesh
+        .vertices_m
+        .iter()
+        .map(|v| Vector3::from(*v).norm())
+        .fold(0.0, f64::max)
+}
+
+/// Where the clutter of a trial starts: `cfg.count` objects of `pool` other than `target`
+/// (drawn with replacement), each at a random direction from the target's drop point and a
+/// random orientation, clear of the target and of the clutter placed before it. Objects that
+/// find no clear spot in [`CLUTTER_TRIES`] draws are left out. Deterministic for `seed`.
+pub fn clutter_drops<'a>(
+    target: &SimObject,
+    placement: &Placement,
+    pool: &'a [SimObject],
+    cfg: &ClutterConfig,
+    drop_height_m: f64,
+    seed: u64,
+) -> Result<Vec<(&'a SimObject, Pose)>> {
+    let others: Vec<&SimObject> = pool.iter().filter(|o| o.obj_id != target.obj_id).collect();
+    let mut out: Vec<(&SimObject, Pose)> = Vec::new();
+    if cfg.count == 0 || others.is_empty() {
+        return Ok(out);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(cfpose_data::seed::mix(&[seed, 0xC1u64]));
+    let r_target = bounding_radius_m(target);
+    let mut placed: Vec<([f64; 2], f64)> = vec![(placement.xy_m, r_target)];
+    for _ in 0..cfg.count {
+        let c = others[rng.random_range(0..others.len())];
+        let r = bounding_radius_m(c);
+        for _ in 0..CLUTTER_TRIES {
+            let angle = rng.random_range(0.0..std::f64::consts::TAU);
+            let gap = rng.random_range(cfg.gap_min_m..=cfg.gap_max_m.max(cfg.gap_min_m));
+            let d = r_target + r + gap;
+            let xy = [
+                placement.xy_m[0] + d * angle.cos(),
+                placement.xy_m[1] + d * angle.sin(),
+            ];
+            let clear = placed
+                .iter()
+                .all(|(p, rp)| (p[0] - xy[0]).hypot(p[1] - xy[1]) >= rp + r + cfg.gap_min_m);
+            if clear {
+                let p = Placement {
+                    xy_m: xy,
+                    orientation_wxyz: random_quaternion(&mut rng),
+                    ..*placement
+                };
+                out.push((c, drop_pose(c, &p, drop_height_m)?));
+                placed.push((xy, r));
+                break;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One trial of `obj` at `placement` with `perception`, alone on the table.
 pub fn run_trial(
     obj: &SimObject,
+    placement: &Placement,
+    trial: usize,
+    seed: u64,
+    cfg: &TrialConfig,
+    perception: &dyn Perception,
+) -> Result<TrialOutput> {
+    run_trial_among(obj, &[], placement, trial, seed, cfg, perception)
+}
+
+/// One trial of `obj` at `placement` with `perception`, with `cfg.clutter` objects of
+/// `pool` around it (none when the pool holds no other object).
+pub fn run_trial_among(
+    obj: &SimObject,
+    pool: &[SimObject],
     placement: &Placement,
     trial: usize,
     seed: u64,
@@ -628,8 +753,24 @@ pub fn run_trial(
     let t = Instant::now();
     let start = drop_pose(obj, placement, cfg.physics.drop_height_m)?;
     let mut world = SimWorld::new(&obj.shape, &start, &obj.physics(&cfg.physics))?;
+    let drops = clutter_drops(
+        obj,
+        placement,
+        pool,
+        &cfg.clutter,
+        cfg.physics.drop_height_m,
+        seed,
+    )?;
+    for (c, pose) in &drops {
+        world.add_clutter(&c.shape, pose, c.physics(&cfg.physics).density_kg_m3);
+    }
     let settle = world.settle();
     let world_t_obj_true = world.object_pose();
+    let clutter: Vec<(&SimObject, Pose)> = drops
+        .iter()
+        .map(|(c, _)| *c)
+        .zip(world.clutter_poses())
+        .collect();
     times.settle_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -639,6 +780,7 @@ pub fn run_trial(
         Some(render_scene(
             obj,
             &world_t_obj_true,
+            &clutter,
             &cfg.camera,
             Some(&cfg.sensor),
             &[],
@@ -677,9 +819,22 @@ pub fn run_trial(
     };
 
     let t = Instant::now();
-    let grasp = world_t_obj_est
-        .as_ref()
-        .and_then(|e| choose_grasp(&obj.grasps, e, cfg.max_tilt_rad));
+    let obstacles: Vec<Obstacle> = clutter
+        .iter()
+        .map(|(c, pose)| Obstacle {
+            shape: c.shape.clone(),
+            world_t_shape: *pose,
+        })
+        .collect();
+    let grasp = world_t_obj_est.as_ref().and_then(|e| {
+        choose_grasp_among(
+            &obj.grasps,
+            e,
+            cfg.max_tilt_rad,
+            &obstacles,
+            cfg.physics.approach_distance_m,
+        )
+    });
     times.plan_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -709,6 +864,14 @@ pub fn run_trial(
         te_m,
         re_rad,
         grasp,
+        clutter: clutter
+            .iter()
+            .map(|(c, pose)| ClutterRecord {
+                obj_id: c.obj_id,
+                name: c.name.clone(),
+                world_t_obj: *pose,
+            })
+            .collect(),
         success: execution.as_ref().is_some_and(|e| e.success),
         execution,
         failure,
@@ -728,9 +891,24 @@ pub fn run_trials(
     cfg: &TrialConfig,
     perception: &dyn Perception,
 ) -> Result<Vec<TrialOutput>> {
+    run_trials_among(obj, &[], placements, seed, cfg, perception)
+}
+
+/// [`run_trials`] with clutter drawn from `pool` ([`run_trial_among`]).
+pub fn run_trials_among(
+    obj: &SimObject,
+    pool: &[SimObject],
+    placements: &[Placement],
+    seed: u64,
+    cfg: &TrialConfig,
+    perception: &dyn Perception,
+) -> Result<Vec<TrialOutput>> {
     placements
         .iter()
         .enumerate()
-        .map(|(i, p)| run_trial(obj, p, i, trial_seed(seed, obj.obj_id, i), cfg, perception))
+        .map(|(i, p)| {
+            let seed = trial_seed(seed, obj.obj_id, i);
+            run_trial_among(obj, pool, p, i, seed, cfg, perception)
+        })
         .collect()
 }

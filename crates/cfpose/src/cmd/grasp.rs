@@ -31,7 +31,8 @@ use cfpose_sim::report::{
 };
 use cfpose_sim::trial::{
     GroundTruth, InjectedError, Observation, Perception, Placement, SimObject, TrialConfig,
-    TrialRecord, hand_boxes, protocol_placements, random_placements, render_scene, run_trials,
+    TrialRecord, hand_boxes, protocol_placements, random_placements, render_scene,
+    run_trials_among,
 };
 use clap::Args;
 
@@ -81,6 +82,11 @@ pub struct GraspArgs {
     /// Leave out the ground-truth row.
     #[arg(long)]
     pub no_gt: bool,
+    /// Clutter: this many other objects of the run (`--objects`, `--only`) dropped around
+    /// the target in every trial. They occlude it, the planner keeps the hand clear of them,
+    /// and running into one fails the trial as collided.
+    #[arg(long, default_value_t = 0)]
+    pub clutter: usize,
     /// Injected translation errors of the sweep, centimetres, comma-separated ('' = no
     /// sweep).
     #[arg(long, value_parser = parse_levels, default_value = "0,0.5,1,1.5,2,3,4,5")]
@@ -308,8 +314,9 @@ fn run_row(
     let mut results = Vec::new();
     for o in objects {
         let trials = if o.grasps.graspable() {
-            run_trials(
+            run_trials_among(
                 o,
+                objects,
                 &placements(args, cfg, o.obj_id),
                 args.seed,
                 cfg,
@@ -405,12 +412,36 @@ fn strip(
         let Some(obj) = objects.iter().find(|o| o.obj_id == t.obj_id) else {
             continue;
         };
-        let (before, _) = render_scene(obj, &t.world_t_obj_true, &cfg.camera, None, &[], t.seed)?;
+        // The clutter where it rested (the record keeps no end poses for it).
+        let clutter: Vec<(&SimObject, Pose)> = t
+            .clutter
+            .iter()
+            .filter_map(|c| {
+                let o = objects.iter().find(|o| o.obj_id == c.obj_id)?;
+                Some((o, c.world_t_obj))
+            })
+            .collect();
+        let (before, _) = render_scene(
+            obj,
+            &t.world_t_obj_true,
+            &clutter,
+            &cfg.camera,
+            None,
+            &[],
+            t.seed,
+        )?;
         frames.push(before.rgb);
         if let Some(e) = &t.execution {
             let boxes = hand_boxes(obj, e);
-            let (after, _) =
-                render_scene(obj, &e.final_world_t_obj, &cfg.camera, None, &boxes, t.seed)?;
+            let (after, _) = render_scene(
+                obj,
+                &e.final_world_t_obj,
+                &clutter,
+                &cfg.camera,
+                None,
+                &boxes,
+                t.seed,
+            )?;
             frames.push(after.rgb);
         }
     }
@@ -447,6 +478,7 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
         cfg.physics.grip_force_n = f;
     }
     cfg.physics.validate().context("--density / --grip-force")?;
+    cfg.clutter.count = args.clutter;
     let planner = PlannerConfig {
         gripper: GripperGeometry::default(),
         collision: args.collision,
