@@ -648,18 +648,9 @@ impl std::fmt::Debug for Obstacle {
 /// open hand is tested against the obstacles.
 const APPROACH_CHECKS: usize = 6;
 
-/// True when the open hand of `chosen`, somewhere on its straight approach from
-/// `approach_distance_m` back, or the closed hand at the grasp, overlaps an obstacle.
-pub fn hand_hits_any(
-    chosen: &ChosenGrasp,
-    g: &GripperGeometry,
-    approach_distance_m: f64,
-    obstacles: &[Obstacle],
-) -> bool {
-    !hand_clears(chosen, g, approach_distance_m, obstacles)
-}
-
-fn hand_clears(
+/// True when the open hand of `chosen`, anywhere on its straight approach from
+/// `approach_distance_m` back, and the closed hand at the grasp, overlap no obstacle.
+pub fn hand_clears(
     chosen: &ChosenGrasp,
     g: &GripperGeometry,
     approach_distance_m: f64,
@@ -698,7 +689,7 @@ fn hand_clears(
 }
 
 /// [`choose_grasp`] that also drops grasps whose hand would run into `obstacles` (see
-/// [`hand_hits_any`]; `approach_distance_m` is the execution's approach): the best clear grasp.
+/// [`hand_clears`]; `approach_distance_m` is the execution's approach): the best clear grasp.
 pub fn choose_grasp_among(
     set: &GraspSet,
     world_t_obj: &Pose,

@@ -65,10 +65,16 @@ impl std::str::FromStr for CollisionShape {
 
 /// Volume enclosed by a closed mesh (signed tetrahedra), cubic metres.
 pub fn mesh_volume_m3(mesh: &Mesh) -> f64 {
-    mesh.faces
+    enclosed_volume_m3(&mesh.faces, |i| Vector3::from(mesh.vertices_m[i as usize]))
+}
+
+/// Volume enclosed by closed triangles `faces` over the vertices `vertex` gives (signed
+/// tetrahedra), cubic metres.
+fn enclosed_volume_m3(faces: &[[u32; 3]], vertex: impl Fn(u32) -> Vector3<f64>) -> f64 {
+    faces
         .iter()
         .map(|f| {
-            let [a, b, c] = f.map(|i| Vector3::from(mesh.vertices_m[i as usize]));
+            let [a, b, c] = f.map(&vertex);
             a.dot(&b.cross(&c)) / 6.0
         })
         .sum::<f64>()
@@ -128,8 +134,11 @@ pub fn collision_shape(mesh: &Mesh, name: &str, kind: CollisionShape) -> Result<
                     continue; // a flat or degenerate piece holds no volume
                 };
                 let hull_volume = f64::from(h.mass_properties(1.0).mass());
-                let fill =
-                    faces_volume_m3(&part_verts, &part_faces) / hull_volume.max(f64::MIN_POSITIVE);
+                let volume = enclosed_volume_m3(&part_faces, |i| {
+                    let v = part_verts[i as usize];
+                    Vector3::new(f64::from(v.x), f64::from(v.y), f64::from(v.z))
+                });
+                let fill = volume / hull_volume.max(f64::MIN_POSITIVE);
                 if fill >= HULL_FILL_FOR_AUTO {
                     shapes.push((PPose::IDENTITY, h));
                 } else {
@@ -154,18 +163,6 @@ pub fn collision_shape(mesh: &Mesh, name: &str, kind: CollisionShape) -> Result<
             Ok(SharedShape::compound(shapes))
         }
     }
-}
-
-/// Volume enclosed by closed triangles (signed tetrahedra), cubic metres.
-fn faces_volume_m3(verts: &[Vector], faces: &[[u32; 3]]) -> f64 {
-    faces
-        .iter()
-        .map(|f| {
-            let [a, b, c] = f.map(|i| verts[i as usize]);
-            f64::from(a.dot(b.cross(c))) / 6.0
-        })
-        .sum::<f64>()
-        .abs()
 }
 
 /// Vertices closer than this are one point when the mesh is split into its parts, metres

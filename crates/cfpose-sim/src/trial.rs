@@ -1,8 +1,8 @@
 //! One grasp trial (issue 14): drop the object at a placement (with optional clutter around
 //! it) and let it settle (its true pose), render the camera's RGB-D frame through the sensor
 //! model, ask the [`Perception`] for a pose, choose a grasp under that estimate, and run the
-//! gripper on the object where it really is. Deterministic for a seed: the same inputs give the same record, bit for bit
-//! (timings aside).
+//! gripper on the object where it really is. Deterministic for a seed: the same inputs give
+//! the same record, bit for bit (timings aside).
 
 use std::time::Instant;
 

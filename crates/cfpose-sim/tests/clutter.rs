@@ -8,7 +8,7 @@ mod common;
 use common::object;
 
 use cfpose_geom::Pose;
-use cfpose_sim::grasp::{Obstacle, choose_grasp, choose_grasp_among, hand_hits_any};
+use cfpose_sim::grasp::{Obstacle, choose_grasp, choose_grasp_among, hand_clears};
 use cfpose_sim::physics::{FailureReason, SimWorld};
 use cfpose_sim::trial::{
     ClutterConfig, GroundTruth, SimObject, TrialConfig, protocol_placements, run_trials_among,
@@ -120,7 +120,7 @@ fn a_grasp_planned_without_the_clutter_runs_into_it_and_the_planner_avoids_it() 
         world_t_shape: wall_pose,
     }];
     assert!(
-        hand_hits_any(&blind, g, cfg.physics.approach_distance_m, &obstacles),
+        !hand_clears(&blind, g, cfg.physics.approach_distance_m, &obstacles),
         "the blind grasp's pad must come down on the slab"
     );
     let clear = choose_grasp_among(
@@ -131,7 +131,7 @@ fn a_grasp_planned_without_the_clutter_runs_into_it_and_the_planner_avoids_it() 
         cfg.physics.approach_distance_m,
     )
     .expect("another grasp of the can clears the slab");
-    assert!(!hand_hits_any(
+    assert!(hand_clears(
         &clear,
         g,
         cfg.physics.approach_distance_m,
