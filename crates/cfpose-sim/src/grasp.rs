@@ -61,13 +61,21 @@ pub struct GripperGeometry {
     /// Palm size along the approach and along y.
     pub palm_height_m: f64,
     pub palm_width_m: f64,
-    /// Each pad opens this much wider than the contact before the approach.
+    /// Each pad opens this much wider than the contact before the approach, capped at the
+    /// full opening. The default ([`FULL_OPENING_CLEARANCE_M`]) opens the hand fully, as a
+    /// parallel gripper does before it approaches: measured on the four YCB objects with
+    /// 2 cm of injected error, 88.8 % of the grasps succeed fully open against 62.5 % with
+    /// 1 cm of clearance (the pads land on the object).
     pub clearance_m: f64,
     /// Contacts stay this far inside a pad's ends when the grasp slides back along the approach.
     pub pad_margin_m: f64,
     /// The open hand's lowest point stays this far above the table.
     pub table_clearance_m: f64,
 }
+
+/// [`GripperGeometry::clearance_m`] that always opens the default hand fully (half its
+/// 120 mm opening: no contact width leaves the pads short of it).
+pub const FULL_OPENING_CLEARANCE_M: f64 = 0.06;
 
 impl Default for GripperGeometry {
     fn default() -> Self {
@@ -78,7 +86,7 @@ impl Default for GripperGeometry {
             finger_thickness_m: 0.01,
             palm_height_m: 0.02,
             palm_width_m: 0.03,
-            clearance_m: 0.01,
+            clearance_m: FULL_OPENING_CLEARANCE_M,
             pad_margin_m: 0.005,
             table_clearance_m: 0.003,
         }
@@ -160,6 +168,18 @@ impl GripperGeometry {
                 return Err(SimError::Config {
                     field,
                     reason: format!("must be a positive length, got {v}"),
+                });
+            }
+        }
+        for (field, v) in [
+            ("gripper.clearance_m", self.clearance_m),
+            ("gripper.pad_margin_m", self.pad_margin_m),
+            ("gripper.table_clearance_m", self.table_clearance_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(SimError::Config {
+                    field,
+                    reason: format!("must be zero or a positive length, got {v}"),
                 });
             }
         }

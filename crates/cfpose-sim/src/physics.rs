@@ -245,9 +245,11 @@ pub struct PhysicsConfig {
     /// deepest penetration over those trials is 2.8 mm.
     pub contact_hz: f64,
     pub pad_mass_kg: f64,
-    /// Angular damping of the object, 1/s: the rolling resistance rapier lacks. Without it a
-    /// round handle lying on the table (the built-in screwdriver) still rolled at 2-5 rad/s
-    /// after the 4 s settle, and moved 2 cm under the approaching hand.
+    /// Angular damping of the object, 1/s: the rolling resistance rapier lacks. It was added
+    /// when a round handle lying on the table (the built-in screwdriver) still rolled at 2-5
+    /// rad/s after the 4 s settle; that rolling came from rapier's contact clustering (off
+    /// since, see [`SimWorld::new`]). Without clustering, 0 and 2/s give the same outcome on
+    /// every built-in ground-truth trial; it stays as a mild rolling resistance.
     pub angular_damping_per_s: f64,
     /// The hand starts this far back along the approach.
     pub approach_distance_m: f64,
@@ -416,6 +418,12 @@ pub struct SettleOutcome {
     pub steps: usize,
     /// False when the object was still moving after `settle_max_s`.
     pub at_rest: bool,
+    /// The target's linear and angular speed at the end of settling (m/s, rad/s): how far
+    /// from rest a trial that is not `at_rest` started.
+    #[serde(default)]
+    pub final_speed_m_s: f64,
+    #[serde(default)]
+    pub final_angular_rad_s: f64,
 }
 
 /// A trial's world: table and object (the gripper is added by [`SimWorld::execute`]).
@@ -471,6 +479,16 @@ impl SimWorld {
         // on a box the pads never reached). A grasp moves millimetres, so contacts are
         // recomputed every step.
         world.integration_parameters.contact_recycling = false;
+        // Rapier 0.36 merges the manifolds of a composite shape's parts that share a normal
+        // into one cluster of at most four points, and then writes the solver's impulses to
+        // the clusters, not to the manifolds this module reads for touches, head-on landings
+        // and grip force. Measured on the built-in compounds (the bowl's 25 parts, the
+        // screwdriver's handle and shaft): with it they never came to rest on the table,
+        // still turning at 0.5-3.4 rad/s after the 4 s settle despite the angular damping (the
+        // bowl drifted at 7 cm/s), and a pad landing head-on on a decomposed object went
+        // unseen (the YCB mustard bottle 2 cm off: 0 of 20 trials `collided`, 14 without
+        // clustering). Without it all 180 built-in drops rest within 1.5 s.
+        world.integration_parameters.contact_clustering = false;
         let [hx, hy, hz] = TABLE_HALF_EXTENTS_M.map(|v| v as f32);
         world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)),
@@ -541,15 +559,19 @@ impl SimWorld {
             let slow = still(self.object) && self.clutter.iter().all(|(h, _)| still(*h));
             quiet = if slow { quiet + 1 } else { 0 };
             if quiet >= SETTLE_QUIET_STEPS {
-                return SettleOutcome {
-                    steps: step,
-                    at_rest: true,
-                };
+                return self.settle_outcome(step, true);
             }
         }
+        self.settle_outcome(max, false)
+    }
+
+    fn settle_outcome(&self, steps: usize, at_rest: bool) -> SettleOutcome {
+        let b = &self.world.bodies[self.object];
         SettleOutcome {
-            steps: max,
-            at_rest: false,
+            steps,
+            at_rest,
+            final_speed_m_s: f64::from(b.linvel().length()),
+            final_angular_rad_s: f64::from(b.angvel().length()),
         }
     }
 

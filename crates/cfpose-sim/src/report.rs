@@ -9,6 +9,7 @@ use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SimError};
+use crate::physics::FailureReason;
 use crate::trial::TrialRecord;
 
 /// One object's trials in one row.
@@ -40,6 +41,29 @@ impl ObjectResult {
             Some(p) => format!("{p:.1} ({}/{})", self.successes(), self.trials.len()),
             None => "-".into(),
         }
+    }
+
+    /// Trials in which a grasp was reachable under the pose the planner was given: all but
+    /// those that failed as `no_reachable_grasp` or `not_detected`.
+    pub fn reachable(&self) -> usize {
+        self.trials
+            .iter()
+            .filter(|t| {
+                !matches!(
+                    t.failure,
+                    Some(FailureReason::NoReachableGrasp | FailureReason::NotDetected)
+                )
+            })
+            .count()
+    }
+
+    /// Success rate over [`Self::reachable`] trials in percent; `None` without any. On the
+    /// ground-truth row this is what checks the simulator: a resting pose that leaves the hand
+    /// no grasp from above (a bowl upside down, wider than the opening) says nothing about the
+    /// physics.
+    pub fn reachable_success_pct(&self) -> Option<f64> {
+        let n = self.reachable();
+        (n > 0).then(|| 100.0 * self.successes() as f64 / n as f64)
     }
 
     /// Trials per failure reason, in the order of first appearance.
@@ -140,6 +164,33 @@ pub fn format_table(rows: &[Row]) -> String {
     s
 }
 
+/// The ground-truth row as the simulator's check (issue 14's sanity row): per graspable
+/// object, the trials, those whose resting pose left no grasp reachable from above, the
+/// success rate over the rest, and whether it meets `bar_pct`.
+pub fn format_sanity(row: &Row, bar_pct: f64) -> String {
+    let mut s = format!(
+        "| {} row, simulator check | trials | no grasp reachable at rest | success of the rest | ≥ {bar_pct:.0} % |\n\
+         |---|---:|---:|---:|---|\n",
+        row.variant
+    );
+    for o in row.objects.iter().filter(|o| o.graspable) {
+        let n = o.trials.len();
+        let (cell, ok) = match o.reachable_success_pct() {
+            Some(p) => (
+                format!("{p:.1} ({}/{})", o.successes(), o.reachable()),
+                if p >= bar_pct { "yes" } else { "**no**" },
+            ),
+            None => ("-".into(), "-"),
+        };
+        s.push_str(&format!(
+            "| {} | {n} | {} | {cell} | {ok} |\n",
+            object_label(o.obj_id, &o.name),
+            n - o.reachable()
+        ));
+    }
+    s
+}
+
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
     move |source| SimError::Io {
         path: path.to_path_buf(),
@@ -232,6 +283,75 @@ pub fn write_strip(path: &Path, frames: &[RgbImage]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::physics::SettleOutcome;
+    use crate::trial::{Placement, StageTimes};
+
+    fn record(trial: usize, success: bool, failure: Option<FailureReason>) -> TrialRecord {
+        TrialRecord {
+            obj_id: 3,
+            name: "bowl".into(),
+            perception: "gt".into(),
+            trial,
+            seed: 0,
+            placement: Placement {
+                location_index: 0,
+                orientation_index: 0,
+                xy_m: [0.0, 0.0],
+                orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            },
+            settle: SettleOutcome {
+                steps: 1,
+                at_rest: true,
+                final_speed_m_s: 0.0,
+                final_angular_rad_s: 0.0,
+            },
+            mass_kg: 0.1,
+            world_t_obj_true: cfpose_geom::Pose::identity(),
+            world_t_obj_est: None,
+            add_m: None,
+            adds_m: None,
+            te_m: None,
+            re_rad: None,
+            grasp: None,
+            execution: None,
+            clutter: Vec::new(),
+            success,
+            failure,
+            timings: StageTimes::default(),
+        }
+    }
+
+    #[test]
+    fn the_simulator_check_leaves_out_resting_poses_without_a_reachable_grasp() {
+        // 20 trials: 5 upside down (no grasp reachable), 14 held, 1 slipped.
+        let mut trials: Vec<TrialRecord> = (0..5)
+            .map(|i| record(i, false, Some(FailureReason::NoReachableGrasp)))
+            .collect();
+        trials.extend((5..19).map(|i| record(i, true, None)));
+        trials.push(record(19, false, Some(FailureReason::Slipped)));
+        let bowl = ObjectResult {
+            obj_id: 3,
+            name: "bowl".into(),
+            graspable: true,
+            ungraspable_reason: None,
+            trials,
+        };
+        assert_eq!(bowl.success_pct(), Some(70.0));
+        assert_eq!(bowl.reachable(), 15);
+        let p = bowl.reachable_success_pct().unwrap();
+        assert!((p - 100.0 * 14.0 / 15.0).abs() < 1e-9, "{p}");
+        let row = Row {
+            variant: "gt".into(),
+            objects: vec![bowl],
+        };
+        let t = format_sanity(&row, 95.0);
+        assert!(
+            t.contains("| 003_bowl | 20 | 5 | 93.3 (14/15) | **no** |"),
+            "{t}"
+        );
+        let t = format_sanity(&row, 90.0);
+        assert!(t.contains("| 93.3 (14/15) | yes |"), "{t}");
+    }
 
     #[test]
     fn table_cells_count_successes_and_mark_ungraspable() {

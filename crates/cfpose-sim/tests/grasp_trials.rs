@@ -128,6 +128,43 @@ fn gt_pose_grasps_succeed_on_a_box() {
     assert_gt_grasps_succeed("printed_box");
 }
 
+/// Compound collision shapes (the screwdriver's handle and shaft, the bowl's 25 V-HACD parts)
+/// come to rest and are held. With rapier's contact clustering on, neither ever came to rest:
+/// they still turned at 0.5-3.4 rad/s after the settle, and the screwdriver was pushed off
+/// its grasp on the way in.
+#[test]
+fn compound_objects_come_to_rest_and_ground_truth_grasps_hold_them() {
+    for name in ["screwdriver", "bowl"] {
+        let obj = object(name);
+        assert!(obj.shape.as_compound().is_some(), "{name} is a compound");
+        let records = gt_trials(name);
+        for r in &records {
+            assert!(
+                r.settle.at_rest
+                    && r.settle.final_speed_m_s < 0.005
+                    && r.settle.final_angular_rad_s < 0.05,
+                "{name}: trial {} still moving: {:?}",
+                r.trial,
+                r.settle
+            );
+        }
+        // A bowl upside down (16 cm across, the hand opens 12) leaves no grasp from above;
+        // every other resting pose is held, at most one trial aside.
+        let reachable: Vec<&TrialRecord> = records
+            .iter()
+            .filter(|r| r.failure != Some(FailureReason::NoReachableGrasp))
+            .collect();
+        let ok = reachable.iter().filter(|r| r.success).count();
+        assert!(
+            reachable.len() >= records.len() / 2 && ok + 1 >= reachable.len(),
+            "{name}: {ok}/{} of {}\n{}",
+            reachable.len(),
+            records.len(),
+            summary(&records)
+        );
+    }
+}
+
 #[test]
 fn a_pose_5_cm_off_fails() {
     for name in ["can", "printed_box"] {

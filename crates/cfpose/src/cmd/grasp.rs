@@ -26,8 +26,8 @@ use cfpose_sim::grasp::{
 use cfpose_sim::masses::{assign_masses, read_masses};
 use cfpose_sim::physics::CollisionShape;
 use cfpose_sim::report::{
-    GraspReport, ObjectResult, Row, Sweep, SweepPoint, format_table, write_report, write_strip,
-    write_sweep_chart,
+    GraspReport, ObjectResult, Row, Sweep, SweepPoint, format_sanity, format_table, write_report,
+    write_strip, write_sweep_chart,
 };
 use cfpose_sim::trial::{
     GroundTruth, InjectedError, Observation, Perception, Placement, SimObject, TrialConfig,
@@ -44,8 +44,10 @@ const BUILTIN: &str = "builtin";
 pub const REPORT_FILE: &str = "grasp_report.json";
 pub const TABLE_FILE: &str = "table.md";
 pub const STRIP_FILE: &str = "strip.png";
-/// Ground-truth grasps of an object the hand can hold must succeed this often (percent), or
-/// the simulation is wrong for it (issue 14's sanity row); below it, a line says so.
+/// Ground-truth grasps of an object the hand can hold must succeed this often (percent) over
+/// the trials whose resting pose leaves a grasp reachable from above, or the simulation is
+/// wrong for it (issue 14's sanity row); below it, a line says so, and `table.md` shows the
+/// check per object.
 pub const GT_SANITY_PCT: f64 = 95.0;
 
 #[derive(Debug, Args)]
@@ -106,6 +108,10 @@ pub struct GraspArgs {
     /// name get the density's mass.
     #[arg(long)]
     pub masses: Option<PathBuf>,
+    /// How far each pad opens beyond the grasp's contact before the approach, centimetres
+    /// (capped at the full opening). Default: the hand opens fully.
+    #[arg(long)]
+    pub pad_clearance_cm: Option<f64>,
     /// Force limit of each finger motor, newtons.
     #[arg(long)]
     pub grip_force: Option<f64>,
@@ -479,8 +485,13 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
     }
     cfg.physics.validate().context("--density / --grip-force")?;
     cfg.clutter.count = args.clutter;
+    let mut gripper = GripperGeometry::default();
+    if let Some(c) = args.pad_clearance_cm {
+        gripper.clearance_m = c / 100.0;
+    }
+    gripper.validate().context("--pad-clearance-cm")?;
     let planner = PlannerConfig {
-        gripper: GripperGeometry::default(),
+        gripper,
         collision: args.collision,
         ..PlannerConfig::default()
     };
@@ -523,14 +534,21 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     if !args.no_gt {
         let gt = run_row(args, &cfg, &objects, &GroundTruth)?;
-        for o in &gt.objects {
-            if let Some(p) = o
-                .success_pct()
-                .filter(|p| o.graspable && *p < GT_SANITY_PCT)
-            {
+        for o in gt.objects.iter().filter(|o| o.graspable) {
+            let unreachable = o.trials.len() - o.reachable();
+            if unreachable > 0 {
+                println!(
+                    "sanity: {unreachable} of {} resting poses of {} leave no grasp reachable \
+                     from above; the check counts the other {}",
+                    o.trials.len(),
+                    o.name,
+                    o.reachable()
+                );
+            }
+            if let Some(p) = o.reachable_success_pct().filter(|p| *p < GT_SANITY_PCT) {
                 println!(
                     "sanity: ground-truth grasps of {} succeed on {p:.1} % < {GT_SANITY_PCT} % \
-                     of trials (failures: {:?})",
+                     of the trials with a reachable grasp (failures: {:?})",
                     o.name,
                     o.failure_counts()
                 );
@@ -620,7 +638,11 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
         sweeps.push(s);
     }
 
-    let table = format_table(&rows);
+    let mut table = format_table(&rows);
+    if let Some(gt) = rows.iter().find(|r| r.variant == GroundTruth.name()) {
+        table.push('\n');
+        table.push_str(&format_sanity(gt, GT_SANITY_PCT));
+    }
     cfpose_data::io::write_atomic(&args.out.join(TABLE_FILE), table.as_bytes())?;
     println!("{table}");
     for s in &sweeps {
