@@ -1,6 +1,7 @@
 //! `cfpose ablate` with several seeds (issue 17) on a tiny synthetic dataset, in the
 //! equal-samples mode: every (variant, seed) run trains, the statistics in `ablation.json`
-//! are those of each run's own `report.json`, and the table, chart and run folders appear.
+//! are those of each run's own `report.json`, and the table, chart and run folders appear;
+//! `--resume` keeps the runs and trains only the missing ones.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -107,6 +108,56 @@ fn slow_two_variants_two_seeds_give_intervals_that_match_the_reports() {
         assert!(p > 0.0 && p <= 1.0, "{d}");
         assert!(c["diffs"][0].as_object().unwrap().is_empty());
     }
+
+    // The runs are kept: a second ablation into the same folder refuses without --resume,
+    // refuses a changed schedule with it, and with it trains only the missing seed.
+    let args = |seeds: &'static str, epochs: &'static str, resume: bool| {
+        let mut a = vec![
+            "ablate",
+            "--dataset",
+            d,
+            "--out",
+            o,
+            "--fusions",
+            "densefusion,v1",
+            "--epochs",
+            epochs,
+            "--seeds",
+            seeds,
+            "--seed",
+            "3",
+            "--replicates",
+            "200",
+            "--config",
+            c,
+        ];
+        if resume {
+            a.push("--resume");
+        }
+        a
+    };
+    let out = fails(&args("2", "2", false));
+    assert!(
+        out.contains("already holds a run") && out.contains("--resume"),
+        "{out}"
+    );
+    let out = fails(&args("2", "3", true));
+    assert!(out.contains("another training schedule"), "{out}");
+    let weights = |run: &str| out_dir.join(run).join("estimator.safetensors");
+    let before = std::fs::read(weights("v1/seed4")).unwrap();
+    let out = cfpose(&args("3", "2", true));
+    assert!(
+        out.contains("densefusion seed 3: already trained, kept")
+            && out.contains("v1 seed 4: already trained, kept")
+            && out.contains("v1 seed 5: training"),
+        "{out}"
+    );
+    assert_eq!(std::fs::read(weights("v1/seed4")).unwrap(), before);
+    assert!(weights("densefusion/seed5").is_file() && weights("v1/seed5").is_file());
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("ablation.json")).unwrap()).unwrap();
+    assert_eq!(j["seeds"], serde_json::json!([3, 4, 5]));
+    assert_eq!(j["refined"]["seeds"], 3);
 }
 
 #[test]

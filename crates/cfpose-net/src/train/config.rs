@@ -6,6 +6,7 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use serde::{Deserialize, Serialize};
 
+use super::schedule::BudgetClock;
 use crate::model::{Fusion, ModelConfig};
 use crate::preset::Preset;
 use crate::{NetError, Result};
@@ -33,8 +34,12 @@ pub const REFERENCE_CHECKPOINT_EVERY: usize = 1000;
 pub struct TrainConfig {
     /// Epochs at most (one epoch = one pass over the training items).
     pub epochs: usize,
-    /// Wall-clock budget in minutes; the run stops (validated and checkpointed) when spent.
+    /// Budget in minutes on `budget_clock`; the run stops (validated and checkpointed) when
+    /// spent.
     pub budget_minutes: Option<f64>,
+    /// The clock `budget_minutes` and the budget schedule count: wall-clock or the training
+    /// process's CPU time.
+    pub budget_clock: BudgetClock,
     /// True mini-batch size. The summed loss of a batch of B equals the reference's
     /// gradient accumulation of B single samples.
     pub batch_size: usize,
@@ -78,6 +83,7 @@ impl Default for TrainConfig {
         Self {
             epochs: 500,
             budget_minutes: None,
+            budget_clock: BudgetClock::Wall,
             batch_size: 8,
             lr: REFERENCE_LR,
             w: REFERENCE_W,

@@ -41,7 +41,7 @@ pub use run_dir::{
     BEST_DIR, BEST_RECORD_FILE, CHECKPOINT_DIR, CONFIG_FILE, CURVES_FILE, LOG_FILE, RunLog,
     read_log,
 };
-pub use schedule::{Budget, StopReason};
+pub use schedule::{Budget, BudgetClock, RunClock, StopReason};
 pub use trainer::Trainer;
 
 /// Which network is being trained.

@@ -54,7 +54,108 @@ impl std::fmt::Display for StopReason {
     }
 }
 
-/// A run's wall-clock budget: `None` = unlimited.
+/// Which clock a run's budget (and the budget schedule) counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BudgetClock {
+    /// Wall-clock seconds.
+    #[default]
+    Wall,
+    /// CPU seconds of the training process, all its threads (libtorch's and the data
+    /// workers'): runs that share a machine with other work get the same compute whatever
+    /// the load, so budgets of runs trained side by side stay comparable. Linux only (read
+    /// from `/proc/self/stat`).
+    Cpu,
+}
+
+impl BudgetClock {
+    /// The name in configs and on the command line (`wall`, `cpu`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Wall => "wall",
+            Self::Cpu => "cpu",
+        }
+    }
+}
+
+impl std::str::FromStr for BudgetClock {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "wall" => Ok(Self::Wall),
+            "cpu" => Ok(Self::Cpu),
+            _ => Err(format!("unknown budget clock {s:?}; expected wall or cpu")),
+        }
+    }
+}
+
+/// Clock ticks per second of `/proc/<pid>/stat`'s times: Linux's USER_HZ, fixed at 100 for
+/// user space on every architecture it supports.
+const PROC_TICKS_PER_S: f64 = 100.0;
+
+/// CPU seconds (user + system, every thread) this process has used, from
+/// `/proc/self/stat`; 10 ms resolution.
+pub fn process_cpu_s() -> Result<f64> {
+    let path = Path::new("/proc/self/stat");
+    let text = std::fs::read_to_string(path).map_err(|e| NetError::Config {
+        field: "train.budget_clock".into(),
+        reason: format!(
+            "the cpu clock reads {}, which is not readable here ({e}); use the wall clock",
+            path.display()
+        ),
+    })?;
+    parse_proc_stat_cpu_s(&text).ok_or_else(|| NetError::Config {
+        field: "train.budget_clock".into(),
+        reason: format!("{}: no utime/stime fields in {text:?}", path.display()),
+    })
+}
+
+/// utime + stime of a `/proc/<pid>/stat` line, seconds. The command name (field 2) is in
+/// parentheses and may hold spaces, so fields are counted after its closing parenthesis:
+/// utime and stime are fields 14 and 15.
+fn parse_proc_stat_cpu_s(text: &str) -> Option<f64> {
+    let rest = &text[text.rfind(')')? + 1..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: u64 = fields.get(11)?.parse().ok()?;
+    let stime: u64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) as f64 / PROC_TICKS_PER_S)
+}
+
+/// A running clock of the kind a budget counts, started at a session's start.
+#[derive(Debug, Clone, Copy)]
+pub struct RunClock {
+    kind: BudgetClock,
+    wall: std::time::Instant,
+    cpu_start_s: f64,
+}
+
+impl RunClock {
+    /// Starts the clock (reads the process's CPU time for [`BudgetClock::Cpu`]).
+    pub fn start(kind: BudgetClock) -> Result<Self> {
+        let cpu_start_s = match kind {
+            BudgetClock::Wall => 0.0,
+            BudgetClock::Cpu => process_cpu_s()?,
+        };
+        Ok(Self {
+            kind,
+            wall: std::time::Instant::now(),
+            cpu_start_s,
+        })
+    }
+
+    /// Seconds since the start on this clock. A CPU clock whose file became unreadable
+    /// falls back to the wall clock rather than stopping a run.
+    pub fn elapsed_s(&self) -> f64 {
+        match self.kind {
+            BudgetClock::Wall => self.wall.elapsed().as_secs_f64(),
+            BudgetClock::Cpu => process_cpu_s()
+                .map(|now| now - self.cpu_start_s)
+                .unwrap_or_else(|_| self.wall.elapsed().as_secs_f64()),
+        }
+    }
+}
+
+/// A run's budget (on its [`BudgetClock`]): `None` = unlimited.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Budget {
     /// The budget in seconds.
@@ -274,6 +375,15 @@ mod tests {
             let back: StopReason = serde_json::from_str(&format!("\"{name}\"")).unwrap();
             assert_eq!(back, r);
         }
+    }
+
+    #[test]
+    fn the_cpu_clock_reads_utime_and_stime_after_the_command_name() {
+        // A command name with spaces and a parenthesis; utime 250 and stime 50 ticks.
+        let line = "1234 (cf (pose) x) R 1 2 3 4 5 6 7 8 9 10 250 50 0 0 20 0 3 0 100";
+        assert_eq!(parse_proc_stat_cpu_s(line), Some(3.0));
+        assert_eq!(parse_proc_stat_cpu_s("1234 (short) R 1 2"), None);
+        assert_eq!(parse_proc_stat_cpu_s("no parenthesis"), None);
     }
 
     #[test]

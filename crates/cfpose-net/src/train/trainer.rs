@@ -16,7 +16,7 @@ use super::run_dir::{
     self, BEST_DIR, BEST_RECORD_FILE, CHECKPOINT_DIR, CONFIG_FILE, OPTIMISER_FILE, RunLog,
     STATE_FILE, checkpoint_dir, io_err, read_json, write_json,
 };
-use super::schedule::{self, Budget, ScheduleState, StopReason, spread};
+use super::schedule::{self, Budget, RunClock, ScheduleState, StopReason, spread};
 use super::{
     BatchTensors, DataConfig, EpochRecord, Phase, RunConfig, StepRecord, TrainEvent, TrainObserver,
     TrainState, TrainSummary, batch, stack,
@@ -108,6 +108,23 @@ impl Trainer {
     }
 
     /// Continues the run in `dir` from its last checkpoint.
+    /// What a run folder holds, without loading its networks: `None` when it holds no run;
+    /// otherwise the config it was started with and whether its last checkpoint is finished
+    /// (`false` also when it has no checkpoint yet).
+    pub fn status(dir: &Path) -> Result<Option<(RunConfig, bool)>> {
+        let path = dir.join(CONFIG_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+        let cfg = RunConfig::from_toml(&text, &path)?;
+        let finished = match checkpoint_dir(dir) {
+            Some(ck) => read_json::<TrainState>(&ck.join(STATE_FILE))?.finished,
+            None => false,
+        };
+        Ok(Some((cfg, finished)))
+    }
+
     pub fn resume(dir: &Path, device: Device) -> Result<Self> {
         let path = dir.join(CONFIG_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
@@ -209,7 +226,7 @@ impl Trainer {
 
     /// Trains until the epochs or the budget are spent (or `max_steps` in this session).
     pub fn run(&mut self, obs: &mut dyn TrainObserver) -> Result<TrainSummary> {
-        let session = Instant::now();
+        let clock = RunClock::start(self.cfg.train.budget_clock)?;
         let elapsed_before = self.state.elapsed_s;
         let budget = Budget::from_minutes(self.cfg.train.budget_minutes);
         let mut steps_this_session = 0u64;
@@ -241,7 +258,7 @@ impl Trainer {
                 }
                 crate::engine::manual_seed(step_seed(self.cfg.train.seed, self.state.step));
                 self.opt.lr = self.annealed_lr(
-                    elapsed_before + session.elapsed().as_secs_f64(),
+                    elapsed_before + clock.elapsed_s(),
                     k as f64 / batches.max(1) as f64,
                 );
                 let tensors = stack(&batch.samples, self.device)?;
@@ -272,7 +289,7 @@ impl Trainer {
                 loss_sum += loss;
                 dis_sum += dis;
                 count += 1;
-                let elapsed = elapsed_before + session.elapsed().as_secs_f64();
+                let elapsed = elapsed_before + clock.elapsed_s();
                 let rec = StepRecord {
                     epoch,
                     batch: k + 1,
@@ -335,7 +352,7 @@ impl Trainer {
                 w: self.state.w,
                 samples_per_s: epoch_samples as f64 / wall.max(1e-9),
                 data_wait_share: wait.as_secs_f64() / wall.max(1e-9),
-                elapsed_s: elapsed_before + session.elapsed().as_secs_f64(),
+                elapsed_s: elapsed_before + clock.elapsed_s(),
             };
             log.record("epoch", &record)?;
             obs.event(TrainEvent::Epoch(&record));
@@ -347,7 +364,7 @@ impl Trainer {
             }
             self.state.epoch += 1;
             self.state.batch_in_epoch = 0;
-            self.state.elapsed_s = elapsed_before + session.elapsed().as_secs_f64();
+            self.state.elapsed_s = elapsed_before + clock.elapsed_s();
             self.schedule(obs, budget)?;
             let out_of_time = budget.spent(self.state.elapsed_s);
             if out_of_time || self.state.epoch >= self.cfg.train.epochs {

@@ -17,7 +17,7 @@ use cfpose_data::plot::{BarGroup, write_bar_chart};
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
-use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
+use cfpose_net::train::{BudgetClock, DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::Args;
 
 use super::args::{BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, PresetArg, RuntimeArgs};
@@ -33,9 +33,19 @@ pub struct AblateArgs {
     /// Model preset (architecture and crop).
     #[arg(long, value_enum, default_value = "small")]
     pub preset: PresetArg,
-    /// Wall-clock training budget in minutes, per run (variant and seed).
+    /// Training budget in minutes, per run (variant and seed), on the `--budget-clock`.
     #[arg(long, aliases = BUDGET_ALIASES, required_unless_present = "epochs")]
     pub minutes: Option<f64>,
+    /// What `--minutes` counts: `wall` (wall-clock) or `cpu` (each training process's CPU
+    /// time, all its threads). With `cpu`, runs trained while other work shares the machine
+    /// still get equal compute.
+    #[arg(long, default_value = "wall")]
+    pub budget_clock: BudgetClock,
+    /// Keep the runs already in `--out` (same settings, checked) and train only what is
+    /// missing: unfinished runs continue from their checkpoint, absent ones start. An
+    /// ablation stopped part-way (or run over several sessions) then completes.
+    #[arg(long)]
+    pub resume: bool,
     /// Equal-samples mode: every run trains this many epochs of the training split, so every
     /// variant sees the same number of samples whatever its speed (the schedule is then
     /// measured in epochs; `--minutes`, when given too, only caps each run).
@@ -156,6 +166,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         },
     };
     train.budget_minutes = args.minutes;
+    train.budget_clock = args.budget_clock;
     if let Some(e) = args.epochs {
         train.epochs = e;
     }
@@ -163,9 +174,19 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         train.threads = t;
     }
     let budget_text = match (args.epochs, args.minutes) {
-        (Some(e), Some(m)) => format!("{e} epochs (at most {m:.1} min)"),
+        (Some(e), Some(m)) => format!(
+            "{e} epochs (at most {m:.1} {}min)",
+            if args.budget_clock == BudgetClock::Cpu {
+                "CPU "
+            } else {
+                ""
+            }
+        ),
         (Some(e), None) => format!("{e} epochs"),
-        (None, Some(m)) => format!("{m:.1} min"),
+        (None, Some(m)) => match args.budget_clock {
+            BudgetClock::Wall => format!("{m:.1} min"),
+            BudgetClock::Cpu => format!("{m:.1} CPU min"),
+        },
         (None, None) => String::new(),
     };
     let preset = Preset::from(args.preset);
@@ -211,42 +232,91 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         })
         .collect();
     let label = |spec: &RunSpec| format!("{} seed {}", spec.fusion, spec.seed);
-    for chunk in specs.chunks(args.jobs.max(1)) {
-        if args.jobs <= 1 {
-            let spec = &chunk[0];
+    // What each run needs: `Some(false)` a new run, `Some(true)` the rest of a started one,
+    // `None` nothing (already trained; kept with --resume).
+    let mut todo: Vec<(&RunSpec, bool)> = Vec::new();
+    for spec in &specs {
+        let status = Trainer::status(&spec.dir)
+            .with_context(|| format!("reading the run in {}", spec.dir.display()))?;
+        let Some((stored, finished)) = status else {
+            todo.push((spec, false));
+            continue;
+        };
+        if !args.resume {
+            anyhow::bail!(
+                "{} already holds a run; pass --resume to keep the runs of --out and train only \
+                 what is missing, or choose another --out",
+                spec.dir.display()
+            );
+        }
+        let want = run_cfg(spec)?;
+        if let Some(field) = resume_mismatch(&stored, &want) {
+            anyhow::bail!(
+                "--resume: {} was started with another {field} than this ablation's; remove \
+                 it or choose another --out",
+                spec.dir.display()
+            );
+        }
+        if finished {
             println!(
-                "{}: training {budget_text} -> {}",
+                "{}: already trained, kept ({})",
                 label(spec),
                 spec.dir.display()
             );
-            let mut t = Trainer::create(&spec.dir, run_cfg(spec)?, device)?;
+        } else {
+            todo.push((spec, true));
+        }
+    }
+    for chunk in todo.chunks(args.jobs.max(1)) {
+        if args.jobs <= 1 {
+            let (spec, resume) = chunk[0];
+            println!(
+                "{}: {} {budget_text} -> {}",
+                label(spec),
+                if resume { "resuming" } else { "training" },
+                spec.dir.display()
+            );
+            let mut t = if resume {
+                Trainer::resume(&spec.dir, device)?
+            } else {
+                Trainer::create(&spec.dir, run_cfg(spec)?, device)?
+            };
             t.run(&mut super::train::Bars::default())?;
             continue;
         }
         let mut children = Vec::new();
-        for spec in chunk {
+        for &(spec, resume) in chunk {
             let stem = format!("{}.seed{}", spec.fusion.name(), spec.seed);
-            let cfg_path = args.out.join(format!("{stem}.config.toml"));
-            cfpose_data::io::write_atomic(&cfg_path, run_cfg(spec)?.to_toml()?.as_bytes())?;
             let log = args.out.join(format!("{stem}.train.log"));
             println!(
-                "{}: training {budget_text} -> {} (log {})",
+                "{}: {} {budget_text} -> {} (log {})",
                 label(spec),
+                if resume { "resuming" } else { "training" },
                 spec.dir.display(),
                 log.display()
             );
-            let file = std::fs::File::create(&log)
-                .with_context(|| format!("creating {}", log.display()))?;
-            let child = std::process::Command::new(std::env::current_exe()?)
-                .args([
-                    "--log",
-                    "warn",
-                    "train",
-                    "--device",
-                    &args.runtime.device.to_string(),
-                ])
-                .arg("--run-config")
-                .arg(&cfg_path)
+            let mut cmd = std::process::Command::new(std::env::current_exe()?);
+            cmd.args([
+                "--log",
+                "warn",
+                "train",
+                "--device",
+                &args.runtime.device.to_string(),
+            ]);
+            let file = if resume {
+                cmd.arg("--resume");
+                std::fs::OpenOptions::new()
+                    .append(true)
+                    .create(true)
+                    .open(&log)
+            } else {
+                let cfg_path = args.out.join(format!("{stem}.config.toml"));
+                cfpose_data::io::write_atomic(&cfg_path, run_cfg(spec)?.to_toml()?.as_bytes())?;
+                cmd.arg("--run-config").arg(&cfg_path);
+                std::fs::File::create(&log)
+            }
+            .with_context(|| format!("opening {}", log.display()))?;
+            let child = cmd
                 .arg("--out")
                 .arg(&spec.dir)
                 .stdout(file.try_clone()?)
@@ -388,6 +458,28 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         chart.display()
     );
     Ok(())
+}
+
+/// The first setting in which a stored run differs from the run this ablation would start
+/// (`None` when it may be kept or continued). Threads and data workers are left out: they
+/// change the speed, not what is trained.
+fn resume_mismatch(stored: &RunConfig, want: &RunConfig) -> Option<&'static str> {
+    let speed_free = |t: &TrainConfig| TrainConfig {
+        threads: 0,
+        workers: 0,
+        ..t.clone()
+    };
+    if stored.preset != want.preset {
+        Some("preset")
+    } else if stored.model.fusion != want.model.fusion {
+        Some("fusion")
+    } else if speed_free(&stored.train) != speed_free(&want.train) {
+        Some("training schedule (budget, clock, epochs, lr, seed, ...)")
+    } else if stored.data != want.data {
+        Some("dataset or split")
+    } else {
+        None
+    }
 }
 
 /// Mean ± sd over seeds with the 95 % interval per variant, then the paired differences

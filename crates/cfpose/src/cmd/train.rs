@@ -7,7 +7,9 @@ use cfpose_data::DatasetFormat;
 use cfpose_data::sample::CropMode;
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
-use cfpose_net::train::{Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer};
+use cfpose_net::train::{
+    BudgetClock, Phase, RunConfig, TrainConfig, TrainEvent, TrainObserver, Trainer,
+};
 use clap::Args;
 
 use super::args::{BUDGET_ALIASES, PresetArg, RuntimeArgs};
@@ -39,9 +41,14 @@ pub struct TrainArgs {
     /// Most epochs (one epoch = one pass over the training items).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Wall-clock budget in minutes (the run validates, saves and stops when it is spent).
+    /// Budget in minutes (the run validates, saves and stops when it is spent), on the
+    /// `--budget-clock`.
     #[arg(long, aliases = BUDGET_ALIASES)]
     pub minutes: Option<f64>,
+    /// What `--minutes` counts: `wall` (wall-clock) or `cpu` (this process's CPU time, all
+    /// threads; runs sharing a machine with other work then get equal compute).
+    #[arg(long)]
+    pub budget_clock: Option<BudgetClock>,
     /// Mini-batch size.
     #[arg(long)]
     pub batch_size: Option<usize>,
@@ -144,6 +151,9 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     if args.minutes.is_some() {
         train.budget_minutes = args.minutes;
     }
+    if let Some(c) = args.budget_clock {
+        train.budget_clock = c;
+    }
     if let Some(b) = args.batch_size {
         train.batch_size = b;
     }
@@ -198,11 +208,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     };
     let summary = trainer.run(&mut Bars::default())?;
     println!(
-        "trained {} epochs, {} samples in {:.0} s (stopped by {}); best validation dis {} \
-         (epoch {}), phase {:?}",
+        "trained {} epochs, {} samples in {:.0} s ({} clock; stopped by {}); best validation \
+         dis {} (epoch {}), phase {:?}",
         summary.epochs,
         summary.samples,
         summary.elapsed_s,
+        trainer.config().train.budget_clock.name(),
         summary.stopped_by,
         summary
             .best_dis_m
