@@ -228,6 +228,13 @@ pub fn mesh_components(mesh: &Mesh) -> Vec<MeshPart> {
 pub struct PhysicsConfig {
     pub dt_s: f64,
     pub solver_iterations: usize,
+    /// Position-correction passes per solver iteration (rapier's default is 1). Measured on
+    /// the four YCB objects with their real masses: at 100 N per pad a single pass let the
+    /// pads sink 37-39 mm into the mustard bottle's decomposed parts and squeeze it out (10
+    /// of 20 held; 18 of 20 at 40 N); with 2, 20 of 20 at both, for less CPU than 16 solver
+    /// iterations, which also fixed it.
+    #[serde(default = "default_stabilization_iterations")]
+    pub stabilization_iterations: usize,
     pub gravity_m_s2: f64,
     /// Object density (mass = density x collision-shape volume).
     pub density_kg_m3: f64,
@@ -275,11 +282,16 @@ pub struct PhysicsConfig {
     pub collide_displacement_m: f64,
 }
 
+fn default_stabilization_iterations() -> usize {
+    2
+}
+
 impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
             dt_s: 1.0 / 120.0,
             solver_iterations: 8,
+            stabilization_iterations: default_stabilization_iterations(),
             gravity_m_s2: 9.81,
             density_kg_m3: 500.0,
             friction_object: 0.6,
@@ -331,6 +343,12 @@ impl PhysicsConfig {
             return Err(SimError::Config {
                 field: "physics.angular_damping_per_s",
                 reason: format!("must be zero or more, got {}", self.angular_damping_per_s),
+            });
+        }
+        if self.stabilization_iterations == 0 {
+            return Err(SimError::Config {
+                field: "physics.stabilization_iterations",
+                reason: "must be at least 1".into(),
             });
         }
         if self.solver_iterations == 0 {
@@ -489,6 +507,8 @@ impl SimWorld {
         // unseen (the YCB mustard bottle 2 cm off: 0 of 20 trials `collided`, 14 without
         // clustering). Without it all 180 built-in drops rest within 1.5 s.
         world.integration_parameters.contact_clustering = false;
+        world.integration_parameters.num_internal_stabilization_iterations =
+            cfg.stabilization_iterations;
         let [hx, hy, hz] = TABLE_HALF_EXTENTS_M.map(|v| v as f32);
         world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)),
