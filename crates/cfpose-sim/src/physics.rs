@@ -507,8 +507,9 @@ impl SimWorld {
         // unseen (the YCB mustard bottle 2 cm off: 0 of 20 trials `collided`, 14 without
         // clustering). Without it all 180 built-in drops rest within 1.5 s.
         world.integration_parameters.contact_clustering = false;
-        world.integration_parameters.num_internal_stabilization_iterations =
-            cfg.stabilization_iterations;
+        world
+            .integration_parameters
+            .num_internal_stabilization_iterations = cfg.stabilization_iterations;
         let [hx, hy, hz] = TABLE_HALF_EXTENTS_M.map(|v| v as f32);
         world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -hz)),
