@@ -26,25 +26,32 @@ fn slow_two_variants_two_seeds_give_intervals_that_match_the_reports() {
         out_dir.to_str().unwrap(),
         config.to_str().unwrap(),
     );
-    let out = cfpose(&[
-        "ablate",
-        "--dataset",
-        d,
-        "--out",
-        o,
-        "--fusions",
-        "densefusion,v1",
-        "--epochs",
-        "2",
-        "--seeds",
-        "2",
-        "--seed",
-        "3",
-        "--replicates",
-        "200",
-        "--config",
-        c,
-    ]);
+    let args = |seeds: &'static str, epochs: &'static str, resume: bool| {
+        let mut a = vec![
+            "ablate",
+            "--dataset",
+            d,
+            "--out",
+            o,
+            "--fusions",
+            "densefusion,v1",
+            "--epochs",
+            epochs,
+            "--seeds",
+            seeds,
+            "--seed",
+            "3",
+            "--replicates",
+            "200",
+            "--config",
+            c,
+        ];
+        if resume {
+            a.push("--resume");
+        }
+        a
+    };
+    let out = cfpose(&args("2", "2", false));
     assert!(out.contains("difference from densefusion"), "{out}");
     for run in [
         "densefusion/seed3",
@@ -111,31 +118,6 @@ fn slow_two_variants_two_seeds_give_intervals_that_match_the_reports() {
 
     // The runs are kept: a second ablation into the same folder refuses without --resume,
     // refuses a changed schedule with it, and with it trains only the missing seed.
-    let args = |seeds: &'static str, epochs: &'static str, resume: bool| {
-        let mut a = vec![
-            "ablate",
-            "--dataset",
-            d,
-            "--out",
-            o,
-            "--fusions",
-            "densefusion,v1",
-            "--epochs",
-            epochs,
-            "--seeds",
-            seeds,
-            "--seed",
-            "3",
-            "--replicates",
-            "200",
-            "--config",
-            c,
-        ];
-        if resume {
-            a.push("--resume");
-        }
-        a
-    };
     let out = fails(&args("2", "2", false));
     assert!(
         out.contains("already holds a run") && out.contains("--resume"),
