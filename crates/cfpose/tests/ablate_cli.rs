@@ -127,10 +127,21 @@ fn slow_two_variants_two_seeds_give_intervals_that_match_the_reports() {
     assert!(out.contains("another training schedule"), "{out}");
     let weights = |run: &str| out_dir.join(run).join("estimator.safetensors");
     let before = std::fs::read(weights("v1/seed4")).unwrap();
+    // A run stopped before its first checkpoint: its config and nothing else.
+    let stopped = out_dir.join("densefusion/seed5");
+    std::fs::create_dir_all(&stopped).unwrap();
+    let config3 = std::fs::read_to_string(out_dir.join("densefusion/seed3/config.toml")).unwrap();
+    assert_eq!(config3.matches("seed = 3").count(), 1, "{config3}");
+    std::fs::write(
+        stopped.join("config.toml"),
+        config3.replace("seed = 3", "seed = 5"),
+    )
+    .unwrap();
     let out = cfpose(&args("3", "2", true));
     assert!(
         out.contains("densefusion seed 3: already trained, kept")
             && out.contains("v1 seed 4: already trained, kept")
+            && out.contains("densefusion seed 5: no checkpoint yet")
             && out.contains("v1 seed 5: training"),
         "{out}"
     );

@@ -42,7 +42,7 @@ pub use run_dir::{
     read_log,
 };
 pub use schedule::{Budget, BudgetClock, RunClock, StopReason};
-pub use trainer::Trainer;
+pub use trainer::{RunStatus, Trainer};
 
 /// Which network is being trained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

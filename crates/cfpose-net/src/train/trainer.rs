@@ -50,6 +50,17 @@ impl std::fmt::Debug for Trainer {
     }
 }
 
+/// What [`Trainer::status`] finds in a run folder.
+#[derive(Debug, Clone)]
+pub struct RunStatus {
+    /// The config the run was started with.
+    pub config: RunConfig,
+    /// A checkpoint exists, so [`Trainer::resume`] can continue the run.
+    pub resumable: bool,
+    /// The last checkpoint says the run is done.
+    pub finished: bool,
+}
+
 impl Trainer {
     /// Starts a new run in `dir` (created; an existing run there is an error, so nothing is
     /// overwritten). The model's object table is the training split's objects in ascending
@@ -109,20 +120,26 @@ impl Trainer {
 
     /// Continues the run in `dir` from its last checkpoint.
     /// What a run folder holds, without loading its networks: `None` when it holds no run;
-    /// otherwise the config it was started with and whether its last checkpoint is finished
-    /// (`false` also when it has no checkpoint yet).
-    pub fn status(dir: &Path) -> Result<Option<(RunConfig, bool)>> {
+    /// otherwise the config it was started with and how far it got.
+    pub fn status(dir: &Path) -> Result<Option<RunStatus>> {
         let path = dir.join(CONFIG_FILE);
         if !path.exists() {
             return Ok(None);
         }
         let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-        let cfg = RunConfig::from_toml(&text, &path)?;
-        let finished = match checkpoint_dir(dir) {
-            Some(ck) => read_json::<TrainState>(&ck.join(STATE_FILE))?.finished,
-            None => false,
+        let config = RunConfig::from_toml(&text, &path)?;
+        let (resumable, finished) = match checkpoint_dir(dir) {
+            Some(ck) => (
+                true,
+                read_json::<TrainState>(&ck.join(STATE_FILE))?.finished,
+            ),
+            None => (false, false),
         };
-        Ok(Some((cfg, finished)))
+        Ok(Some(RunStatus {
+            config,
+            resumable,
+            finished,
+        }))
     }
 
     pub fn resume(dir: &Path, device: Device) -> Result<Self> {

@@ -232,13 +232,13 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
         })
         .collect();
     let label = |spec: &RunSpec| format!("{} seed {}", spec.fusion, spec.seed);
-    // What each run needs: `Some(false)` a new run, `Some(true)` the rest of a started one,
-    // `None` nothing (already trained; kept with --resume).
+    // The runs to train, each with whether it continues a started one; with --resume, runs
+    // already trained are kept and not listed.
     let mut todo: Vec<(&RunSpec, bool)> = Vec::new();
     for spec in &specs {
         let status = Trainer::status(&spec.dir)
             .with_context(|| format!("reading the run in {}", spec.dir.display()))?;
-        let Some((stored, finished)) = status else {
+        let Some(status) = status else {
             todo.push((spec, false));
             continue;
         };
@@ -250,21 +250,31 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
             );
         }
         let want = run_cfg(spec)?;
-        if let Some(field) = resume_mismatch(&stored, &want) {
+        if let Some(field) = resume_mismatch(&status.config, &want) {
             anyhow::bail!(
                 "--resume: {} was started with another {field} than this ablation's; remove \
                  it or choose another --out",
                 spec.dir.display()
             );
         }
-        if finished {
+        if status.finished {
             println!(
                 "{}: already trained, kept ({})",
                 label(spec),
                 spec.dir.display()
             );
-        } else {
+        } else if status.resumable {
             todo.push((spec, true));
+        } else {
+            // Stopped before its first checkpoint: nothing in it to continue or to keep.
+            println!(
+                "{}: no checkpoint yet in {}, starting it again",
+                label(spec),
+                spec.dir.display()
+            );
+            std::fs::remove_dir_all(&spec.dir)
+                .with_context(|| format!("clearing {}", spec.dir.display()))?;
+            todo.push((spec, false));
         }
     }
     for chunk in todo.chunks(args.jobs.max(1)) {
