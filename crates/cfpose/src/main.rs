@@ -163,8 +163,15 @@ mod tests {
             sub.map(|h| h.to_string()).unwrap_or_default()
         };
         let train = help(&mut cmd, "train");
+        // `--budget-clock` is a flag of its own; the old spellings of `--minutes` are not shown.
+        let words: Vec<&str> = train
+            .split(|c: char| c.is_whitespace() || c == ',' || c == '[' || c == ']')
+            .collect();
         assert!(
-            train.contains("--minutes") && !train.contains("--budget"),
+            train.contains("--minutes")
+                && train.contains("--budget-clock")
+                && !words.contains(&"--budget")
+                && !words.contains(&"--budget-minutes"),
             "{train}"
         );
         let import = help(&mut cmd, "import-densefusion");
