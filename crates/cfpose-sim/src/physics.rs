@@ -256,7 +256,8 @@ pub struct PhysicsConfig {
     /// when a round handle lying on the table (the built-in screwdriver) still rolled at 2-5
     /// rad/s after the 4 s settle; that rolling came from rapier's contact clustering (off
     /// since, see [`SimWorld::new`]). Without clustering, 0 and 2/s give the same outcome on
-    /// every built-in ground-truth trial; it stays as a mild rolling resistance.
+    /// every built-in ground-truth trial, but the damping still helps the YCB bleach
+    /// cleanser come to rest (12 of 20 drops at 2/s, 4 of 20 without).
     pub angular_damping_per_s: f64,
     /// The hand starts this far back along the approach.
     pub approach_distance_m: f64,

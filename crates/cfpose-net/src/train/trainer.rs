@@ -118,7 +118,6 @@ impl Trainer {
         Self::assemble(dir, cfg, device, bundle, state, opt, train_ds)
     }
 
-    /// Continues the run in `dir` from its last checkpoint.
     /// What a run folder holds, without loading its networks: `None` when it holds no run;
     /// otherwise the config it was started with and how far it got.
     pub fn status(dir: &Path) -> Result<Option<RunStatus>> {
@@ -142,6 +141,7 @@ impl Trainer {
         }))
     }
 
+    /// Continues the run in `dir` from its last checkpoint.
     pub fn resume(dir: &Path, device: Device) -> Result<Self> {
         let path = dir.join(CONFIG_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
