@@ -85,6 +85,9 @@ class ObjectPose:
     @property
     def refine_iterations(self) -> int: ...
     @property
+    def icp_accepted(self) -> bool | None:
+        """Whether the depth ICP took its fit (None: it did not run)."""
+    @property
     def unrefined(self) -> Pose:
         """The estimator's pose before refinement."""
     def to_dict(self) -> dict[str, Any]:
@@ -103,7 +106,8 @@ class FramePoses:
     def lost(self) -> list[LostObject]: ...
     @property
     def timings_ms(self) -> dict[str, float | None]:
-        """`segmentation`, `sampling`, `estimator`, `refiner`, `total` (None: did not run)."""
+        """`segmentation`, `sampling`, `estimator`, `refiner`, `icp`, `total` (None: did not
+        run)."""
     def to_dict(
         self, name: str = "frame", scene_id: int = 0, im_id: int = 0, rgb: _Path = ""
     ) -> dict[str, Any]:
@@ -124,10 +128,12 @@ class Estimator:
         min_mask_pixels: int = ...,
         min_fraction: float = ...,
         threads: int = 0,
+        icp: bool = False,
     ) -> None:
         """Loads `weights_dir` (its `best/` when present) on `device` (`cpu`, `cuda`,
         `cuda:N`); the segmentation network from `seg`, default `weights_dir/segmentation`
-        when it exists. Raises MissingFileError / InvalidError naming the file and field."""
+        when it exists. `icp`: fit each object's surface points to its masked depth after
+        the networks. Raises MissingFileError / InvalidError naming the file and field."""
     def estimate(
         self,
         rgb: npt.NDArray[np.uint8],

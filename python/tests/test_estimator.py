@@ -266,3 +266,22 @@ def test_segmenter_and_boxes_equal_cli_predict(tmp_path, cfpose_bin, dataset, we
         found[label] = len(out)
     # One box per object: each gets a mask (the box's pixels with depth at worst).
     assert found["boxes"] == len(boxes)
+
+
+def test_icp_runs_when_asked_and_says_what_it_did(weights, dataset):
+    frame = dataset[0]
+    rgb, depth, K, scale = frame_arrays(frame)
+    plain = cfpose.Estimator(weights).estimate(rgb, depth, K, frame.masks, depth_scale=scale)
+    assert all(o.icp_accepted is None for o in plain.objects)
+    assert plain.timings_ms["icp"] is None
+    fitted = cfpose.Estimator(weights, icp=True).estimate(
+        rgb, depth, K, frame.masks, depth_scale=scale
+    )
+    assert [o.obj_id for o in fitted.objects] == [o.obj_id for o in plain.objects]
+    assert all(o.icp_accepted in (True, False) for o in fitted.objects)
+    assert fitted.timings_ms["icp"] > 0
+    for a, b in zip(plain.objects, fitted.objects):
+        if not b.icp_accepted:
+            # A refused fit keeps the networks' pose.
+            np.testing.assert_array_equal(a.R, b.R)
+            np.testing.assert_array_equal(a.t, b.t)

@@ -12,11 +12,15 @@
 //!                 "objects": [ { "obj_id": 2, "name": "…", "R": [[…],[…],[…]],
 //!                                "t_m": [x, y, z], "quaternion_wxyz": [w, x, y, z],
 //!                                "confidence": 0.8, "refine_iterations": 2,
-//!                                "unrefined": { "R": …, "t_m": …, "quaternion_wxyz": … } } ],
+//!                                "unrefined": { "R": …, "t_m": …, "quaternion_wxyz": … },
+//!                                "icp_accepted": true } ],
 //!                 "lost": [ { "obj_id": 5, "reason": "…" } ],
 //!                 "timings_ms": { "segmentation": null, "sampling": 1.2, "estimator": 20.5,
-//!                                 "refiner": 9.1, "total": 31.0 } } ] }
+//!                                 "refiner": 9.1, "icp": 0.4, "total": 31.4 } } ] }
 //! ```
+//!
+//! `icp_accepted` is written only when the depth ICP ran; a file without it, or without
+//! `timings_ms.icp` (written before ICP existed), reads as ICP not run.
 
 use std::path::{Path, PathBuf};
 
@@ -74,6 +78,10 @@ pub struct ObjectRecord {
     pub refine_iterations: usize,
     /// The estimator's pose before refinement.
     pub unrefined: PoseRecord,
+    /// Whether the depth ICP after the networks took its result (`false`: it ran and kept the
+    /// network's pose); absent when ICP did not run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub icp_accepted: Option<bool>,
 }
 
 /// A pose, model → camera, in three spellings: the rotation row-major, the translation in
@@ -123,6 +131,9 @@ pub struct StageTimesMs {
     pub sampling: Option<f64>,
     pub estimator: Option<f64>,
     pub refiner: Option<f64>,
+    /// The depth ICP after the networks.
+    #[serde(default)]
+    pub icp: Option<f64>,
     pub total: f64,
 }
 
@@ -134,6 +145,7 @@ impl StageTimesMs {
         sampling_s: f64,
         estimator_s: f64,
         refiner_s: f64,
+        icp_s: f64,
         total_s: f64,
     ) -> Self {
         let ran = |s: f64| (s > 0.0).then_some(s * MS_PER_S);
@@ -142,6 +154,7 @@ impl StageTimesMs {
             sampling: ran(sampling_s),
             estimator: ran(estimator_s),
             refiner: ran(refiner_s),
+            icp: ran(icp_s),
             total: total_s.max(0.0) * MS_PER_S,
         }
     }
@@ -212,12 +225,13 @@ mod tests {
                     confidence: 0.25,
                     refine_iterations: 2,
                     unrefined: (&pose(0.31, [0.011, -0.02, 0.71])).into(),
+                    icp_accepted: Some(true),
                 }],
                 lost: vec![LostRecord {
                     obj_id: 5,
                     reason: "the mask has no depth".into(),
                 }],
-                timings_ms: StageTimesMs::from_seconds(0.0, 0.001, 0.02, -0.0, 0.021),
+                timings_ms: StageTimesMs::from_seconds(0.0, 0.001, 0.02, -0.0, 0.0004, 0.0214),
             }],
         }
     }
@@ -243,6 +257,7 @@ mod tests {
             "confidence",
             "refine_iterations",
             "unrefined",
+            "icp_accepted",
         ] {
             assert!(o.get(key).is_some(), "object key {key}");
         }
@@ -251,7 +266,19 @@ mod tests {
         let t = &f["timings_ms"];
         assert!(t["segmentation"].is_null() && t["refiner"].is_null());
         assert!((t["estimator"].as_f64().unwrap() - 20.0).abs() < 1e-9);
-        assert!((t["total"].as_f64().unwrap() - 21.0).abs() < 1e-9);
+        assert!((t["icp"].as_f64().unwrap() - 0.4).abs() < 1e-9);
+        assert!((t["total"].as_f64().unwrap() - 21.4).abs() < 1e-9);
+        // Without ICP the key is left out, and a file of before ICP still reads.
+        let mut plain = sample();
+        plain.frames[0].objects[0].icp_accepted = None;
+        plain.frames[0].timings_ms.icp = None;
+        plain.write(&path).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(!text.contains("icp_accepted"), "{text}");
+        let old = text.replace("\"icp\": null,", "");
+        assert!(!old.contains("\"icp\""), "{old}");
+        std::fs::write(&path, old).unwrap();
+        assert_eq!(PosesFile::read(&path).unwrap(), plain);
     }
 
     #[test]

@@ -124,6 +124,62 @@ impl KdTree {
         (best, best_d)
     }
 
+    /// The `k` points nearest to `q` (fewer when the tree holds fewer), nearest first: their
+    /// input indices and squared distances. Ties at the k-th distance are broken arbitrarily.
+    pub fn k_nearest(&self, q: &Vec3, k: usize) -> Vec<(usize, f64)> {
+        // `best` is kept sorted by distance; k is small (normal estimation), so insertion
+        // into a short sorted vector beats a heap.
+        let mut best: Vec<(f64, usize)> = Vec::with_capacity(k + 1);
+        if k == 0 || self.points.is_empty() {
+            return Vec::new();
+        }
+        let bound = |best: &Vec<(f64, usize)>| {
+            if best.len() < k {
+                f64::INFINITY
+            } else {
+                best[k - 1].0
+            }
+        };
+        let mut stack: Vec<(u32, f64)> = vec![(0, 0.0)];
+        while let Some((start, lower)) = stack.pop() {
+            if lower > bound(&best) {
+                continue;
+            }
+            let mut ni = start as usize;
+            loop {
+                match self.nodes[ni] {
+                    Node::Leaf { start, end } => {
+                        for pos in start as usize..end as usize {
+                            let d = dist_sq(&self.points[pos], q);
+                            if d < bound(&best) {
+                                let at = best.partition_point(|e| e.0 <= d);
+                                best.insert(at, (d, pos));
+                                best.truncate(k);
+                            }
+                        }
+                        break;
+                    }
+                    Node::Split { dim, value, right } => {
+                        let diff = q[dim as usize] - value;
+                        let (near, far) = if diff < 0.0 {
+                            (ni as u32 + 1, right)
+                        } else {
+                            (right, ni as u32 + 1)
+                        };
+                        let plane = diff * diff;
+                        if plane <= bound(&best) {
+                            stack.push((far, plane));
+                        }
+                        ni = near as usize;
+                    }
+                }
+            }
+        }
+        best.into_iter()
+            .map(|(d, pos)| (self.index[pos] as usize, d))
+            .collect()
+    }
+
     /// The points in the tree's leaf order.
     pub fn points(&self) -> &[Vec3] {
         &self.points
@@ -272,6 +328,36 @@ mod tests {
         pts.iter()
             .map(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
             .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn k_nearest_matches_a_sorted_brute_force() {
+        let pts: Vec<Vec3> = (0..700)
+            .map(|i| {
+                let f = f64::from(i);
+                [
+                    (f * 0.37).sin(),
+                    (f * 0.71).cos() * 0.5,
+                    (f * 0.13).sin() * 2.0,
+                ]
+            })
+            .collect();
+        let tree = KdTree::new(&pts);
+        for q in [[0.1, 0.2, 0.3], [5.0, -3.0, 1.0], pts[17]] {
+            for k in [1, 7, 12, 700, 900] {
+                let got = tree.k_nearest(&q, k);
+                let mut all: Vec<f64> = pts.iter().map(|p| dist_sq(p, &q)).collect();
+                all.sort_by(f64::total_cmp);
+                all.truncate(k);
+                assert_eq!(got.len(), all.len(), "k = {k}");
+                for ((i, d), want) in got.iter().zip(&all) {
+                    assert_eq!(*d, *want, "k = {k}");
+                    assert_eq!(dist_sq(&pts[*i], &q), *d, "the index names the point");
+                }
+            }
+        }
+        assert!(tree.k_nearest(&[0.0; 3], 0).is_empty());
+        assert!(KdTree::new(&[]).k_nearest(&[0.0; 3], 3).is_empty());
     }
 
     #[test]

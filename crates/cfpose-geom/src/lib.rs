@@ -7,6 +7,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod icp;
 pub mod kdtree;
 pub mod metrics;
 pub mod model;

@@ -26,6 +26,7 @@ use cfpose_data::sample::{
     SampleSetConfig, build_sample, set::MaskSource,
 };
 use cfpose_data::{Dataset, Estimate, RgbdFrame};
+use cfpose_geom::icp::{self, IcpConfig, IcpModel};
 use cfpose_geom::{Intrinsics, Pose};
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
@@ -55,7 +56,8 @@ pub struct ObjectPose {
     pub obj_id: u32,
     /// The object's name in the weights' object table.
     pub name: String,
-    /// The final pose (refined when refinement ran), model → camera, metres.
+    /// The final pose (refined when refinement ran, then by the depth ICP when it ran and
+    /// its result was taken), model → camera, metres.
     pub pose: Pose,
     /// The estimator's best hypothesis before refinement.
     pub unrefined: Pose,
@@ -71,6 +73,11 @@ pub struct ObjectPose {
     /// (0 where the caller built the samples).
     pub segmentation_s: f64,
     pub sampling_s: f64,
+    /// Whether the depth ICP ([`EstimateOptions::icp`]) took its result; `None` when it did
+    /// not run (off, or no surface points for the object).
+    pub icp_accepted: Option<bool>,
+    /// Seconds of the depth ICP for this object.
+    pub icp_s: f64,
 }
 
 /// An object of a frame that got no pose, and why.
@@ -89,6 +96,8 @@ pub struct FrameTimings {
     pub sampling_s: f64,
     pub estimator_s: f64,
     pub refiner_s: f64,
+    /// The depth ICP (0 when it did not run).
+    pub icp_s: f64,
     pub total_s: f64,
 }
 
@@ -111,6 +120,7 @@ impl ObjectPose {
             confidence: self.confidence,
             refine_iterations: self.refine_iterations,
             unrefined: (&self.unrefined).into(),
+            icp_accepted: self.icp_accepted,
         }
     }
 }
@@ -124,6 +134,7 @@ impl FrameTimings {
             self.sampling_s,
             self.estimator_s,
             self.refiner_s,
+            self.icp_s,
             self.total_s,
         )
     }
@@ -170,6 +181,10 @@ pub struct EstimateOptions {
     /// How many of the most confident per-pixel hypotheses the estimator's pose averages
     /// (1 = the reference's single best; see [`estimate_poses`]).
     pub votes: usize,
+    /// Depth ICP after the networks (`None`: off): the object's surface points
+    /// ([`Estimator::object_points`]) fitted to its masked depth points, from the network's
+    /// pose ([`cfpose_geom::icp`]). Objects without surface points are left as they are.
+    pub icp: Option<IcpConfig>,
 }
 
 impl Default for EstimateOptions {
@@ -182,6 +197,7 @@ impl Default for EstimateOptions {
             min_fraction_of_largest: DEFAULT_MIN_FRACTION_OF_LARGEST,
             seed: 0,
             votes: DEFAULT_VOTES,
+            icp: None,
         }
     }
 }
@@ -212,8 +228,11 @@ pub struct Estimator {
     /// The crop the weights were trained with (their run's `config.toml`; the reference
     /// crop for imported weights).
     pub trained_crop: CropMode,
-    /// The objects' model points (metres), when the weights folder carries them.
+    /// The objects' model points (metres), when the weights folder carries them: surface
+    /// samples for weights trained by this version, the mesh vertices for older runs.
     pub object_points: Option<BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
+    /// `object_points` indexed for the depth ICP.
+    pub icp_models: BTreeMap<u32, IcpModel>,
     pub options: EstimateOptions,
     /// The segmentation network, when loaded ([`Estimator::with_segmenter`]).
     pub segmenter: Option<Segmenter>,
@@ -247,12 +266,14 @@ impl Estimator {
                 trained_crop = RunConfig::from_toml(&text, &p)?.data.crop;
             }
         }
+        let icp_models = icp_models(object_points.as_ref());
         Ok(Self {
             bundle,
             device,
             precision: Precision::F32,
             trained_crop,
             object_points,
+            icp_models,
             options: EstimateOptions::default(),
             segmenter: None,
         })
@@ -400,6 +421,7 @@ impl Estimator {
             sampling_s: t_sample,
             estimator_s: poses.iter().map(|p| p.estimator_s).sum(),
             refiner_s: poses.iter().map(|p| p.refiner_s).sum(),
+            icp_s: poses.iter().map(|p| p.icp_s).sum(),
             total_s: t0.elapsed().as_secs_f64(),
         };
         Ok(FramePoses {
@@ -508,7 +530,13 @@ impl Estimator {
                 out[i] = Some(p);
             }
         }
-        Ok(out.into_iter().flatten().collect())
+        let mut out: Vec<ObjectPose> = out.into_iter().flatten().collect();
+        if let Some(cfg) = &self.options.icp {
+            for (s, p) in samples.iter().zip(&mut out) {
+                fit_depth(&self.icp_models, s, p, cfg);
+            }
+        }
+        Ok(out)
     }
 
     fn estimate_batch(&self, samples: &[Sample], refine: usize) -> Result<Vec<ObjectPose>> {
@@ -557,11 +585,49 @@ impl Estimator {
                         refiner_s: (t2 - t1).as_secs_f64() / b,
                         segmentation_s: 0.0,
                         sampling_s: 0.0,
+                        icp_accepted: None,
+                        icp_s: 0.0,
                     })
                     .collect())
             })
         })
     }
+}
+
+/// The depth ICP on one object: its sample's cloud (without any training offset) against its
+/// surface points in `models`, from the networks' pose; records whether the result was taken
+/// and the time. An object without surface points is left as it is (`icp_accepted` `None`).
+pub fn fit_depth(
+    models: &BTreeMap<u32, IcpModel>,
+    sample: &Sample,
+    pose: &mut ObjectPose,
+    cfg: &IcpConfig,
+) {
+    let Some(model) = models.get(&sample.obj_id) else {
+        return;
+    };
+    let t0 = Instant::now();
+    let observed: Vec<cfpose_geom::Vec3> = sample
+        .cloud_m
+        .iter()
+        .map(|p| [0, 1, 2].map(|k| f64::from(p[k] - sample.add_t_m[k])))
+        .collect();
+    let out = icp::refine(model, &observed, &pose.pose, cfg);
+    pose.pose = out.pose;
+    pose.icp_accepted = Some(out.accepted);
+    pose.icp_s = t0.elapsed().as_secs_f64();
+}
+
+/// The surface points of each object indexed for the depth ICP (none without points).
+pub fn icp_models(
+    points: Option<&BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
+) -> BTreeMap<u32, IcpModel> {
+    points
+        .into_iter()
+        .flatten()
+        .filter(|(_, p)| !p.is_empty())
+        .map(|(id, p)| (*id, IcpModel::new(p)))
+        .collect()
 }
 
 /// Poses of a batch on the host, re-orthonormalised in f64 (the network's f32 rotations

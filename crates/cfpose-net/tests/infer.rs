@@ -198,3 +198,98 @@ fn estimate_on_a_frame_reports_lost_masks_and_rejects_bad_ones() {
         .to_string();
     assert!(e.contains("segmentation"), "{e}");
 }
+
+/// A pose off by `dt` metres along x and `deg` degrees about y.
+fn nudged(p: &cfpose_geom::Pose, dt: f64, deg: f64) -> cfpose_geom::Pose {
+    let r = cfpose_geom::pose::axis_angle([0.0, 1.0, 0.0], deg.to_radians()) * p.r;
+    cfpose_geom::Pose::new(r, p.t + nalgebra::Vector3::new(dt, 0.0, 0.0))
+}
+
+#[test]
+fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
+    use cfpose_net::infer::{ObjectPose, fit_depth, icp_models};
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    common::make_dataset(&data);
+    let ds = Dataset::open(&data, None, "test", None).unwrap();
+    let weights = tmp.path().join("w");
+    random_weights(&weights, &ds);
+    // Surface points of each object, as training writes them.
+    let points: std::collections::BTreeMap<u32, Vec<[f64; 3]>> = ds
+        .objects
+        .iter()
+        .map(|(id, info)| {
+            let mesh =
+                cfpose_data::mesh::load_mesh(&info.eval_model_path, info.eval_model_unit).unwrap();
+            (*id, mesh.surface_points(2000, u64::from(*id)))
+        })
+        .collect();
+    let models = icp_models(Some(&points));
+    let mut est = Estimator::load(&weights, Device::Cpu).unwrap();
+    let mut sc = SampleSetConfig::reference(
+        ds.format,
+        est.sample_config(CropMode::Resize { size: 48 }),
+        false,
+    );
+    sc.classes = Some(est.obj_ids());
+    let set = SampleSet::new(ds.clone(), sc).unwrap();
+    let items: Vec<usize> = (0..set.len()).collect();
+    let batch = set.get_batch(&items, 0).unwrap();
+    assert!(batch.samples.len() >= 3);
+    let cfg = cfpose_geom::icp::IcpConfig::default();
+    let mut best_box = f64::INFINITY;
+    for s in &batch.samples {
+        let gt = s.pose.unwrap();
+        let start = nudged(&gt, 0.01, 5.0);
+        let mut p = ObjectPose {
+            obj_id: s.obj_id,
+            name: String::new(),
+            pose: start,
+            unrefined: start,
+            confidence: 0.5,
+            refine_iterations: 0,
+            estimator_s: 0.0,
+            refiner_s: 0.0,
+            segmentation_s: 0.0,
+            sampling_s: 0.0,
+            icp_accepted: None,
+            icp_s: 0.0,
+        };
+        fit_depth(&models, s, &mut p, &cfg);
+        let err = (p.pose.t - gt.t).norm();
+        let turn = cfpose_geom::pose::re(&p.pose.r, &gt.r).to_degrees();
+        assert_eq!(p.icp_accepted, Some(true), "object {}", s.obj_id);
+        // From 10 mm and 5°, on 64 depth points: the box (all it shows fixes its pose) comes
+        // to within 2 mm and 2.5° in one frame; in the other it shows one face and slides.
+        // The cans are turned freely about their axes, and the part of the nudge along an
+        // axis no visible cap fixes stays; what the depth fixes, the fit takes out.
+        assert!(err < 0.0095, "object {}: {err} m from GT", s.obj_id);
+        assert!(p.icp_s > 0.0);
+        if !s.symmetric {
+            assert!(turn < 2.5, "object {}: {turn}° from GT", s.obj_id);
+        }
+        best_box = best_box.min(if s.symmetric { f64::INFINITY } else { err });
+        // An object without surface points is left as it was.
+        let mut q = p.clone();
+        q.pose = start;
+        q.icp_accepted = None;
+        fit_depth(&Default::default(), s, &mut q, &cfg);
+        assert_eq!((q.pose, q.icp_accepted), (start, None));
+    }
+    assert!(best_box < 0.002, "{best_box} m");
+    // Through the estimator: every pose says whether ICP ran.
+    est.icp_models = models;
+    let plain = est.estimate_samples(&batch.samples, 2).unwrap();
+    assert!(plain.iter().all(|p| p.icp_accepted.is_none()));
+    est.options.icp = Some(cfg);
+    let fitted = est.estimate_samples(&batch.samples, 2).unwrap();
+    assert!(
+        fitted.iter().all(|p| p.icp_accepted.is_some()),
+        "{fitted:?}"
+    );
+    for (a, b) in plain.iter().zip(&fitted) {
+        if b.icp_accepted == Some(false) {
+            assert_eq!(a.pose, b.pose, "a refused fit keeps the network's pose");
+        }
+    }
+}

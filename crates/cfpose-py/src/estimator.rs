@@ -142,7 +142,7 @@ impl ObjectPose {
         &self.inner.name
     }
 
-    /// The final pose (refined when refinement ran).
+    /// The final pose (refined when refinement ran, then by the depth ICP when it ran).
     #[getter]
     fn pose(&self) -> Pose {
         Pose {
@@ -176,6 +176,13 @@ impl ObjectPose {
     #[getter]
     fn refine_iterations(&self) -> usize {
         self.inner.refine_iterations
+    }
+
+    /// Whether the depth ICP (`Estimator(..., icp=True)`) took its fit: `None` when it did
+    /// not run, `False` when it ran and kept the networks' pose.
+    #[getter]
+    fn icp_accepted(&self) -> Option<bool> {
+        self.inner.icp_accepted
     }
 
     /// The estimator's pose before refinement.
@@ -320,7 +327,7 @@ impl Estimator {
     #[pyo3(signature = (
         weights_dir, device = "cpu", *, seg = None, refine = DEFAULT_REFINE_ITERATIONS,
         objects = None, min_mask_pixels = DEFAULT_MIN_MASK_PIXELS,
-        min_fraction = DEFAULT_MIN_FRACTION_OF_LARGEST, threads = 0
+        min_fraction = DEFAULT_MIN_FRACTION_OF_LARGEST, threads = 0, icp = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -333,6 +340,7 @@ impl Estimator {
         min_mask_pixels: usize,
         min_fraction: f64,
         threads: usize,
+        icp: bool,
     ) -> Result<Self> {
         let dev = self::device(device, threads)?;
         let dir = weights_dir.clone();
@@ -342,6 +350,7 @@ impl Estimator {
                 objects: objects.clone(),
                 min_mask_pixels,
                 min_fraction_of_largest: min_fraction,
+                icp: icp.then(cfpose_geom::icp::IcpConfig::default),
                 ..EstimateOptions::default()
             });
             for id in objects.iter().flatten() {

@@ -189,7 +189,12 @@ pub fn init_weights(
         None => {
             let points: BTreeMap<u32, Vec<[f64; 3]>> = cfpose_data::objects::builtin_objects()
                 .into_iter()
-                .map(|o| (o.obj_id, o.mesh.vertices_m))
+                .map(|o| {
+                    let p = o
+                        .mesh
+                        .surface_points(checkpoint::POINTS_PER_OBJECT, u64::from(o.obj_id));
+                    (o.obj_id, p)
+                })
                 .collect();
             (ObjectEntry::builtin(), Some(points))
         }

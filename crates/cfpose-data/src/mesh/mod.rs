@@ -70,6 +70,53 @@ pub struct Mesh {
     pub texture_path: Option<PathBuf>,
 }
 
+impl Mesh {
+    /// `n` points spread uniformly over the surface (area-weighted triangles, uniform
+    /// barycentric coordinates), the same for the same `seed`: the dense model an ICP matches
+    /// depth against, where a box's vertices are only its corners. A point model (no faces,
+    /// or only degenerate ones) gives its vertices, at most `n`, evenly spread over the list.
+    pub fn surface_points(&self, n: usize, seed: u64) -> Vec<Vec3> {
+        use rand::{Rng, SeedableRng};
+        let v = &self.vertices_m;
+        let mut cumulative = Vec::with_capacity(self.faces.len());
+        let mut total = 0.0;
+        for f in &self.faces {
+            let [a, b, c] = f.map(|i| v.get(i as usize).copied().unwrap_or([f64::NAN; 3]));
+            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
+            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
+            let cross = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            let area = 0.5 * cross.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if area.is_finite() {
+                total += area;
+            }
+            cumulative.push(total);
+        }
+        if total <= 0.0 || n == 0 {
+            let step = v.len().div_ceil(n.max(1)).max(1);
+            return v.iter().step_by(step).copied().take(n).collect();
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                let pick = rng.random::<f64>() * total;
+                let i = cumulative
+                    .partition_point(|&c| c <= pick)
+                    .min(self.faces.len() - 1);
+                let [a, b, c] = self.faces[i].map(|j| v[j as usize]);
+                let (mut r1, mut r2): (f64, f64) = (rng.random(), rng.random());
+                if r1 + r2 > 1.0 {
+                    (r1, r2) = (1.0 - r1, 1.0 - r2);
+                }
+                [0, 1, 2].map(|k| a[k] + r1 * (b[k] - a[k]) + r2 * (c[k] - a[k]))
+            })
+            .collect()
+    }
+}
+
 pub mod obj;
 pub mod ply;
 pub mod resting;
@@ -126,6 +173,49 @@ mod tests {
         assert!(
             e.contains("\"inch\"") && e.contains("mm") && e.contains("metre"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn surface_points_cover_the_faces_by_area() {
+        // Two triangles of a unit square in z = 0 and one 4x larger in z = 1.
+        let mesh = Mesh {
+            vertices_m: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, 0.0, 1.0],
+                [4.0, 0.0, 1.0],
+                [0.0, 2.0, 1.0],
+            ],
+            faces: vec![[0, 1, 2], [0, 2, 3], [4, 5, 6], [0, 0, 1]],
+            ..Mesh::default()
+        };
+        let pts = mesh.surface_points(4000, 7);
+        assert_eq!(pts.len(), 4000);
+        assert_eq!(pts, mesh.surface_points(4000, 7), "seeded");
+        let top = pts.iter().filter(|p| p[2] == 1.0).count() as f64 / 4000.0;
+        // Areas 1 (square) and 4 (triangle): 80 % on top, within sampling noise.
+        assert!((top - 0.8).abs() < 0.03, "{top}");
+        for p in &pts {
+            if p[2] == 1.0 {
+                assert!(p[0] >= 0.0 && p[1] >= 0.0 && p[0] / 4.0 + p[1] / 2.0 <= 1.0 + 1e-12);
+            } else {
+                assert!(p[2] == 0.0 && (0.0..=1.0).contains(&p[0]) && (0.0..=1.0).contains(&p[1]));
+            }
+        }
+        // A point model gives its points, evenly thinned.
+        let cloud = Mesh {
+            vertices_m: (0..10).map(|i| [f64::from(i), 0.0, 0.0]).collect(),
+            ..Mesh::default()
+        };
+        assert_eq!(cloud.surface_points(100, 1).len(), 10);
+        assert_eq!(
+            cloud.surface_points(5, 1),
+            (0..5)
+                .map(|i| [f64::from(2 * i), 0.0, 0.0])
+                .collect::<Vec<_>>()
         );
     }
 

@@ -66,7 +66,8 @@ pub const REFINER_FILE: &str = "refiner.safetensors";
 /// The model card format this build writes and reads.
 pub const MODEL_CARD_FORMAT: u32 = 1;
 /// Optional: the objects' model points (one `[P, 3]` f32 tensor in metres per object, named
-/// `obj_NNNNNN`), for overlays and 3D boxes at prediction time.
+/// `obj_NNNNNN`), for overlays, 3D boxes and the depth ICP at prediction time: surface samples
+/// of the mesh ([`cfpose_data::mesh::Mesh::surface_points`]; runs before ICP kept the vertices).
 pub const POINTS_FILE: &str = "points.safetensors";
 /// Model points kept per object in [`POINTS_FILE`].
 pub const POINTS_PER_OBJECT: usize = 2000;

@@ -94,7 +94,10 @@ impl Trainer {
         let mut points = std::collections::BTreeMap::new();
         for (id, info) in &train_ds.objects {
             let mesh = cfpose_data::mesh::load_mesh(&info.eval_model_path, info.eval_model_unit)?;
-            points.insert(*id, mesh.vertices_m);
+            points.insert(
+                *id,
+                mesh.surface_points(checkpoint::POINTS_PER_OBJECT, u64::from(*id)),
+            );
         }
         checkpoint::save_object_points(dir, &points)?;
         let state = TrainState {

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use cfpose_data::DatasetFormat;
+use cfpose_geom::icp::IcpConfig;
 use cfpose_net::DeviceSpec;
 use cfpose_net::preset::Preset;
 use cfpose_net::seg::preset::SegPreset;
@@ -158,5 +159,39 @@ mod tests {
             cfpose_net::seg::SegTrainConfig::default().seed,
             DEFAULT_SEED
         );
+    }
+}
+
+/// `--icp` and `--icp-iterations`: the depth ICP after the networks.
+#[derive(Debug, Clone, Args)]
+pub struct IcpArgs {
+    /// Fit each object's surface points to its masked depth after the networks
+    /// (point-to-point ICP, outliers gated and trimmed; a result that moved more than 4 cm or
+    /// 30°, or fits the depth worse, is refused and the network's pose kept). Needs weights
+    /// whose folder holds surface points (trained by this version).
+    #[arg(long)]
+    pub icp: bool,
+    /// Most ICP iterations.
+    #[arg(long, default_value_t = IcpConfig::default().iterations)]
+    pub icp_iterations: usize,
+    /// Depth points farther than this from the model in the first ICP iteration are
+    /// outliers, centimetres (the gate then shrinks with the fit).
+    #[arg(long, default_value_t = IcpConfig::default().max_correspondence_m * 100.0)]
+    pub icp_max_distance_cm: f64,
+}
+
+impl IcpArgs {
+    /// The ICP settings, or `None` without `--icp`.
+    pub fn config(&self) -> anyhow::Result<Option<IcpConfig>> {
+        if !self.icp {
+            return Ok(None);
+        }
+        let cfg = IcpConfig {
+            iterations: self.icp_iterations,
+            max_correspondence_m: self.icp_max_distance_cm / 100.0,
+            ..IcpConfig::default()
+        };
+        cfg.validate().map_err(|e| anyhow::anyhow!("--icp: {e}"))?;
+        Ok(Some(cfg))
     }
 }

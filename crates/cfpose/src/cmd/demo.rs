@@ -25,6 +25,7 @@ use cfpose_data::mesh::LengthUnit;
 use cfpose_data::model_set::{ModelSetConfig, SymmetryFit, UnitChoice, build_model_set};
 use cfpose_data::sample::CropMode;
 use cfpose_data::synth::{self, CameraPreset, OutputMode, SynthConfig, builtin_synth_objects};
+use cfpose_geom::icp::IcpConfig;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
@@ -305,10 +306,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     println!("4/5 segmenting the test split, inference and evaluation (segmented and GT masks)");
     let segmenter = Segmenter::load(&seg_dir, device)?;
-    let est = Estimator::load(&run_dir, device)?;
+    let mut est = Estimator::load(&run_dir, device)?;
     let crop = preset.default_crop();
     let test = Dataset::open(&data, None, "test", None)?;
-    let refined = score_split(&segmenter, &est, crop, &test, &args.out, "")?;
+    let refined = score_split(&segmenter, &mut est, crop, &test, &args.out, "")?;
     let real = match &recipe.real {
         Some(root) => {
             let real = Dataset::open(root, None, "test", None)
@@ -321,7 +322,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             );
             let out = args.out.join("real");
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let refined = score_split(&segmenter, &est, crop, &real, &out, "real ")?;
+            let refined = score_split(&segmenter, &mut est, crop, &real, &out, "real ")?;
             Some((real, refined, out))
         }
         None => None,
@@ -415,12 +416,13 @@ struct Refined {
 }
 
 /// Segments `dataset` into `out/seg_labels`, infers from the segmented and from the GT masks,
-/// with and without refinement, writes `out/results_*.csv` and `out/eval_*/`, prints the
-/// paper's metrics first (rows prefixed with `what`) and the per-object table of the refined
-/// poses, and returns the refined poses.
+/// with and without refinement, and refined with the depth ICP after it (`refined_icp`),
+/// writes `out/results_*.csv` and `out/eval_*/`, prints the paper's metrics first (rows
+/// prefixed with `what`) and the per-object table of the refined poses, and returns the
+/// refined poses (the networks' own, without ICP).
 fn score_split(
     segmenter: &Segmenter,
-    est: &Estimator,
+    est: &mut Estimator,
     crop: CropMode,
     dataset: &Dataset,
     out: &Path,
@@ -443,7 +445,12 @@ fn score_split(
     );
     let mut refined = Refined::default();
     let mut per_object = Vec::new();
-    for (name, refine) in [("estimator", 0usize), ("refined", 2)] {
+    for (name, refine, icp) in [
+        ("estimator", 0usize, false),
+        ("refined", 2, false),
+        ("refined_icp", 2, true),
+    ] {
+        est.options.icp = icp.then(IcpConfig::default);
         for (masks_name, masks) in [
             ("segmented", MaskInput::LabelDir(labels.clone())),
             ("gt", MaskInput::Gt),
@@ -458,7 +465,7 @@ fn score_split(
             let s = &report.overall;
             println!(
                 "  {:<25} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
-                format!("{what}{name}, {masks_name} masks"),
+                format!("{what}{}, {masks_name} masks", name.replace('_', " + ")),
                 f(s.ad_auc),
                 f(s.ad_lt_2cm),
                 f(s.adi_auc),
@@ -466,7 +473,7 @@ fn score_split(
                 f(s.ad_lt_01d),
                 inferred.mean_image_s * 1e3,
             );
-            if refine > 0 {
+            if refine > 0 && !icp {
                 per_object.push((masks_name, report));
                 if masks_name == "segmented" {
                     refined.segmented = inferred.estimates;

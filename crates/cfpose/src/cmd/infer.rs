@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use super::args::{DatasetSplitArgs, RuntimeArgs};
+use super::args::{DatasetSplitArgs, IcpArgs, RuntimeArgs};
 use anyhow::Context;
 use cfpose_data::sample::CropMode;
 use cfpose_net::engine::Precision;
@@ -31,6 +31,8 @@ pub struct InferArgs {
     /// confidence (1 = the reference's single best).
     #[arg(long, default_value_t = cfpose_net::infer::DEFAULT_VOTES)]
     pub votes: usize,
+    #[command(flatten)]
+    pub icp: IcpArgs,
     /// Crop mode (`reference` or `resize:S`); default: the run's training crop, or
     /// `reference` for imported weights.
     #[arg(long, value_parser = super::train::parse_crop)]
@@ -52,6 +54,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
         .with_precision(args.precision)?
         .with_options(EstimateOptions {
             votes: args.votes,
+            icp: args.icp.config()?,
             ..EstimateOptions::default()
         });
     let crop = match args.crop {

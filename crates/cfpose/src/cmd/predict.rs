@@ -18,7 +18,7 @@ use cfpose_net::infer::{
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
 
-use super::args::{RuntimeArgs, SegPostArgs};
+use super::args::{IcpArgs, RuntimeArgs, SegPostArgs};
 
 /// File names in the output folder.
 pub use cfpose_data::poses_file::POSES_JSON;
@@ -74,6 +74,8 @@ pub struct PredictArgs {
     /// Refiner iterations (0 = estimator only).
     #[arg(long, default_value_t = super::infer::DEFAULT_REFINE_ITERATIONS)]
     pub refine: usize,
+    #[command(flatten)]
+    pub icp: IcpArgs,
     /// Masks with fewer pixels are dropped as noise.
     #[arg(long, default_value_t = DEFAULT_MIN_MASK_PIXELS)]
     pub min_mask_pixels: usize,
@@ -127,6 +129,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             objects: (!args.objects.is_empty()).then(|| args.objects.clone()),
             min_mask_pixels: args.min_mask_pixels,
             min_fraction_of_largest: args.min_fraction,
+            icp: args.icp.config()?,
             ..EstimateOptions::default()
         });
     for id in &args.objects {
