@@ -36,7 +36,7 @@ use cfpose_sim::trial::{
 };
 use clap::Args;
 
-use super::args::{DEFAULT_SEED, RuntimeArgs};
+use super::args::{DEFAULT_SEED, IcpArgs, RuntimeArgs};
 use super::predict::DEFAULT_SEG_DIR;
 
 /// Where `--objects builtin` stores its grasps (the built-in set has no folder of its own).
@@ -72,6 +72,9 @@ pub struct GraspArgs {
     /// Refiner iterations of the refined rows.
     #[arg(long, default_value_t = 2)]
     pub refine: usize,
+    /// With --icp, one more row per weights folder: refined, then the depth ICP.
+    #[command(flatten)]
+    pub icp: IcpArgs,
     /// Random table locations per object (the paper: 5).
     #[arg(long, default_value_t = 5)]
     pub locations: usize,
@@ -586,24 +589,29 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
                     )
                 })?;
             }
-            let mut refines = vec![args.refine];
-            if est.has_refiner() && args.refine > 0 {
-                refines.push(0);
+            let refine = if est.has_refiner() { args.refine } else { 0 };
+            let mut variants = vec![(refine, None)];
+            if let Some(icp) = args.icp.config()? {
+                variants.push((refine, Some(icp)));
             }
-            if !est.has_refiner() {
-                refines = vec![0];
+            if refine > 0 {
+                variants.push((0, None));
             }
-            for refine in refines {
+            for (refine, icp) in variants {
                 est.options = EstimateOptions {
                     refine,
                     seed: args.seed,
+                    icp,
                     ..EstimateOptions::default()
                 };
-                let suffix = match (est.has_refiner(), refine) {
+                let mut suffix = match (est.has_refiner(), refine) {
                     (false, _) => String::new(),
                     (true, 0) => " (no refiner)".into(),
                     (true, n) => format!(" (refiner x{n})"),
                 };
+                if icp.is_some() {
+                    suffix.push_str(" + ICP");
+                }
                 let masks = if args.gt_masks { ", gt masks" } else { "" };
                 let p = NetPerception {
                     est: &est,
@@ -694,6 +702,7 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
             "planner": planner,
             "gt_masks": args.gt_masks,
             "refine": args.refine,
+            "icp": args.icp.icp,
             "protocol": match args.trials {
                 Some(n) => format!("{n} random placements"),
                 None => format!("{} locations x {} orientations", args.locations, args.orientations),
