@@ -424,3 +424,71 @@ fn bench_reports_every_stage_and_the_batch_gain() {
     );
     assert!(v["batch_over_one_by_one"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn icp_runs_on_request_says_when_it_cannot_and_checks_its_settings() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = weights(tmp.path());
+    let f = frame_files(tmp.path());
+    // Weights without surface points: a warning, and the poses are the networks'.
+    let out = tmp.path().join("bare");
+    let text = ok(&predict_frame(
+        s(&w),
+        &f,
+        s(&f.labels),
+        &out,
+        &["--icp", "--no-overlay"],
+    ));
+    assert!(
+        text.contains("no surface points") && text.contains("points.safetensors"),
+        "{text}"
+    );
+    let bare = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
+    assert!(
+        bare.frames[0]
+            .objects
+            .iter()
+            .all(|o| o.icp_accepted.is_none())
+    );
+    // With the built-in objects' surface points beside the weights, every object is fitted
+    // (or its fit refused) and the stage is timed.
+    let points: std::collections::BTreeMap<u32, Vec<[f64; 3]>> =
+        cfpose_data::objects::builtin_objects()
+            .into_iter()
+            .map(|o| (o.obj_id, o.mesh.surface_points(2000, u64::from(o.obj_id))))
+            .collect();
+    cfpose_net::checkpoint::save_object_points(&w, &points).unwrap();
+    let out = tmp.path().join("icp");
+    let text = ok(&predict_frame(
+        s(&w),
+        &f,
+        s(&f.labels),
+        &out,
+        &["--icp", "--no-overlay"],
+    ));
+    assert!(!text.contains("no surface points"), "{text}");
+    let fitted = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
+    let frame = &fitted.frames[0];
+    assert!(
+        frame.objects.iter().all(|o| o.icp_accepted.is_some()),
+        "{frame:?}"
+    );
+    assert!(
+        frame.timings_ms.icp.is_some_and(|v| v > 0.0),
+        "{:?}",
+        frame.timings_ms
+    );
+    // Settings out of range name the flag and the field.
+    let out = tmp.path().join("bad");
+    let e = fails(&predict_frame(
+        s(&w),
+        &f,
+        s(&f.labels),
+        &out,
+        &["--icp", "--icp-max-distance-cm=-1"],
+    ));
+    assert!(
+        e.contains("--icp") && e.contains("max_correspondence_m"),
+        "{e}"
+    );
+}

@@ -194,4 +194,26 @@ impl IcpArgs {
         cfg.validate().map_err(|e| anyhow::anyhow!("--icp: {e}"))?;
         Ok(Some(cfg))
     }
+
+    /// Warns when --icp is asked of weights that carry no surface points for some objects
+    /// (imported weights, or a folder without `points.safetensors`): those objects keep the
+    /// networks' poses.
+    pub fn warn_if_unusable(&self, est: &cfpose_net::infer::Estimator, weights: &std::path::Path) {
+        if !self.icp {
+            return;
+        }
+        let missing: Vec<u32> = est
+            .obj_ids()
+            .into_iter()
+            .filter(|id| !est.icp_models.contains_key(id))
+            .collect();
+        if !missing.is_empty() {
+            eprintln!(
+                "warning: --icp: {} has no surface points ({}) for objects {missing:?}; their \
+                 poses are not fitted to the depth",
+                weights.display(),
+                cfpose_net::checkpoint::POINTS_FILE
+            );
+        }
+    }
 }

@@ -107,6 +107,10 @@ pub struct DemoArgs {
     /// a note when the folder does not exist.
     #[arg(long, default_value = "../shared/data/ycbv_sample")]
     pub real: PathBuf,
+    /// The share of the training minutes the segmentation network gets (the pose network
+    /// the rest), in (0, 1).
+    #[arg(long, default_value_t = DEMO_SEG_SHARE)]
+    pub seg_share: f64,
 }
 
 /// What one demo synthesises: objects, the look and camera, and split sizes.
@@ -205,6 +209,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             DEMO_RESERVE_MINUTES + 1.0
         );
     }
+    if !(args.seg_share > 0.0 && args.seg_share < 1.0) {
+        bail!(
+            "--seg-share {}: must lie strictly between 0 and 1 (both networks train)",
+            args.seg_share
+        );
+    }
     if args.out.exists() {
         if !args.overwrite {
             bail!(
@@ -235,7 +245,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     let spent = started.elapsed().as_secs_f64() / 60.0;
     let training = args.minutes - DEMO_RESERVE_MINUTES - spent;
-    let seg_minutes = training * DEMO_SEG_SHARE;
+    let seg_minutes = training * args.seg_share;
     let run_dir = args.out.join("run");
     let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
     let seg_preset = SegPreset::default();

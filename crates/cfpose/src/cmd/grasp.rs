@@ -565,6 +565,7 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
             let (name, dir) = parse_weights(spec);
             let mut est = Estimator::load(&dir, device)
                 .with_context(|| format!("--weights: loading {}", dir.display()))?;
+            args.icp.warn_if_unusable(&est, &dir);
             for o in &objects {
                 if est.object_name(o.obj_id).is_none() {
                     bail!(

@@ -57,6 +57,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
             icp: args.icp.config()?,
             ..EstimateOptions::default()
         });
+    args.icp.warn_if_unusable(&est, &args.weights);
     let crop = match args.crop {
         Some(c) => c,
         None => est.trained_crop,

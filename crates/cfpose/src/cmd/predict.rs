@@ -132,6 +132,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             icp: args.icp.config()?,
             ..EstimateOptions::default()
         });
+    args.icp.warn_if_unusable(&est, &args.weights);
     for id in &args.objects {
         if est.object_name(*id).is_none() {
             bail!(
