@@ -450,15 +450,15 @@ fn score_split(
     );
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));
     println!(
-        "  {:<25} {:>11} {:>12} {:>9} {:>10} {:>12}  ms/image",
+        "  {:<36} {:>11} {:>12} {:>9} {:>10} {:>12}  ms/image",
         "", "ADD(-S) AUC", "ADD(-S)<2cm", "ADD-S AUC", "ADD-S<2cm", "ADD(-S)<0.1d"
     );
     let mut refined = Refined::default();
     let mut per_object = Vec::new();
-    for (name, refine, icp) in [
-        ("estimator", 0usize, false),
-        ("refined", 2, false),
-        ("refined_icp", 2, true),
+    for (name, label, refine, icp) in [
+        ("estimator", "estimator", 0usize, false),
+        ("refined", "refined", 2, false),
+        ("refined_icp", "refined + ICP", 2, true),
     ] {
         est.options.icp = icp.then(IcpConfig::default);
         for (masks_name, masks) in [
@@ -474,8 +474,8 @@ fn score_split(
             let (report, _) = write_report(&ev, &out.join(format!("eval_{tag}")))?;
             let s = &report.overall;
             println!(
-                "  {:<25} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
-                format!("{what}{}, {masks_name} masks", name.replace('_', " + ")),
+                "  {:<36} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
+                format!("{what}{label}, {masks_name} masks"),
                 f(s.ad_auc),
                 f(s.ad_lt_2cm),
                 f(s.adi_auc),
