@@ -23,6 +23,17 @@ fn random_weights(dir: &std::path::Path, ds: &Dataset) {
     Bundle::new(card, Device::Cpu).unwrap().save(dir).unwrap();
 }
 
+/// The tiny test dataset's `test` split in `tmp/data` and fresh weights for its objects in
+/// `tmp/w`.
+fn dataset_and_weights(tmp: &std::path::Path) -> (Dataset, std::path::PathBuf) {
+    let data = tmp.join("data");
+    common::make_dataset(&data);
+    let ds = Dataset::open(&data, None, "test", None).unwrap();
+    let weights = tmp.join("w");
+    random_weights(&weights, &ds);
+    (ds, weights)
+}
+
 #[test]
 fn a_lost_object_is_reported_and_the_others_still_get_poses() {
     let tmp = tempfile::tempdir().unwrap();
@@ -66,11 +77,7 @@ fn a_lost_object_is_reported_and_the_others_still_get_poses() {
 #[test]
 fn a_frame_batch_equals_its_objects_one_by_one() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    common::make_dataset(&data);
-    let ds = Dataset::open(&data, None, "test", None).unwrap();
-    let weights = tmp.path().join("w");
-    random_weights(&weights, &ds);
+    let (ds, weights) = dataset_and_weights(tmp.path());
     let est = Estimator::load(&weights, Device::Cpu).unwrap();
     // Resized crops have one size, so batching changes nothing. (Reference crops in a batch
     // share the frame's largest crop, which changes the crop of the smaller objects.)
@@ -209,11 +216,7 @@ fn nudged(p: &cfpose_geom::Pose, dt: f64, deg: f64) -> cfpose_geom::Pose {
 fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
     use cfpose_net::infer::{ObjectPose, fit_depth, icp_models};
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    common::make_dataset(&data);
-    let ds = Dataset::open(&data, None, "test", None).unwrap();
-    let weights = tmp.path().join("w");
-    random_weights(&weights, &ds);
+    let (ds, weights) = dataset_and_weights(tmp.path());
     // Surface points of each object, as training writes them.
     let points: std::collections::BTreeMap<u32, Vec<[f64; 3]>> = ds
         .objects

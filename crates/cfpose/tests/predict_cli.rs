@@ -430,26 +430,26 @@ fn icp_runs_on_request_says_when_it_cannot_and_checks_its_settings() {
     let tmp = tempfile::tempdir().unwrap();
     let w = weights(tmp.path());
     let f = frame_files(tmp.path());
+    // `predict --icp` into `out/NAME`: what it printed and the poses it wrote.
+    let run = |name: &str| {
+        let out = tmp.path().join(name);
+        let text = ok(&predict_frame(
+            s(&w),
+            &f,
+            s(&f.labels),
+            &out,
+            &["--icp", "--no-overlay"],
+        ));
+        let poses = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
+        (text, poses.frames.into_iter().next().unwrap())
+    };
     // Weights without surface points: a warning, and the poses are the networks'.
-    let out = tmp.path().join("bare");
-    let text = ok(&predict_frame(
-        s(&w),
-        &f,
-        s(&f.labels),
-        &out,
-        &["--icp", "--no-overlay"],
-    ));
+    let (text, bare) = run("bare");
     assert!(
         text.contains("no surface points") && text.contains("points.safetensors"),
         "{text}"
     );
-    let bare = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
-    assert!(
-        bare.frames[0]
-            .objects
-            .iter()
-            .all(|o| o.icp_accepted.is_none())
-    );
+    assert!(bare.objects.iter().all(|o| o.icp_accepted.is_none()));
     // With the built-in objects' surface points beside the weights, every object is fitted
     // (or its fit refused) and the stage is timed.
     let points: std::collections::BTreeMap<u32, Vec<[f64; 3]>> =
@@ -458,17 +458,8 @@ fn icp_runs_on_request_says_when_it_cannot_and_checks_its_settings() {
             .map(|o| (o.obj_id, o.mesh.surface_points(2000, u64::from(o.obj_id))))
             .collect();
     cfpose_net::checkpoint::save_object_points(&w, &points).unwrap();
-    let out = tmp.path().join("icp");
-    let text = ok(&predict_frame(
-        s(&w),
-        &f,
-        s(&f.labels),
-        &out,
-        &["--icp", "--no-overlay"],
-    ));
+    let (text, frame) = run("icp");
     assert!(!text.contains("no surface points"), "{text}");
-    let fitted = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
-    let frame = &fitted.frames[0];
     assert!(
         frame.objects.iter().all(|o| o.icp_accepted.is_some()),
         "{frame:?}"
