@@ -23,7 +23,7 @@ use nalgebra::{Matrix3, Matrix6, SymmetricEigen, Vector3, Vector6};
 use crate::Pose;
 use crate::Vec3;
 use crate::kdtree::KdTree;
-use crate::pose::axis_angle;
+use crate::pose::{axis_angle, re};
 
 /// Weight of the point-to-point distance beside the point-to-plane one in each step: small,
 /// so the planes drive the fit, but enough that a direction no plane fixes (sliding along
@@ -166,11 +166,6 @@ impl IcpModel {
             normals,
         }
     }
-
-    /// The surface samples, in the order given.
-    pub fn points(&self) -> &[Vec3] {
-        &self.points
-    }
 }
 
 /// Refines `start` (model -> camera) so that `model` fits `observed` (camera-frame points of
@@ -205,8 +200,7 @@ pub fn refine(model: &IcpModel, observed: &[Vec3], start: &Pose, cfg: &IcpConfig
         let Some(next) = point_to_plane_step(&pose, &pairs) else {
             break;
         };
-        let moved = (next.t - pose.t).norm()
-            + rotation_angle(&(next.r * pose.r.transpose())) * cfg.max_correspondence_m;
+        let moved = (next.t - pose.t).norm() + re(&next.r, &pose.r) * cfg.max_correspondence_m;
         pose = next;
         gate = (3.0 * rmse).clamp(cfg.min_correspondence_m, gate);
         if moved < cfg.converged_m {
@@ -225,7 +219,7 @@ pub fn refine(model: &IcpModel, observed: &[Vec3], start: &Pose, cfg: &IcpConfig
     // The start must not fit better, counting a start that keeps fewer pairs as worse.
     let fits = start_score.is_none_or(|(s, sn)| rmse <= s || n > sn);
     let plausible = (pose.t - start.t).norm() <= cfg.max_translation_m
-        && rotation_angle(&(pose.r * start.r.transpose())) <= cfg.max_rotation_rad;
+        && re(&pose.r, &start.r) <= cfg.max_rotation_rad;
     let accepted = fits && plausible;
     IcpOutcome {
         pose: if accepted { pose } else { *start },
@@ -327,15 +321,9 @@ fn point_to_plane_step(pose: &Pose, pairs: &[Pair]) -> Option<Pose> {
     Some(Pose::new(turn * pose.r, turn * (pose.t - c) + c + u))
 }
 
-/// The angle of a rotation matrix, radians in [0, pi].
-fn rotation_angle(r: &Matrix3<f64>) -> f64 {
-    ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pose::axis_angle;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -406,10 +394,7 @@ mod tests {
     }
 
     fn errors(a: &Pose, b: &Pose) -> (f64, f64) {
-        (
-            (a.t - b.t).norm(),
-            rotation_angle(&(a.r * b.r.transpose())).to_degrees(),
-        )
+        ((a.t - b.t).norm(), re(&a.r, &b.r).to_degrees())
     }
 
     fn perturbed(gt: &Pose, dt: Vector3<f64>, axis: Vec3, deg: f64) -> Pose {

@@ -231,8 +231,10 @@ pub struct Estimator {
     /// The objects' model points (metres), when the weights folder carries them: surface
     /// samples for weights trained by this version, the mesh vertices for older runs.
     pub object_points: Option<BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
-    /// `object_points` indexed for the depth ICP.
-    pub icp_models: BTreeMap<u32, IcpModel>,
+    /// `object_points` indexed for the depth ICP (surface normals estimated), built on the
+    /// first estimate that asks for ICP ([`Self::icp_models`]), so loads without ICP pay
+    /// nothing. Reset it after changing `object_points`.
+    pub icp_index: std::sync::OnceLock<BTreeMap<u32, IcpModel>>,
     pub options: EstimateOptions,
     /// The segmentation network, when loaded ([`Estimator::with_segmenter`]).
     pub segmenter: Option<Segmenter>,
@@ -266,14 +268,13 @@ impl Estimator {
                 trained_crop = RunConfig::from_toml(&text, &p)?.data.crop;
             }
         }
-        let icp_models = icp_models(object_points.as_ref());
         Ok(Self {
             bundle,
             device,
             precision: Precision::F32,
             trained_crop,
             object_points,
-            icp_models,
+            icp_index: std::sync::OnceLock::new(),
             options: EstimateOptions::default(),
             segmenter: None,
         })
@@ -518,6 +519,13 @@ impl Estimator {
         }
     }
 
+    /// The objects' surface points indexed for the depth ICP ([`Self::icp_index`], built
+    /// here on first use); objects without points are absent.
+    pub fn icp_models(&self) -> &BTreeMap<u32, IcpModel> {
+        self.icp_index
+            .get_or_init(|| icp_models(self.object_points.as_ref()))
+    }
+
     /// Poses of `samples` (their `class_index` in this model's object order), batched by
     /// crop size, with `refine` refiner iterations (0 without a refiner).
     pub fn estimate_samples(&self, samples: &[Sample], refine: usize) -> Result<Vec<ObjectPose>> {
@@ -533,7 +541,7 @@ impl Estimator {
         let mut out: Vec<ObjectPose> = out.into_iter().flatten().collect();
         if let Some(cfg) = &self.options.icp {
             for (s, p) in samples.iter().zip(&mut out) {
-                fit_depth(&self.icp_models, s, p, cfg);
+                fit_depth(self.icp_models(), s, p, cfg);
             }
         }
         Ok(out)

@@ -281,7 +281,7 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
     }
     assert!(best_box < 0.002, "{best_box} m");
     // Through the estimator: every pose says whether ICP ran.
-    est.icp_models = models;
+    est.object_points = Some(points);
     let plain = est.estimate_samples(&batch.samples, 2).unwrap();
     assert!(plain.iter().all(|p| p.icp_accepted.is_none()));
     est.options.icp = Some(cfg);

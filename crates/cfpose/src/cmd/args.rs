@@ -162,11 +162,11 @@ mod tests {
     }
 }
 
-/// `--icp` and `--icp-iterations`: the depth ICP after the networks.
+/// `--icp`, `--icp-iterations` and `--icp-max-distance-cm`: the depth ICP after the networks.
 #[derive(Debug, Clone, Args)]
 pub struct IcpArgs {
     /// Fit each object's surface points to its masked depth after the networks
-    /// (point-to-point ICP, outliers gated and trimmed; a result that moved more than 4 cm or
+    /// (point-to-plane ICP, outliers gated and trimmed; a result that moved more than 4 cm or
     /// 30°, or fits the depth worse, is refused and the network's pose kept). Needs weights
     /// whose folder holds surface points (trained by this version).
     #[arg(long)]
@@ -205,7 +205,11 @@ impl IcpArgs {
         let missing: Vec<u32> = est
             .obj_ids()
             .into_iter()
-            .filter(|id| !est.icp_models.contains_key(id))
+            .filter(|id| {
+                est.object_points
+                    .as_ref()
+                    .is_none_or(|p| p.get(id).is_none_or(Vec::is_empty))
+            })
             .collect();
         if !missing.is_empty() {
             eprintln!(

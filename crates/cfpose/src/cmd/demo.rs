@@ -5,8 +5,8 @@
 //! named by a crop classifier) and the pose network
 //! (`small` preset, `v2` fusion: estimator, then refiner) on the CPU within one time budget,
 //! segments the test frames, estimates poses from the segmented masks and, beside them, from
-//! the GT masks, with and without refinement, scores all four (the paper's YCB-Video metrics
-//! first), draws overlays of a few test frames and prints where everything is. The run folder
+//! the GT masks, with and without refinement and refined then fitted to the depth (ICP),
+//! scores all six (the paper's YCB-Video metrics first), draws overlays of a few test frames and prints where everything is. The run folder
 //! holds the segmentation weights in `segmentation/`, so `cfpose predict --weights RUN` works
 //! on a raw RGB-D frame as it is.
 //!
@@ -45,7 +45,7 @@ pub const DEMO_TEST: (u32, u32) = (8, 5);
 /// Validation scenes × frames (model selection and the schedule look at these, never at
 /// the test split).
 pub const DEMO_VAL: (u32, u32) = (4, 5);
-/// Minutes kept back from the budget for segmenting the test split, inference (four passes),
+/// Minutes kept back from the budget for segmenting the test split, inference (six passes),
 /// evaluation and overlays.
 pub const DEMO_RESERVE_MINUTES: f64 = 1.5;
 /// The share of the training minutes the segmentation network gets (the pose network the
