@@ -70,51 +70,138 @@ pub struct Mesh {
     pub texture_path: Option<PathBuf>,
 }
 
+/// What [`Mesh::surface_samples`] draws: points on the surface, the outward normal of the
+/// face each lies on, and its colour when the mesh has one (texture through the UVs, else the
+/// vertex colours), all in the same order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SurfaceSamples {
+    /// Metres, model frame.
+    pub points: Vec<Vec3>,
+    /// Unit face normals (by the winding: outward for a closed mesh wound counter-clockwise);
+    /// zero for a point model.
+    pub normals: Vec<Vec3>,
+    /// 8-bit RGB per point, `None` for a mesh without texture or vertex colours.
+    pub colours: Option<Vec<[u8; 3]>>,
+}
+
 impl Mesh {
     /// `n` points spread uniformly over the surface (area-weighted triangles, uniform
     /// barycentric coordinates), the same for the same `seed`: the dense model an ICP matches
     /// depth against, where a box's vertices are only its corners. A point model (no faces,
     /// or only degenerate ones) gives its vertices, at most `n`, evenly spread over the list.
     pub fn surface_points(&self, n: usize, seed: u64) -> Vec<Vec3> {
+        self.surface_samples(n, seed, None).points
+    }
+
+    /// [`Self::surface_points`] (the same points for the same `seed`) with each point's face
+    /// normal and colour: `texture` sampled bilinearly through the interpolated UVs when the
+    /// mesh has UVs, else the interpolated vertex colours, else none. What the appearance
+    /// check of `cfpose_geom::turns` compares with the camera's colours.
+    pub fn surface_samples(
+        &self,
+        n: usize,
+        seed: u64,
+        texture: Option<&image::RgbImage>,
+    ) -> SurfaceSamples {
         use rand::{Rng, SeedableRng};
         let v = &self.vertices_m;
         let mut cumulative = Vec::with_capacity(self.faces.len());
         let mut total = 0.0;
         for f in &self.faces {
             let [a, b, c] = f.map(|i| v.get(i as usize).copied().unwrap_or([f64::NAN; 3]));
-            let e1 = [0, 1, 2].map(|k| b[k] - a[k]);
-            let e2 = [0, 1, 2].map(|k| c[k] - a[k]);
-            let cross = [
-                e1[1] * e2[2] - e1[2] * e2[1],
-                e1[2] * e2[0] - e1[0] * e2[2],
-                e1[0] * e2[1] - e1[1] * e2[0],
-            ];
-            let area = 0.5 * cross.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let area = 0.5 * norm(cross(sub(b, a), sub(c, a)));
             if area.is_finite() {
                 total += area;
             }
             cumulative.push(total);
         }
+        let texture = texture.filter(|_| self.uvs.is_some());
         if total <= 0.0 || n == 0 {
             let step = v.len().div_ceil(n.max(1)).max(1);
-            return v.iter().step_by(step).copied().take(n).collect();
+            let pick: Vec<usize> = (0..v.len()).step_by(step).take(n).collect();
+            return SurfaceSamples {
+                points: pick.iter().map(|&i| v[i]).collect(),
+                normals: vec![[0.0; 3]; pick.len()],
+                colours: self
+                    .colors
+                    .as_ref()
+                    .map(|c| pick.iter().map(|&i| c[i]).collect()),
+            };
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        (0..n)
-            .map(|_| {
-                let pick = rng.random::<f64>() * total;
-                let i = cumulative
-                    .partition_point(|&c| c <= pick)
-                    .min(self.faces.len() - 1);
-                let [a, b, c] = self.faces[i].map(|j| v[j as usize]);
-                let (mut r1, mut r2): (f64, f64) = (rng.random(), rng.random());
-                if r1 + r2 > 1.0 {
-                    (r1, r2) = (1.0 - r1, 1.0 - r2);
+        let mut out = SurfaceSamples {
+            points: Vec::with_capacity(n),
+            normals: Vec::with_capacity(n),
+            colours: (texture.is_some() || self.colors.is_some()).then(|| Vec::with_capacity(n)),
+        };
+        for _ in 0..n {
+            let pick = rng.random::<f64>() * total;
+            let i = cumulative
+                .partition_point(|&c| c <= pick)
+                .min(self.faces.len() - 1);
+            let face = self.faces[i];
+            let [a, b, c] = face.map(|j| v[j as usize]);
+            let (mut r1, mut r2): (f64, f64) = (rng.random(), rng.random());
+            if r1 + r2 > 1.0 {
+                (r1, r2) = (1.0 - r1, 1.0 - r2);
+            }
+            out.points
+                .push([0, 1, 2].map(|k| a[k] + r1 * (b[k] - a[k]) + r2 * (c[k] - a[k])));
+            let nrm = cross(sub(b, a), sub(c, a));
+            let len = norm(nrm);
+            out.normals.push(if len > 0.0 {
+                nrm.map(|x| x / len)
+            } else {
+                [0.0; 3]
+            });
+            let w = [1.0 - r1 - r2, r1, r2];
+            let colour = match (texture, &self.uvs, &self.colors) {
+                (Some(img), Some(uvs), _) => {
+                    let uv = face.map(|j| uvs[j as usize]);
+                    let at = |k: usize| {
+                        (w[0] * f64::from(uv[0][k])
+                            + w[1] * f64::from(uv[1][k])
+                            + w[2] * f64::from(uv[2][k])) as f32
+                    };
+                    Some(
+                        crate::render::sample_texture(img, [at(0), at(1)])
+                            .map(|x| x.round().clamp(0.0, 255.0) as u8),
+                    )
                 }
-                [0, 1, 2].map(|k| a[k] + r1 * (b[k] - a[k]) + r2 * (c[k] - a[k]))
-            })
-            .collect()
+                (_, _, Some(cols)) => {
+                    let col = face.map(|j| cols[j as usize]);
+                    Some([0, 1, 2].map(|k| {
+                        (w[0] * f64::from(col[0][k])
+                            + w[1] * f64::from(col[1][k])
+                            + w[2] * f64::from(col[2][k]))
+                        .round()
+                        .clamp(0.0, 255.0) as u8
+                    }))
+                }
+                _ => None,
+            };
+            if let (Some(cs), Some(col)) = (out.colours.as_mut(), colour) {
+                cs.push(col);
+            }
+        }
+        out
     }
+}
+
+fn sub(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn cross(a: Vec3, b: Vec3) -> Vec3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn norm(a: Vec3) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
 }
 
 pub mod obj;
@@ -217,6 +304,46 @@ mod tests {
                 .map(|i| [f64::from(2 * i), 0.0, 0.0])
                 .collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn surface_samples_take_the_texture_or_the_vertex_colours_and_the_face_normal() {
+        // A unit square in z = 0 wound towards +z, its UVs its x and y; the texture is red on
+        // its left half and blue on its right.
+        let mut mesh = Mesh {
+            vertices_m: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+            ],
+            faces: vec![[0, 1, 2], [0, 2, 3]],
+            uvs: Some(vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]),
+            ..Mesh::default()
+        };
+        let tex = image::RgbImage::from_fn(64, 64, |x, _| {
+            image::Rgb(if x < 32 { [255, 0, 0] } else { [0, 0, 255] })
+        });
+        let s = mesh.surface_samples(500, 3, Some(&tex));
+        assert_eq!(s.points, mesh.surface_points(500, 3), "the same points");
+        assert!(s.normals.iter().all(|n| *n == [0.0, 0.0, 1.0]));
+        let cols = s.colours.as_ref().unwrap();
+        for (p, c) in s.points.iter().zip(cols) {
+            // Away from the seam between the halves the colour is the half's own.
+            if p[0] < 0.45 {
+                assert_eq!(*c, [255, 0, 0], "{p:?}");
+            } else if p[0] > 0.55 {
+                assert_eq!(*c, [0, 0, 255], "{p:?}");
+            }
+        }
+        // No texture: none (no vertex colours either).
+        assert_eq!(mesh.surface_samples(10, 3, None).colours, None);
+        // Vertex colours: interpolated, a grey ramp along x.
+        mesh.colors = Some(vec![[0, 0, 0], [200, 200, 200], [200, 200, 200], [0, 0, 0]]);
+        let s = mesh.surface_samples(200, 3, None);
+        for (p, c) in s.points.iter().zip(s.colours.as_ref().unwrap()) {
+            assert!((f64::from(c[0]) - 200.0 * p[0]).abs() <= 1.0, "{p:?} {c:?}");
+        }
     }
 
     #[test]

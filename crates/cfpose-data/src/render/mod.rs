@@ -30,6 +30,7 @@ mod raster;
 #[cfg(test)]
 mod tests;
 
+pub(crate) use raster::sample_texture;
 use raster::{NO_TRIANGLE, ObjectFrame, ObjectTris, SceneTris};
 
 /// Rows per band in the binned rasteriser (a band is one rayon task).

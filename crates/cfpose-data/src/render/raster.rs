@@ -485,7 +485,7 @@ fn floor_f32(x: f32) -> f32 {
 
 /// Bilinear lookup at OBJ texture coordinates (u right, v up); UVs outside `[0, 1]` repeat,
 /// neighbours clamp at the border. Returns RGB in 0..255.
-fn sample_texture(img: &RgbImage, uv: [f32; 2]) -> [f32; 3] {
+pub(crate) fn sample_texture(img: &RgbImage, uv: [f32; 2]) -> [f32; 3] {
     let (w, h) = (img.width(), img.height());
     if w == 0 || h == 0 {
         return DEFAULT_ALBEDO.map(f32::from);

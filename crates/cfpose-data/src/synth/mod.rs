@@ -831,12 +831,23 @@ fn write_models(
     let mut boxes = BTreeMap::new();
     for o in objects {
         let file = format!("obj_{:06}.ply", o.obj_id);
-        write_ply(
-            &root.join(MODELS_DIR).join(&file),
-            &o.mesh,
-            LengthUnit::Millimetre,
-            PlyEncoding::Ascii,
-        )?;
+        let ply = root.join(MODELS_DIR).join(&file);
+        match (&o.texture, &o.mesh.uvs) {
+            // BOP's way: the texture beside the PLY, named by a `TextureFile` comment, so the
+            // model set renders (and colours its surface samples) as the frames were drawn.
+            (Some(tex), Some(_)) => {
+                let png = format!("obj_{:06}.png", o.obj_id);
+                imageio::write_rgb(&root.join(MODELS_DIR).join(&png), tex)?;
+                crate::mesh::write_ply_textured(
+                    &ply,
+                    &o.mesh,
+                    LengthUnit::Millimetre,
+                    PlyEncoding::Ascii,
+                    &png,
+                )?;
+            }
+            _ => write_ply(&ply, &o.mesh, LengthUnit::Millimetre, PlyEncoding::Ascii)?,
+        }
         let eval = Mesh {
             vertices_m: o.mesh.vertices_m.clone(),
             faces: o.mesh.faces.clone(),

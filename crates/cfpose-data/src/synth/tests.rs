@@ -263,6 +263,18 @@ fn the_plain_configuration_renders_what_the_generator_did_before() {
         &|| {},
     )
     .unwrap();
+    // Since then the printed box's texture is written beside its model, named by a
+    // `TextureFile` comment (BOP's way); take both out and the rest is byte for byte as before.
+    let models = a.join(MODELS_DIR);
+    std::fs::remove_file(models.join("obj_000002.png")).expect("the box's texture");
+    let ply = models.join("obj_000002.ply");
+    let text = std::fs::read(&ply).unwrap();
+    let line = b"comment TextureFile obj_000002.png\n";
+    let at = text
+        .windows(line.len())
+        .position(|w| w == line)
+        .expect("the TextureFile comment");
+    std::fs::write(&ply, [&text[..at], &text[at + line.len()..]].concat()).unwrap();
     assert_eq!(tree_hash(&a), PLAIN_TREE_HASH);
     // And the randomised default does not.
     let b = d.path().join("b");
