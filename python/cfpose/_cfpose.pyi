@@ -88,6 +88,9 @@ class ObjectPose:
     def icp_accepted(self) -> bool | None:
         """Whether the depth ICP took its fit (None: it did not run)."""
     @property
+    def turned(self) -> bool | None:
+        """Whether a turn hypothesis replaced the pose (None: they were not tried)."""
+    @property
     def unrefined(self) -> Pose:
         """The estimator's pose before refinement."""
     def to_dict(self) -> dict[str, Any]:
@@ -129,11 +132,14 @@ class Estimator:
         min_fraction: float = ...,
         threads: int = 0,
         icp: bool = False,
+        turns: bool = False,
     ) -> None:
         """Loads `weights_dir` (its `best/` when present) on `device` (`cpu`, `cuda`,
         `cuda:N`); the segmentation network from `seg`, default `weights_dir/segmentation`
         when it exists. `icp`: fit each object's surface points to its masked depth after
-        the networks. Raises MissingFileError / InvalidError naming the file and field."""
+        the networks. `turns` (implies `icp`): also try each pose turned about the model's
+        principal axes, each fitted to the depth, and keep the one that explains the most
+        depth and matches the object's colours best. Raises MissingFileError / InvalidError naming the file and field."""
     def estimate(
         self,
         rgb: npt.NDArray[np.uint8],

@@ -285,3 +285,24 @@ def test_icp_runs_when_asked_and_says_what_it_did(weights, dataset):
             # A refused fit keeps the networks' pose.
             np.testing.assert_array_equal(a.R, b.R)
             np.testing.assert_array_equal(a.t, b.t)
+
+
+def test_turns_run_when_asked_and_say_what_they_did(weights, dataset):
+    frame = dataset[0]
+    rgb, depth, K, scale = frame_arrays(frame)
+    plain = cfpose.Estimator(weights, icp=True).estimate(
+        rgb, depth, K, frame.masks, depth_scale=scale
+    )
+    assert all(o.turned is None for o in plain.objects)
+    tried = cfpose.Estimator(weights, turns=True).estimate(
+        rgb, depth, K, frame.masks, depth_scale=scale
+    )
+    assert [o.obj_id for o in tried.objects] == [o.obj_id for o in plain.objects]
+    assert all(o.turned in (True, False) for o in tried.objects)
+    for a, b in zip(plain.objects, tried.objects):
+        d = b.to_dict()
+        assert d["turned"] == b.turned
+        if not b.turned:
+            # Kept: the ICP's pose, as without the turns.
+            np.testing.assert_allclose(a.R, b.R, atol=1e-12)
+            np.testing.assert_allclose(a.t, b.t, atol=1e-12)

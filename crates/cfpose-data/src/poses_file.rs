@@ -82,6 +82,10 @@ pub struct ObjectRecord {
     /// network's pose); absent when ICP did not run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub icp_accepted: Option<bool>,
+    /// Whether a turn hypothesis replaced the networks' pose (`--turns`); absent when they
+    /// were not tried.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turned: Option<bool>,
 }
 
 /// A pose, model → camera, in three spellings: the rotation row-major, the translation in
@@ -226,6 +230,7 @@ mod tests {
                     refine_iterations: 2,
                     unrefined: (&pose(0.31, [0.011, -0.02, 0.71])).into(),
                     icp_accepted: Some(true),
+                    turned: Some(false),
                 }],
                 lost: vec![LostRecord {
                     obj_id: 5,

@@ -131,9 +131,11 @@ pub struct IcpOutcome {
 /// Built once per object.
 #[derive(Debug, Clone, PartialEq)]
 pub struct IcpModel {
-    tree: KdTree,
-    points: Vec<Vec3>,
+    pub(crate) tree: KdTree,
+    pub(crate) points: Vec<Vec3>,
     normals: Vec<Vector3<f64>>,
+    /// Colours of `points`, 0..255 as f32, for the appearance check of [`crate::turns`].
+    pub(crate) colours: Option<Vec<[f32; 3]>>,
 }
 
 impl IcpModel {
@@ -164,7 +166,33 @@ impl IcpModel {
             tree,
             points: points.to_vec(),
             normals,
+            colours: None,
         }
+    }
+
+    /// The same model with a colour for each point (8-bit RGB, in the order of the points),
+    /// which [`crate::turns`] compares with the camera's colours. An error when the counts
+    /// differ.
+    pub fn with_colours(mut self, colours: &[[u8; 3]]) -> Result<Self, String> {
+        if colours.len() != self.points.len() {
+            return Err(format!(
+                "{} colours for {} model points",
+                colours.len(),
+                self.points.len()
+            ));
+        }
+        self.colours = Some(colours.iter().map(|c| c.map(f32::from)).collect());
+        Ok(self)
+    }
+
+    /// Whether the model carries colours ([`Self::with_colours`]).
+    pub fn has_colours(&self) -> bool {
+        self.colours.is_some()
+    }
+
+    /// The model's surface points (object frame, metres).
+    pub fn points(&self) -> &[Vec3] {
+        &self.points
     }
 }
 

@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod model;
 pub mod pose;
 pub mod symmetry;
+pub mod turns;
 
 pub use camera::Intrinsics;
 pub use error::GeomError;

@@ -27,6 +27,7 @@ use cfpose_data::sample::{
 };
 use cfpose_data::{Dataset, Estimate, RgbdFrame};
 use cfpose_geom::icp::{self, IcpConfig, IcpModel};
+use cfpose_geom::turns::{self, TurnConfig};
 use cfpose_geom::{Intrinsics, Pose};
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
@@ -76,8 +77,12 @@ pub struct ObjectPose {
     /// Whether the depth ICP ([`EstimateOptions::icp`]) took its result; `None` when it did
     /// not run (off, or no surface points for the object).
     pub icp_accepted: Option<bool>,
-    /// Seconds of the depth ICP for this object.
+    /// Seconds of the depth ICP for this object, the turn hypotheses included.
     pub icp_s: f64,
+    /// Whether a turn hypothesis ([`EstimateOptions::turns`]) replaced the pose; `None` when
+    /// they were not tried (off, or no surface points).
+    #[serde(default)]
+    pub turned: Option<bool>,
 }
 
 /// An object of a frame that got no pose, and why.
@@ -121,6 +126,7 @@ impl ObjectPose {
             refine_iterations: self.refine_iterations,
             unrefined: (&self.unrefined).into(),
             icp_accepted: self.icp_accepted,
+            turned: self.turned,
         }
     }
 }
@@ -185,6 +191,11 @@ pub struct EstimateOptions {
     /// ([`Estimator::object_points`]) fitted to its masked depth points, from the network's
     /// pose ([`cfpose_geom::icp`]). Objects without surface points are left as they are.
     pub icp: Option<IcpConfig>,
+    /// Turn hypotheses after the networks (`None`: off; [`cfpose_geom::turns`]): the pose and
+    /// its quarter and half turns about the model's principal axes, each fitted to the depth
+    /// by the ICP ([`Self::icp`], or its defaults, which then also fit the start), scored by the depth they explain and by
+    /// how their surface colours ([`Estimator::point_colours`]) match the camera's.
+    pub turns: Option<TurnConfig>,
 }
 
 impl Default for EstimateOptions {
@@ -198,6 +209,7 @@ impl Default for EstimateOptions {
             seed: 0,
             votes: DEFAULT_VOTES,
             icp: None,
+            turns: None,
         }
     }
 }
@@ -231,6 +243,9 @@ pub struct Estimator {
     /// The objects' model points (metres), when the weights folder carries them: surface
     /// samples for weights trained by this version, the mesh vertices for older runs.
     pub object_points: Option<BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
+    /// The colours of `object_points` (8-bit RGB, one per point), when the weights folder
+    /// carries them ([`checkpoint::POINT_COLOURS_FILE`]); runs before them have none.
+    pub point_colours: Option<BTreeMap<u32, Vec<[u8; 3]>>>,
     /// `object_points` indexed for the depth ICP (surface normals estimated), built on the
     /// first estimate that asks for ICP ([`Self::icp_models`]), so loads without ICP pay
     /// nothing. Reset it after changing `object_points`.
@@ -252,11 +267,14 @@ impl Estimator {
         };
         tracing::info!(weights = %from.display(), "loading weights");
         let bundle = Bundle::load(&from, device)?;
-        let mut object_points = None;
+        let (mut object_points, mut point_colours) = (None, None);
         let mut trained_crop = CropMode::Reference;
         for d in [from.as_path(), dir].into_iter().chain(from.parent()) {
             if object_points.is_none() {
                 object_points = checkpoint::load_object_points(d)?;
+                if let Some(p) = &object_points {
+                    point_colours = checkpoint::load_object_colours(d, p)?;
+                }
             }
             let p = d.join(CONFIG_FILE);
             if p.is_file() {
@@ -274,6 +292,7 @@ impl Estimator {
             precision: Precision::F32,
             trained_crop,
             object_points,
+            point_colours,
             icp_index: std::sync::OnceLock::new(),
             options: EstimateOptions::default(),
             segmenter: None,
@@ -523,7 +542,7 @@ impl Estimator {
     /// here on first use); objects without points are absent.
     pub fn icp_models(&self) -> &BTreeMap<u32, IcpModel> {
         self.icp_index
-            .get_or_init(|| icp_models(self.object_points.as_ref()))
+            .get_or_init(|| icp_models(self.object_points.as_ref(), self.point_colours.as_ref()))
     }
 
     /// Poses of `samples` (their `class_index` in this model's object order), batched by
@@ -539,9 +558,16 @@ impl Estimator {
             }
         }
         let mut out: Vec<ObjectPose> = out.into_iter().flatten().collect();
-        if let Some(cfg) = &self.options.icp {
+        // Turns imply the ICP: the start is fitted as each turned hypothesis is.
+        let icp = (self.options.icp).or(self.options.turns.map(|_| IcpConfig::default()));
+        if let Some(cfg) = &icp {
             for (s, p) in samples.iter().zip(&mut out) {
                 fit_depth(self.icp_models(), s, p, cfg);
+            }
+        }
+        if let (Some(cfg), Some(icp)) = (&self.options.turns, &icp) {
+            for (s, p) in samples.iter().zip(&mut out) {
+                try_turns(self.icp_models(), s, p, icp, cfg);
             }
         }
         Ok(out)
@@ -595,6 +621,7 @@ impl Estimator {
                         sampling_s: 0.0,
                         icp_accepted: None,
                         icp_s: 0.0,
+                        turned: None,
                     })
                     .collect())
             })
@@ -615,26 +642,99 @@ pub fn fit_depth(
         return;
     };
     let t0 = Instant::now();
-    let observed: Vec<cfpose_geom::Vec3> = sample
-        .cloud_m
-        .iter()
-        .map(|p| [0, 1, 2].map(|k| f64::from(p[k] - sample.add_t_m[k])))
-        .collect();
-    let out = icp::refine(model, &observed, &pose.pose, cfg);
+    let out = icp::refine(model, &observed_points(sample), &pose.pose, cfg);
     pose.pose = out.pose;
     pose.icp_accepted = Some(out.accepted);
     pose.icp_s = t0.elapsed().as_secs_f64();
 }
 
-/// The surface points of each object indexed for the depth ICP (none without points).
+/// The sample's cloud without any training offset: the object's masked depth points.
+fn observed_points(sample: &Sample) -> Vec<cfpose_geom::Vec3> {
+    sample
+        .cloud_m
+        .iter()
+        .map(|p| [0, 1, 2].map(|k| f64::from(p[k] - sample.add_t_m[k])))
+        .collect()
+}
+
+/// The colour of each cloud point: its pixel in the sample's crop, back from the networks'
+/// normalisation to 0..255.
+fn observed_colours(sample: &Sample) -> Option<Vec<[f32; 3]>> {
+    let plane = (sample.crop_hw.0 as usize) * (sample.crop_hw.1 as usize);
+    if sample.image.len() != 3 * plane {
+        return None;
+    }
+    sample
+        .choose
+        .iter()
+        .map(|&i| {
+            let i = usize::try_from(i).ok().filter(|&i| i < plane)?;
+            Some([0, 1, 2].map(|c| {
+                let v = sample.image[c * plane + i] * cfpose_data::sample::IMAGENET_STD[c]
+                    + cfpose_data::sample::IMAGENET_MEAN[c];
+                255.0 * v
+            }))
+        })
+        .collect()
+}
+
+/// The turn hypotheses on one object ([`EstimateOptions::turns`]), from its pose so far:
+/// records whether a turn was taken and adds the time to `icp_s`. Objects without surface
+/// points are left as they are (`turned` `None`). Symmetric objects are tried too: a
+/// symmetry the metric forgives is a turn that scores no better, while a quarter turn of a
+/// mug whose handle the depth shows, or a can lying the wrong way, is not forgiven.
+pub fn try_turns(
+    models: &BTreeMap<u32, IcpModel>,
+    sample: &Sample,
+    pose: &mut ObjectPose,
+    icp: &IcpConfig,
+    cfg: &TurnConfig,
+) {
+    let Some(model) = models.get(&sample.obj_id) else {
+        return;
+    };
+    let t0 = Instant::now();
+    let rgb = observed_colours(sample);
+    let out = turns::best_turn(
+        model,
+        &observed_points(sample),
+        rgb.as_deref(),
+        &pose.pose,
+        icp,
+        cfg,
+    );
+    tracing::debug!(
+        obj_id = sample.obj_id,
+        turned = out.turned,
+        hypotheses = out.hypotheses,
+        start = ?out.start,
+        chosen = ?out.chosen,
+        "turn hypotheses"
+    );
+    pose.pose = out.pose;
+    pose.turned = Some(out.turned);
+    pose.icp_s += t0.elapsed().as_secs_f64();
+}
+
+/// The surface points of each object indexed for the depth ICP (none without points), with
+/// their colours where `colours` has them.
 pub fn icp_models(
     points: Option<&BTreeMap<u32, Vec<cfpose_geom::Vec3>>>,
+    colours: Option<&BTreeMap<u32, Vec<[u8; 3]>>>,
 ) -> BTreeMap<u32, IcpModel> {
     points
         .into_iter()
         .flatten()
         .filter(|(_, p)| !p.is_empty())
-        .map(|(id, p)| (*id, IcpModel::new(p)))
+        .map(|(id, p)| {
+            let model = IcpModel::new(p);
+            let model = match colours.and_then(|c| c.get(id)) {
+                // The loader checked the counts; a mismatch leaves the model without colours.
+                Some(c) => model.clone().with_colours(c).unwrap_or(model),
+                None => model,
+            };
+            (*id, model)
+        })
         .collect()
 }
 

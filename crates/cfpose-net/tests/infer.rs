@@ -227,7 +227,7 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
             (*id, mesh.surface_points(2000, u64::from(*id)))
         })
         .collect();
-    let models = icp_models(Some(&points));
+    let models = icp_models(Some(&points), None);
     let mut est = Estimator::load(&weights, Device::Cpu).unwrap();
     let mut sc = SampleSetConfig::reference(
         ds.format,
@@ -257,6 +257,7 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
             sampling_s: 0.0,
             icp_accepted: None,
             icp_s: 0.0,
+            turned: None,
         };
         fit_depth(&models, s, &mut p, &cfg);
         let err = (p.pose.t - gt.t).norm();
@@ -294,5 +295,79 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
         if b.icp_accepted == Some(false) {
             assert_eq!(a.pose, b.pose, "a refused fit keeps the network's pose");
         }
+    }
+}
+
+#[test]
+fn the_turn_hypotheses_read_a_box_back_the_right_way_round_by_its_colours() {
+    use cfpose_net::checkpoint::{object_surface_samples, save_object_samples};
+    use cfpose_net::infer::{ObjectPose, icp_models, try_turns};
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, weights) = dataset_and_weights(tmp.path());
+    // The dataset's models carry the printed box's texture, so its samples get colours, and
+    // the weights folder keeps them beside the points.
+    let samples = object_surface_samples(&ds.objects).unwrap();
+    assert!(
+        samples[&2].colours.is_some(),
+        "the printed box has no colours"
+    );
+    save_object_samples(&weights, &samples).unwrap();
+    let est = Estimator::load(&weights, Device::Cpu).unwrap();
+    let colours = est.point_colours.as_ref().expect("colours not loaded");
+    assert_eq!(colours[&2], *samples[&2].colours.as_ref().unwrap());
+    let models = icp_models(est.object_points.as_ref(), est.point_colours.as_ref());
+    let mut sc = SampleSetConfig::reference(
+        ds.format,
+        est.sample_config(CropMode::Resize { size: 64 }),
+        false,
+    );
+    sc.classes = Some(est.obj_ids());
+    let set = SampleSet::new(ds.clone(), sc).unwrap();
+    let items: Vec<usize> = (0..set.len()).collect();
+    let batch = set.get_batch(&items, 0).unwrap();
+    let boxes: Vec<_> = batch.samples.iter().filter(|s| s.obj_id == 2).collect();
+    assert!(!boxes.is_empty());
+    let icp = cfpose_geom::icp::IcpConfig::default();
+    let cfg = cfpose_geom::turns::TurnConfig::default();
+    let centre = samples[&2]
+        .points
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |a, p| {
+            a + nalgebra::Vector3::from(*p)
+        })
+        / samples[&2].points.len() as f64;
+    for s in boxes {
+        let gt = s.pose.unwrap();
+        // Read back to front: half a turn about the box's thin axis (z) through its centre,
+        // which the depth of a box cannot tell from the truth.
+        let q = cfpose_geom::pose::axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI);
+        let r = gt.r * q;
+        let start = cfpose_geom::Pose::new(r, gt.t + gt.r * centre - r * centre);
+        let mut p = ObjectPose {
+            obj_id: s.obj_id,
+            name: String::new(),
+            pose: start,
+            unrefined: start,
+            confidence: 0.5,
+            refine_iterations: 0,
+            estimator_s: 0.0,
+            refiner_s: 0.0,
+            segmentation_s: 0.0,
+            sampling_s: 0.0,
+            icp_accepted: None,
+            icp_s: 0.0,
+            turned: None,
+        };
+        try_turns(&models, s, &mut p, &icp, &cfg);
+        let off = cfpose_geom::pose::re(&p.pose.r, &gt.r).to_degrees();
+        assert_eq!(p.turned, Some(true), "{:?}", s.id);
+        assert!(off < 10.0, "{:?}: {off:.1}° from GT", s.id);
+        assert!((p.pose.t - gt.t).norm() < 0.01);
+        assert!(p.icp_s > 0.0);
+        // Without surface points nothing is tried.
+        let mut q = p.clone();
+        q.turned = None;
+        try_turns(&Default::default(), s, &mut q, &icp, &cfg);
+        assert_eq!((q.pose, q.turned), (p.pose, None));
     }
 }

@@ -185,6 +185,13 @@ impl ObjectPose {
         self.inner.icp_accepted
     }
 
+    /// Whether a turn hypothesis (`Estimator(..., turns=True)`) replaced the pose: `None`
+    /// when they were not tried.
+    #[getter]
+    fn turned(&self) -> Option<bool> {
+        self.inner.turned
+    }
+
     /// The estimator's pose before refinement.
     #[getter]
     fn unrefined(&self) -> Pose {
@@ -327,7 +334,8 @@ impl Estimator {
     #[pyo3(signature = (
         weights_dir, device = "cpu", *, seg = None, refine = DEFAULT_REFINE_ITERATIONS,
         objects = None, min_mask_pixels = DEFAULT_MIN_MASK_PIXELS,
-        min_fraction = DEFAULT_MIN_FRACTION_OF_LARGEST, threads = 0, icp = false
+        min_fraction = DEFAULT_MIN_FRACTION_OF_LARGEST, threads = 0, icp = false,
+        turns = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -341,6 +349,7 @@ impl Estimator {
         min_fraction: f64,
         threads: usize,
         icp: bool,
+        turns: bool,
     ) -> Result<Self> {
         let dev = self::device(device, threads)?;
         let dir = weights_dir.clone();
@@ -350,7 +359,8 @@ impl Estimator {
                 objects: objects.clone(),
                 min_mask_pixels,
                 min_fraction_of_largest: min_fraction,
-                icp: icp.then(cfpose_geom::icp::IcpConfig::default),
+                icp: (icp || turns).then(cfpose_geom::icp::IcpConfig::default),
+                turns: turns.then(cfpose_geom::turns::TurnConfig::default),
                 ..EstimateOptions::default()
             });
             for id in objects.iter().flatten() {

@@ -187,15 +187,20 @@ pub fn init_weights(
             None,
         ),
         None => {
-            let points: BTreeMap<u32, Vec<[f64; 3]>> = cfpose_data::objects::builtin_objects()
-                .into_iter()
-                .map(|o| {
-                    let p = o
-                        .mesh
-                        .surface_points(checkpoint::POINTS_PER_OBJECT, u64::from(o.obj_id));
-                    (o.obj_id, p)
-                })
-                .collect();
+            // The built-in objects' surface samples, coloured as they are drawn (the
+            // printed box through its texture, the others by their vertex colours).
+            let points: BTreeMap<u32, cfpose_data::mesh::SurfaceSamples> =
+                cfpose_data::objects::builtin_objects()
+                    .into_iter()
+                    .map(|o| {
+                        let p = o.mesh.surface_samples(
+                            checkpoint::POINTS_PER_OBJECT,
+                            u64::from(o.obj_id),
+                            o.texture.as_ref(),
+                        );
+                        (o.obj_id, p)
+                    })
+                    .collect();
             (ObjectEntry::builtin(), Some(points))
         }
     };
@@ -209,7 +214,7 @@ pub fn init_weights(
         let card = ModelCard::new(config, objects, format!("cfpose.init_weights(seed={seed})"))?;
         Bundle::new(card, tch::Device::Cpu)?.save(&dir)?;
         if let Some(p) = points {
-            checkpoint::save_object_points(&dir, &p)?;
+            checkpoint::save_object_samples(&dir, &p)?;
         }
         Ok(())
     })?;

@@ -430,19 +430,20 @@ fn icp_runs_on_request_says_when_it_cannot_and_checks_its_settings() {
     let tmp = tempfile::tempdir().unwrap();
     let w = weights(tmp.path());
     let f = frame_files(tmp.path());
-    // `predict --icp` into `out/NAME`: what it printed and the poses it wrote.
-    let run = |name: &str| {
+    // `predict --icp` (or FLAG) into `out/NAME`: what it printed and the poses it wrote.
+    let run_with = |name: &str, flag: &str| {
         let out = tmp.path().join(name);
         let text = ok(&predict_frame(
             s(&w),
             &f,
             s(&f.labels),
             &out,
-            &["--icp", "--no-overlay"],
+            &[flag, "--no-overlay"],
         ));
         let poses = cfpose_data::poses_file::PosesFile::read(&out.join("poses.json")).unwrap();
         (text, poses.frames.into_iter().next().unwrap())
     };
+    let run = |name: &str| run_with(name, "--icp");
     // Weights without surface points: a warning, and the poses are the networks'.
     let (text, bare) = run("bare");
     assert!(
@@ -469,6 +470,34 @@ fn icp_runs_on_request_says_when_it_cannot_and_checks_its_settings() {
         "{:?}",
         frame.timings_ms
     );
+    assert!(frame.objects.iter().all(|o| o.turned.is_none()));
+    // `--turns` (implies the ICP): every object says whether a turn was taken, and weights
+    // without point colours get a warning that the depth alone judges.
+    let (text, turned) = run_with("turns", "--turns");
+    assert!(
+        text.contains("no point colours") && text.contains("point_colours.safetensors"),
+        "{text}"
+    );
+    assert!(
+        turned
+            .objects
+            .iter()
+            .all(|o| o.turned.is_some() && o.icp_accepted.is_some()),
+        "{turned:?}"
+    );
+    let samples: std::collections::BTreeMap<u32, cfpose_data::mesh::SurfaceSamples> =
+        cfpose_data::objects::builtin_objects()
+            .into_iter()
+            .map(|o| {
+                let s = o
+                    .mesh
+                    .surface_samples(2000, u64::from(o.obj_id), o.texture.as_ref());
+                (o.obj_id, s)
+            })
+            .collect();
+    cfpose_net::checkpoint::save_object_samples(&w, &samples).unwrap();
+    let (text, _) = run_with("turns_coloured", "--turns");
+    assert!(!text.contains("no point colours"), "{text}");
     // Settings out of range name the flag and the field.
     let out = tmp.path().join("bad");
     let e = fails(&predict_frame(

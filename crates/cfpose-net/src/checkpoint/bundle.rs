@@ -8,7 +8,9 @@ use std::path::Path;
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
 use super::tensors::{load_varstore, read_safetensors, save_varstore, write_safetensors};
-use super::{ESTIMATOR_FILE, ModelCard, POINTS_FILE, POINTS_PER_OBJECT, REFINER_FILE};
+use super::{
+    ESTIMATOR_FILE, ModelCard, POINT_COLOURS_FILE, POINTS_FILE, POINTS_PER_OBJECT, REFINER_FILE,
+};
 use crate::model::{ModelConfig, PoseNet, PoseRefineNet};
 use crate::{NetError, Result};
 
@@ -140,6 +142,142 @@ pub fn save_object_points(dir: &Path, points: &BTreeMap<u32, Vec<[f64; 3]>>) -> 
         source,
     })?;
     write_safetensors(&dir.join(POINTS_FILE), &tensors)
+}
+
+/// Writes the colours of the objects' model points to `dir/`[`POINT_COLOURS_FILE`]
+/// (atomically), thinned as [`save_object_points`] thins the points, so the two files stay
+/// in step; objects without colours are left out.
+pub fn save_object_colours(dir: &Path, colours: &BTreeMap<u32, Vec<[u8; 3]>>) -> Result<()> {
+    let tensors: Vec<(String, Tensor)> = colours
+        .iter()
+        .filter(|(_, c)| !c.is_empty())
+        .map(|(id, c)| {
+            let step = c.len().div_ceil(POINTS_PER_OBJECT).max(1);
+            let flat: Vec<u8> = c.iter().step_by(step).flatten().copied().collect();
+            let n = (flat.len() / 3) as i64;
+            (
+                format!("obj_{id:06}"),
+                Tensor::from_slice(&flat).view([n, 3]),
+            )
+        })
+        .collect();
+    fs::create_dir_all(dir).map_err(|source| NetError::CheckpointIo {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    write_safetensors(&dir.join(POINT_COLOURS_FILE), &tensors)
+}
+
+/// The objects' surface samples as training keeps them: drawn from each object's full mesh
+/// (`mesh_path`, with its texture or vertex colours) when the dataset has one, else from its
+/// evaluation model, [`POINTS_PER_OBJECT`] per object, seeded by the object id.
+pub fn object_surface_samples(
+    objects: &BTreeMap<u32, cfpose_data::ObjectInfo>,
+) -> Result<BTreeMap<u32, cfpose_data::mesh::SurfaceSamples>> {
+    let mut out = BTreeMap::new();
+    for (id, info) in objects {
+        let path = info
+            .mesh_path
+            .as_ref()
+            .filter(|p| p.is_file())
+            .unwrap_or(&info.eval_model_path);
+        let mesh = cfpose_data::mesh::load_mesh(path, info.eval_model_unit)?;
+        let texture = mesh
+            .texture_path
+            .as_ref()
+            .filter(|t| t.is_file())
+            .and_then(|t| match cfpose_data::imageio::read_rgb(t, None) {
+                Ok(img) => Some(img),
+                Err(e) => {
+                    tracing::warn!(
+                        "{}: texture unusable ({e}); its surface samples take the vertex \
+                         colours, if any",
+                        path.display()
+                    );
+                    None
+                }
+            });
+        out.insert(
+            *id,
+            mesh.surface_samples(POINTS_PER_OBJECT, u64::from(*id), texture.as_ref()),
+        );
+    }
+    Ok(out)
+}
+
+/// Writes [`POINTS_FILE`] and, for the objects that have colours, [`POINT_COLOURS_FILE`]
+/// (removing a stale one when none has).
+pub fn save_object_samples(
+    dir: &Path,
+    samples: &BTreeMap<u32, cfpose_data::mesh::SurfaceSamples>,
+) -> Result<()> {
+    let points = samples
+        .iter()
+        .map(|(id, s)| (*id, s.points.clone()))
+        .collect();
+    save_object_points(dir, &points)?;
+    let colours: BTreeMap<u32, Vec<[u8; 3]>> = samples
+        .iter()
+        .filter_map(|(id, s)| Some((*id, s.colours.clone()?)))
+        .collect();
+    if colours.is_empty() {
+        let stale = dir.join(POINT_COLOURS_FILE);
+        if stale.is_file() {
+            fs::remove_file(&stale).map_err(|source| NetError::CheckpointIo {
+                path: stale,
+                source,
+            })?;
+        }
+        return Ok(());
+    }
+    save_object_colours(dir, &colours)
+}
+
+/// Reads `dir/`[`POINT_COLOURS_FILE`]: `None` when the folder has none. Each object's
+/// colours must match its points in `points` one for one.
+pub fn load_object_colours(
+    dir: &Path,
+    points: &BTreeMap<u32, Vec<[f64; 3]>>,
+) -> Result<Option<BTreeMap<u32, Vec<[u8; 3]>>>> {
+    let path = dir.join(POINT_COLOURS_FILE);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let mut out = BTreeMap::new();
+    for (name, t) in read_safetensors(&path)? {
+        let bad = |reason: String| NetError::Checkpoint {
+            path: path.clone(),
+            reason: format!("{name}: {reason}"),
+        };
+        let id: u32 = name
+            .strip_prefix("obj_")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| bad("expected a tensor named obj_NNNNNN".into()))?;
+        if t.dim() != 2 || t.size()[1] != 3 || t.kind() != Kind::Uint8 {
+            return Err(bad(format!(
+                "shape {:?} of {:?}, expected [P, 3] of u8",
+                t.size(),
+                t.kind()
+            )));
+        }
+        let flat: Vec<u8> = Vec::try_from(t.contiguous().view([-1]))?;
+        let n = flat.len() / 3;
+        match points.get(&id) {
+            Some(p) if p.len() == n => {}
+            Some(p) => {
+                return Err(bad(format!(
+                    "{n} colours for {} points in {POINTS_FILE}",
+                    p.len()
+                )));
+            }
+            None => return Err(bad(format!("no points for this object in {POINTS_FILE}"))),
+        }
+        out.insert(
+            id,
+            flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        );
+    }
+    Ok(Some(out))
 }
 
 /// Reads `dir/`[`POINTS_FILE`]: `None` when the folder has none (imported weights).

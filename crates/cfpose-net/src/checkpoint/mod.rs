@@ -42,7 +42,10 @@ pub mod card;
 pub mod import;
 pub mod tensors;
 
-pub use bundle::{Bundle, Network, load_object_points, save_object_points};
+pub use bundle::{
+    Bundle, Network, load_object_colours, load_object_points, object_surface_samples,
+    save_object_colours, save_object_points, save_object_samples,
+};
 pub(crate) use card::{
     CardFile, card_from_toml, card_to_toml, nested_problem, read_card, validate_card, write_card,
 };
@@ -69,5 +72,9 @@ pub const MODEL_CARD_FORMAT: u32 = 1;
 /// `obj_NNNNNN`), for overlays, 3D boxes and the depth ICP at prediction time: surface samples
 /// of the mesh ([`cfpose_data::mesh::Mesh::surface_points`]; runs before ICP kept the vertices).
 pub const POINTS_FILE: &str = "points.safetensors";
+/// Optional beside [`POINTS_FILE`]: the colours of those points (one `[P, 3]` u8 tensor per
+/// object, named as its points), for the appearance check of the turn hypotheses
+/// (`cfpose_geom::turns`). Runs before it have none.
+pub const POINT_COLOURS_FILE: &str = "point_colours.safetensors";
 /// Model points kept per object in [`POINTS_FILE`].
 pub const POINTS_PER_OBJECT: usize = 2000;

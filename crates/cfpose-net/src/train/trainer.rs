@@ -91,15 +91,10 @@ impl Trainer {
         let bundle = Bundle::new(card, device)?;
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         cfpose_data::io::write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
-        let mut points = std::collections::BTreeMap::new();
-        for (id, info) in &train_ds.objects {
-            let mesh = cfpose_data::mesh::load_mesh(&info.eval_model_path, info.eval_model_unit)?;
-            points.insert(
-                *id,
-                mesh.surface_points(checkpoint::POINTS_PER_OBJECT, u64::from(*id)),
-            );
-        }
-        checkpoint::save_object_points(dir, &points)?;
+        checkpoint::save_object_samples(
+            dir,
+            &checkpoint::object_surface_samples(&train_ds.objects)?,
+        )?;
         let state = TrainState {
             epoch: 0,
             batch_in_epoch: 0,

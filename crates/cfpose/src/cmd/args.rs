@@ -178,12 +178,18 @@ pub struct IcpArgs {
     /// outliers, centimetres (the gate then shrinks with the fit).
     #[arg(long, default_value_t = IcpConfig::default().max_correspondence_m * 100.0)]
     pub icp_max_distance_cm: f64,
+    /// After the ICP (implies --icp), also try each non-symmetric object's pose turned by
+    /// quarter and half turns about its principal axes, fit each to the depth, and keep the
+    /// one that explains the most depth and best matches the object's surface colours
+    /// (weights trained by this version carry them; older ones compare the depth only).
+    #[arg(long)]
+    pub turns: bool,
 }
 
 impl IcpArgs {
     /// The ICP settings, or `None` without `--icp`.
     pub fn config(&self) -> anyhow::Result<Option<IcpConfig>> {
-        if !self.icp {
+        if !self.icp && !self.turns {
             return Ok(None);
         }
         let cfg = IcpConfig {
@@ -195,12 +201,36 @@ impl IcpArgs {
         Ok(Some(cfg))
     }
 
+    /// The turn hypotheses' settings, or `None` without `--turns`.
+    pub fn turns_config(&self) -> Option<cfpose_geom::turns::TurnConfig> {
+        self.turns.then(cfpose_geom::turns::TurnConfig::default)
+    }
+
     /// Warns when --icp is asked of weights that carry no surface points for some objects
     /// (imported weights, or a folder without `points.safetensors`): those objects keep the
     /// networks' poses.
     pub fn warn_if_unusable(&self, est: &cfpose_net::infer::Estimator, weights: &std::path::Path) {
-        if !self.icp {
+        if !self.icp && !self.turns {
             return;
+        }
+        if self.turns {
+            let bare: Vec<u32> = est
+                .obj_ids()
+                .into_iter()
+                .filter(|id| {
+                    est.point_colours
+                        .as_ref()
+                        .is_none_or(|c| c.get(id).is_none())
+                })
+                .collect();
+            if !bare.is_empty() {
+                eprintln!(
+                    "warning: --turns: {} has no point colours ({}) for objects {bare:?}; \
+                     their turns are judged by the depth alone",
+                    weights.display(),
+                    cfpose_net::checkpoint::POINT_COLOURS_FILE
+                );
+            }
         }
         let missing: Vec<u32> = est
             .obj_ids()

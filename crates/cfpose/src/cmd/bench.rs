@@ -142,6 +142,7 @@ fn fresh_estimator(args: &BenchArgs, device: cfpose_net::Device) -> anyhow::Resu
         precision: cfpose_net::engine::Precision::F32,
         trained_crop: preset.default_crop(),
         object_points: None,
+        point_colours: None,
         icp_index: Default::default(),
         options: EstimateOptions::default(),
         segmenter: None,

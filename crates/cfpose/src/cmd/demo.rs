@@ -5,8 +5,8 @@
 //! named by a crop classifier) and the pose network
 //! (`small` preset, `v2` fusion: estimator, then refiner) on the CPU within one time budget,
 //! segments the test frames, estimates poses from the segmented masks and, beside them, from
-//! the GT masks, with and without refinement and refined then fitted to the depth (ICP),
-//! scores all six (the paper's YCB-Video metrics first), draws overlays of a few test frames and prints where everything is. The run folder
+//! the GT masks, with and without refinement, refined then fitted to the depth (ICP), and
+//! with the turn hypotheses checked against depth and colour after the ICP, scores all eight (the paper's YCB-Video metrics first), draws overlays of a few test frames and prints where everything is. The run folder
 //! holds the segmentation weights in `segmentation/`, so `cfpose predict --weights RUN` works
 //! on a raw RGB-D frame as it is.
 //!
@@ -26,6 +26,7 @@ use cfpose_data::model_set::{ModelSetConfig, SymmetryFit, UnitChoice, build_mode
 use cfpose_data::sample::CropMode;
 use cfpose_data::synth::{self, CameraPreset, OutputMode, SynthConfig, builtin_synth_objects};
 use cfpose_geom::icp::IcpConfig;
+use cfpose_geom::turns::TurnConfig;
 use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
@@ -45,7 +46,7 @@ pub const DEMO_TEST: (u32, u32) = (8, 5);
 /// Validation scenes × frames (model selection and the schedule look at these, never at
 /// the test split).
 pub const DEMO_VAL: (u32, u32) = (4, 5);
-/// Minutes kept back from the budget for segmenting the test split, inference (six passes),
+/// Minutes kept back from the budget for segmenting the test split, inference (eight passes),
 /// evaluation and overlays.
 pub const DEMO_RESERVE_MINUTES: f64 = 1.5;
 /// The share of the training minutes the segmentation network gets (the pose network the
@@ -426,7 +427,8 @@ struct Refined {
 }
 
 /// Segments `dataset` into `out/seg_labels`, infers from the segmented and from the GT masks,
-/// with and without refinement, and refined with the depth ICP after it (`refined_icp`),
+/// with and without refinement, and refined with the depth ICP after it (`refined_icp`), then
+/// with the turn hypotheses too (`refined_turns`),
 /// writes `out/results_*.csv` and `out/eval_*/`, prints the paper's metrics first (rows
 /// prefixed with `what`) and the per-object table of the refined poses, and returns the
 /// refined poses (the networks' own, without ICP).
@@ -450,17 +452,19 @@ fn score_split(
     );
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));
     println!(
-        "  {:<36} {:>11} {:>12} {:>9} {:>10} {:>12}  ms/image",
+        "  {:<40} {:>11} {:>12} {:>9} {:>10} {:>12}  ms/image",
         "", "ADD(-S) AUC", "ADD(-S)<2cm", "ADD-S AUC", "ADD-S<2cm", "ADD(-S)<0.1d"
     );
     let mut refined = Refined::default();
     let mut per_object = Vec::new();
-    for (name, label, refine, icp) in [
-        ("estimator", "estimator", 0usize, false),
-        ("refined", "refined", 2, false),
-        ("refined_icp", "refined + ICP", 2, true),
+    for (name, label, refine, icp, turns) in [
+        ("estimator", "estimator", 0usize, false, false),
+        ("refined", "refined", 2, false, false),
+        ("refined_icp", "refined + ICP", 2, true, false),
+        ("refined_turns", "refined + ICP + turns", 2, true, true),
     ] {
         est.options.icp = icp.then(IcpConfig::default);
+        est.options.turns = turns.then(TurnConfig::default);
         for (masks_name, masks) in [
             ("segmented", MaskInput::LabelDir(labels.clone())),
             ("gt", MaskInput::Gt),
@@ -474,7 +478,7 @@ fn score_split(
             let (report, _) = write_report(&ev, &out.join(format!("eval_{tag}")))?;
             let s = &report.overall;
             println!(
-                "  {:<36} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
+                "  {:<40} {:>11} {:>12} {:>9} {:>10} {:>12}  {:.0}",
                 format!("{what}{label}, {masks_name} masks"),
                 f(s.ad_auc),
                 f(s.ad_lt_2cm),

@@ -591,18 +591,19 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
                 })?;
             }
             let refine = if est.has_refiner() { args.refine } else { 0 };
-            let mut variants = vec![(refine, None)];
+            let mut variants = vec![(refine, None, None)];
             if let Some(icp) = args.icp.config()? {
-                variants.push((refine, Some(icp)));
+                variants.push((refine, Some(icp), args.icp.turns_config()));
             }
             if refine > 0 {
-                variants.push((0, None));
+                variants.push((0, None, None));
             }
-            for (refine, icp) in variants {
+            for (refine, icp, turns) in variants {
                 est.options = EstimateOptions {
                     refine,
                     seed: args.seed,
                     icp,
+                    turns,
                     ..EstimateOptions::default()
                 };
                 let mut suffix = match (est.has_refiner(), refine) {
@@ -612,6 +613,9 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
                 };
                 if icp.is_some() {
                     suffix.push_str(" + ICP");
+                }
+                if turns.is_some() {
+                    suffix.push_str(" + turns");
                 }
                 let masks = if args.gt_masks { ", gt masks" } else { "" };
                 let p = NetPerception {

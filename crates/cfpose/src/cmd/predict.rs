@@ -130,6 +130,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             min_mask_pixels: args.min_mask_pixels,
             min_fraction_of_largest: args.min_fraction,
             icp: args.icp.config()?,
+            turns: args.icp.turns_config(),
             ..EstimateOptions::default()
         });
     args.icp.warn_if_unusable(&est, &args.weights);

@@ -1,0 +1,451 @@
+//! Turn hypotheses: the pose networks often get an object's position right and its rotation
+//! a quarter or half turn wrong (a box read back to front, a mug with its handle on the other
+//! side, a bottle upside down). Those errors are out of the depth ICP's reach ([`crate::icp`]
+//! is local), and on a shape that is nearly the same after the turn the depth alone cannot
+//! tell them apart; the object's colours can.
+//!
+//! [`best_turn`] tries the start pose and its turns about the model's three principal axes
+//! through its centroid ([`TurnConfig::steps`] per full turn), fits each to the depth with the
+//! ICP, and scores each fit by
+//!
+//! * the share of observed points within [`TurnConfig::inlier_m`] of the model surface, and
+//! * when the model has colours ([`IcpModel::with_colours`]), how well the colours of those
+//!   matched model points correlate with the observed colours: the normalised
+//!   cross-correlation per channel, which a change of exposure, white balance or the image
+//!   normalisation of the networks (an affine map per channel) leaves unchanged.
+//!
+//! A hypothesis replaces the start only when it scores [`TurnConfig::margin`] higher, so a
+//! good start is kept when the evidence is even (a plain box turned half way fits as well).
+//! Objects whose symmetry the metric already forgives gain nothing from this; the caller skips
+//! them.
+
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+
+use crate::Pose;
+use crate::Vec3;
+use crate::icp::{IcpConfig, IcpModel, refine};
+use crate::pose::axis_angle;
+
+/// Fewer matched points than this and a fit's colours are not compared.
+const MIN_COLOUR_PAIRS: usize = 20;
+
+/// A channel whose colours vary less than this (standard deviation, 0..255 units) over the
+/// matched points carries no pattern to compare.
+const MIN_CHANNEL_STD: f64 = 4.0;
+
+/// How [`best_turn`] runs. Lengths in metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TurnConfig {
+    /// Turns per full revolution about each principal axis: 12 (the default) tries every
+    /// 30° (11 hypotheses per axis, 33 besides the start), so every start error about one
+    /// axis comes within 15° of a hypothesis, in the ICP's reach; 4 tries the quarter and
+    /// half turns, 2 only the half turns.
+    pub steps: usize,
+    /// An observed point within this distance of its nearest model point is an inlier.
+    pub inlier_m: f64,
+    /// Weight of the colour correlation (-1..1) beside the inlier share (0..1).
+    pub colour_weight: f64,
+    /// A hypothesis must beat the start's score by this much to replace it.
+    pub margin: f64,
+    /// Every hypothesis is first fitted and scored on this many observed points (evenly
+    /// spread over the list) with [`Self::screen_iterations`] ICP iterations...
+    pub screen_points: usize,
+    /// ... (see [`Self::screen_points`])...
+    pub screen_iterations: usize,
+    /// ... and the best this many go on to the full fit on every point.
+    pub finalists: usize,
+}
+
+impl Default for TurnConfig {
+    fn default() -> Self {
+        Self {
+            steps: 12,
+            inlier_m: 0.01,
+            colour_weight: 1.0,
+            margin: 0.05,
+            screen_points: 256,
+            screen_iterations: 6,
+            finalists: 3,
+        }
+    }
+}
+
+impl TurnConfig {
+    /// Checks that every field is in range; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(2..=36).contains(&self.steps) {
+            return Err(format!(
+                "turns.steps must be in 2..=36 (turns per revolution), got {}",
+                self.steps
+            ));
+        }
+        for (name, v) in [
+            ("inlier_m", self.inlier_m),
+            ("colour_weight", self.colour_weight),
+            ("margin", self.margin),
+        ] {
+            if !v.is_finite() || v < 0.0 || (name == "inlier_m" && v == 0.0) {
+                return Err(format!(
+                    "turns.{name} must be finite and {}, got {v}",
+                    if name == "inlier_m" {
+                        "positive"
+                    } else {
+                        "non-negative"
+                    }
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How well a pose explains the observed points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitScore {
+    /// Share of the observed points within [`TurnConfig::inlier_m`] of the model.
+    pub inliers: f64,
+    /// Mean normalised cross-correlation of matched model and observed colours over the
+    /// channels that vary; `None` without model colours, observed colours or enough pairs.
+    pub colour: Option<f64>,
+    /// `inliers + colour_weight * colour` (colour counted as 0 when `None`).
+    pub total: f64,
+}
+
+/// What [`best_turn`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TurnOutcome {
+    /// The chosen pose (the start when no hypothesis beat it).
+    pub pose: Pose,
+    /// Whether a turned hypothesis replaced the start.
+    pub turned: bool,
+    /// Hypotheses scored, the start included.
+    pub hypotheses: usize,
+    /// The start's score.
+    pub start: FitScore,
+    /// The chosen pose's score.
+    pub chosen: FitScore,
+}
+
+/// Scores `pose` against `observed` (camera-frame points) and, when given, their colours
+/// (`observed_rgb`, one per point, any per-channel affine scale).
+pub fn score(
+    model: &IcpModel,
+    observed: &[Vec3],
+    observed_rgb: Option<&[[f32; 3]]>,
+    pose: &Pose,
+    cfg: &TurnConfig,
+) -> FitScore {
+    let rt = pose.r.transpose();
+    let gate = cfg.inlier_m * cfg.inlier_m;
+    let (mut inliers, mut valid) = (0usize, 0usize);
+    // Sums per channel for the correlation: model m, observed o.
+    let mut sums = [[0.0f64; 5]; 3]; // m, o, mm, oo, mo
+    let mut pairs = 0usize;
+    for (i, p) in observed.iter().enumerate() {
+        if !p.iter().all(|c| c.is_finite()) {
+            continue;
+        }
+        valid += 1;
+        let q = rt * (Vector3::from(*p) - pose.t);
+        let Some((j, d2)) = model.tree.nearest(&[q.x, q.y, q.z]) else {
+            continue;
+        };
+        if d2 > gate {
+            continue;
+        }
+        inliers += 1;
+        if let (Some(mc), Some(oc)) = (&model.colours, observed_rgb.and_then(|o| o.get(i))) {
+            pairs += 1;
+            for k in 0..3 {
+                let (m, o) = (f64::from(mc[j][k]), f64::from(oc[k]));
+                let s = &mut sums[k];
+                s[0] += m;
+                s[1] += o;
+                s[2] += m * m;
+                s[3] += o * o;
+                s[4] += m * o;
+            }
+        }
+    }
+    let inliers = if valid == 0 {
+        0.0
+    } else {
+        inliers as f64 / valid as f64
+    };
+    let colour = (pairs >= MIN_COLOUR_PAIRS)
+        .then(|| {
+            let n = pairs as f64;
+            let ncc: Vec<f64> = sums
+                .iter()
+                .filter_map(|s| {
+                    let vm = s[2] / n - (s[0] / n).powi(2);
+                    let vo = s[3] / n - (s[1] / n).powi(2);
+                    // The model's spread in 0..255 units; the observed side may be rescaled,
+                    // so only its being non-zero is asked.
+                    (vm.sqrt() >= MIN_CHANNEL_STD && vo > 1e-12)
+                        .then(|| (s[4] / n - s[0] / n * s[1] / n) / (vm * vo).sqrt())
+                })
+                .collect();
+            (!ncc.is_empty()).then(|| ncc.iter().sum::<f64>() / ncc.len() as f64)
+        })
+        .flatten();
+    FitScore {
+        inliers,
+        colour,
+        total: inliers + cfg.colour_weight * colour.unwrap_or(0.0),
+    }
+}
+
+/// The model's centroid and principal axes (object frame): the axes the hypotheses turn
+/// about.
+fn principal_axes(points: &[Vec3]) -> (Vector3<f64>, [Vector3<f64>; 3]) {
+    let n = points.len().max(1) as f64;
+    let c = points
+        .iter()
+        .fold(Vector3::zeros(), |a, p| a + Vector3::from(*p))
+        / n;
+    let cov = points.iter().fold(Matrix3::zeros(), |a, p| {
+        let d = Vector3::from(*p) - c;
+        a + d * d.transpose()
+    });
+    let eig = SymmetricEigen::new(cov);
+    let axis = |k: usize| eig.eigenvectors.column(k).into_owned();
+    (c, [axis(0), axis(1), axis(2)])
+}
+
+/// The start pose turned by `angle` about `axis` (object frame) through `centre`: the object's
+/// centre stays where the start put it.
+fn turned(start: &Pose, centre: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Pose {
+    let q = axis_angle((*axis).into(), angle);
+    let r = start.r * q;
+    Pose::new(r, start.t + start.r * centre - r * centre)
+}
+
+/// Tries `start` and its turns (module documentation), each fitted to `observed` by the ICP
+/// under `icp`, and returns the best by [`score`], the start unless a turn beats it by
+/// [`TurnConfig::margin`]. `start` itself is scored as given (fit it first if it should be).
+pub fn best_turn(
+    model: &IcpModel,
+    observed: &[Vec3],
+    observed_rgb: Option<&[[f32; 3]]>,
+    start: &Pose,
+    icp: &IcpConfig,
+    cfg: &TurnConfig,
+) -> TurnOutcome {
+    let start_score = score(model, observed, observed_rgb, start, cfg);
+    let mut best = (*start, start_score);
+    let mut hypotheses = 1;
+    if !model.points.is_empty() {
+        let (centre, axes) = principal_axes(&model.points);
+        // The screen: every turn, a short fit on a subset of the points.
+        let step = observed.len().div_ceil(cfg.screen_points.max(1)).max(1);
+        let few: Vec<Vec3> = observed.iter().step_by(step).copied().collect();
+        let few_rgb: Option<Vec<[f32; 3]>> =
+            observed_rgb.map(|c| c.iter().step_by(step).copied().collect());
+        let quick = IcpConfig {
+            iterations: cfg.screen_iterations.max(1),
+            min_pairs: icp.min_pairs.min(few.len().max(3)),
+            ..*icp
+        };
+        let mut screened: Vec<(f64, Pose)> = Vec::new();
+        for axis in &axes {
+            for k in 1..cfg.steps {
+                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
+                let h = turned(start, &centre, axis, angle);
+                let fitted = refine(model, &few, &h, &quick).pose;
+                let s = score(model, &few, few_rgb.as_deref(), &fitted, cfg);
+                screened.push((s.total, h));
+                hypotheses += 1;
+            }
+        }
+        screened.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // The finalists: the full fit from their turned starts, scored on every point.
+        for (_, h) in screened.iter().take(cfg.finalists.max(1)) {
+            let fitted = refine(model, observed, h, icp).pose;
+            let s = score(model, observed, observed_rgb, &fitted, cfg);
+            if s.total > best.1.total {
+                best = (fitted, s);
+            }
+        }
+    }
+    let turned = best.1.total > start_score.total + cfg.margin;
+    TurnOutcome {
+        pose: if turned { best.0 } else { *start },
+        turned,
+        hypotheses,
+        start: start_score,
+        chosen: if turned { best.1 } else { start_score },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::re;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Samples of a `sx x sy x sz` box centred on the origin with their colour: a red box whose
+    /// +x half of the top face (+z) carries a yellow band, so a half turn about z looks the same
+    /// in the depth but not in the colours.
+    fn printed_box(n: usize, size: [f64; 3], seed: u64) -> (Vec<Vec3>, Vec<[u8; 3]>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let areas = [size[1] * size[2], size[0] * size[2], size[0] * size[1]];
+        let total: f64 = areas.iter().sum::<f64>() * 2.0;
+        let mut pts = Vec::with_capacity(n);
+        let mut cols = Vec::with_capacity(n);
+        for _ in 0..n {
+            let mut pick = rng.random::<f64>() * total;
+            let mut axis = 0;
+            while pick > 2.0 * areas[axis] && axis < 2 {
+                pick -= 2.0 * areas[axis];
+                axis += 1;
+            }
+            let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let mut p = [0.0; 3];
+            for k in 0..3 {
+                p[k] = if k == axis {
+                    sign * size[k] / 2.0
+                } else {
+                    (rng.random::<f64>() - 0.5) * size[k]
+                };
+            }
+            let band = axis == 2 && sign > 0.0 && p[0] > 0.02 && p[0] < 0.06;
+            cols.push(if band { [240, 210, 60] } else { [200, 40, 30] });
+            pts.push(p);
+        }
+        (pts, cols)
+    }
+
+    /// What the camera sees of the box at `gt`: the points whose face looks at the camera
+    /// (top and front), with their colours scaled and shifted as a camera's exposure would.
+    fn observe(pts: &[Vec3], cols: &[[u8; 3]], gt: &Pose) -> (Vec<Vec3>, Vec<[f32; 3]>) {
+        let mut obs = Vec::new();
+        let mut rgb = Vec::new();
+        for (p, c) in pts.iter().zip(cols) {
+            let cam = gt.r * Vector3::from(*p) + gt.t;
+            // Visible if the point is on the camera's side of the box centre along the
+            // direction to the camera: a crude but sufficient test for a convex box.
+            let to_cam = -(gt.t).normalize();
+            let local = gt.r * Vector3::from(*p);
+            if local.dot(&to_cam) > 0.0 {
+                obs.push([cam.x, cam.y, cam.z]);
+                rgb.push(c.map(|v| 0.7 * f32::from(v) + 12.0));
+            }
+        }
+        (obs, rgb)
+    }
+
+    fn scene() -> (IcpModel, Vec<Vec3>, Vec<[f32; 3]>, Pose) {
+        let (pts, cols) = printed_box(3000, [0.16, 0.10, 0.05], 3);
+        let gt = Pose::new(
+            axis_angle([1.0, 0.0, 0.0], 2.3) * axis_angle([0.0, 0.0, 1.0], 0.4),
+            Vector3::new(0.05, -0.02, 0.7),
+        );
+        let (obs, rgb) = observe(&pts, &cols, &gt);
+        let model = IcpModel::new(&pts).with_colours(&cols).unwrap();
+        (model, obs, rgb, gt)
+    }
+
+    #[test]
+    fn the_colours_undo_a_half_turn_the_depth_cannot_see() {
+        let (model, obs, rgb, gt) = scene();
+        let (centre, _) = principal_axes(model.points());
+        // The network's answer: right place, read back to front (half a turn about the box's
+        // thin axis, z), a little off besides.
+        let start = turned(
+            &Pose::new(gt.r * axis_angle([0.3, 0.2, 1.0], 0.05), gt.t),
+            &centre,
+            &Vector3::z(),
+            std::f64::consts::PI,
+        );
+        assert!(re(&start.r, &gt.r) > 3.0);
+        let cfg = TurnConfig::default();
+        let out = best_turn(
+            &model,
+            &obs,
+            Some(&rgb),
+            &start,
+            &IcpConfig::default(),
+            &cfg,
+        );
+        assert!(out.turned, "{out:?}");
+        assert!(
+            re(&out.pose.r, &gt.r) < 5f64.to_radians(),
+            "turned to {:.1} deg off",
+            re(&out.pose.r, &gt.r).to_degrees()
+        );
+        assert!((out.pose.t - gt.t).norm() < 0.01);
+        assert!(out.chosen.colour.unwrap() > 0.9, "{out:?}");
+        assert!(out.start.colour.unwrap() < 0.5, "{out:?}");
+        // Without the colours the two are even and the start is kept.
+        let plain = IcpModel::new(model.points());
+        let out = best_turn(&plain, &obs, None, &start, &IcpConfig::default(), &cfg);
+        assert!(!out.turned, "{out:?}");
+        assert_eq!(out.pose, start);
+    }
+
+    #[test]
+    fn the_depth_undoes_a_quarter_turn_and_a_right_start_is_kept() {
+        let (model, obs, rgb, gt) = scene();
+        let (centre, _) = principal_axes(model.points());
+        let start = turned(&gt, &centre, &Vector3::z(), std::f64::consts::FRAC_PI_2);
+        let plain = IcpModel::new(model.points());
+        let cfg = TurnConfig::default();
+        let out = best_turn(&plain, &obs, None, &start, &IcpConfig::default(), &cfg);
+        assert!(out.turned, "{out:?}");
+        // Without colours a half turn of the box fits the depth as well as the truth.
+        let off = re(&out.pose.r, &gt.r).to_degrees();
+        assert!(off < 3.0 || (off - 180.0).abs() < 3.0, "{off:.1} deg off");
+        assert!(
+            out.chosen.inliers > 0.95 && out.start.inliers < 0.8,
+            "{out:?}"
+        );
+        // With them it lands on the truth.
+        let out = best_turn(
+            &model,
+            &obs,
+            Some(&rgb),
+            &start,
+            &IcpConfig::default(),
+            &cfg,
+        );
+        assert!(re(&out.pose.r, &gt.r).to_degrees() < 3.0, "{out:?}");
+        // From the truth nothing beats the start.
+        let out = best_turn(&model, &obs, Some(&rgb), &gt, &IcpConfig::default(), &cfg);
+        assert!(!out.turned, "{out:?}");
+        assert_eq!(out.hypotheses, 34);
+    }
+
+    #[test]
+    fn scores_and_config_checks() {
+        let (model, obs, rgb, gt) = scene();
+        let cfg = TurnConfig::default();
+        let s = score(&model, &obs, Some(&rgb), &gt, &cfg);
+        assert!(s.inliers > 0.99 && s.colour.unwrap() > 0.99, "{s:?}");
+        assert!((s.total - (s.inliers + cfg.colour_weight * s.colour.unwrap())).abs() < 1e-12);
+        // Far away: nothing matches, no colours to compare.
+        let away = Pose::new(gt.r, gt.t + Vector3::new(0.5, 0.0, 0.0));
+        let s = score(&model, &obs, Some(&rgb), &away, &cfg);
+        assert_eq!((s.inliers, s.colour), (0.0, None));
+        assert!(model.clone().with_colours(&[[0, 0, 0]]).is_err());
+        assert!(cfg.validate().is_ok());
+        for bad in [
+            TurnConfig { steps: 1, ..cfg },
+            TurnConfig {
+                inlier_m: 0.0,
+                ..cfg
+            },
+            TurnConfig {
+                margin: f64::NAN,
+                ..cfg
+            },
+            TurnConfig {
+                colour_weight: -1.0,
+                ..cfg
+            },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+}
