@@ -206,6 +206,25 @@ fn estimate_on_a_frame_reports_lost_masks_and_rejects_bad_ones() {
     assert!(e.contains("segmentation"), "{e}");
 }
 
+/// An object's pose record at `start`, as the networks would leave it (no ICP, no turns).
+fn object_pose(obj_id: u32, start: cfpose_geom::Pose) -> cfpose_net::infer::ObjectPose {
+    cfpose_net::infer::ObjectPose {
+        obj_id,
+        name: String::new(),
+        pose: start,
+        unrefined: start,
+        confidence: 0.5,
+        refine_iterations: 0,
+        estimator_s: 0.0,
+        refiner_s: 0.0,
+        segmentation_s: 0.0,
+        sampling_s: 0.0,
+        icp_accepted: None,
+        icp_s: 0.0,
+        turned: None,
+    }
+}
+
 /// A pose off by `dt` metres along x and `deg` degrees about y.
 fn nudged(p: &cfpose_geom::Pose, dt: f64, deg: f64) -> cfpose_geom::Pose {
     let r = cfpose_geom::pose::axis_angle([0.0, 1.0, 0.0], deg.to_radians()) * p.r;
@@ -214,7 +233,7 @@ fn nudged(p: &cfpose_geom::Pose, dt: f64, deg: f64) -> cfpose_geom::Pose {
 
 #[test]
 fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
-    use cfpose_net::infer::{ObjectPose, fit_depth, icp_models};
+    use cfpose_net::infer::{fit_depth, icp_models};
     let tmp = tempfile::tempdir().unwrap();
     let (ds, weights) = dataset_and_weights(tmp.path());
     // Surface points of each object, as training writes them.
@@ -244,21 +263,7 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
     for s in &batch.samples {
         let gt = s.pose.unwrap();
         let start = nudged(&gt, 0.01, 5.0);
-        let mut p = ObjectPose {
-            obj_id: s.obj_id,
-            name: String::new(),
-            pose: start,
-            unrefined: start,
-            confidence: 0.5,
-            refine_iterations: 0,
-            estimator_s: 0.0,
-            refiner_s: 0.0,
-            segmentation_s: 0.0,
-            sampling_s: 0.0,
-            icp_accepted: None,
-            icp_s: 0.0,
-            turned: None,
-        };
+        let mut p = object_pose(s.obj_id, start);
         fit_depth(&models, s, &mut p, &cfg);
         let err = (p.pose.t - gt.t).norm();
         let turn = cfpose_geom::pose::re(&p.pose.r, &gt.r).to_degrees();
@@ -301,7 +306,7 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
 #[test]
 fn the_turn_hypotheses_read_a_box_back_the_right_way_round_by_its_colours() {
     use cfpose_net::checkpoint::{object_surface_samples, save_object_samples};
-    use cfpose_net::infer::{ObjectPose, icp_models, try_turns};
+    use cfpose_net::infer::{icp_models, try_turns};
     let tmp = tempfile::tempdir().unwrap();
     let (ds, weights) = dataset_and_weights(tmp.path());
     // The dataset's models carry the printed box's texture, so its samples get colours, and
@@ -343,21 +348,7 @@ fn the_turn_hypotheses_read_a_box_back_the_right_way_round_by_its_colours() {
         let q = cfpose_geom::pose::axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI);
         let r = gt.r * q;
         let start = cfpose_geom::Pose::new(r, gt.t + gt.r * centre - r * centre);
-        let mut p = ObjectPose {
-            obj_id: s.obj_id,
-            name: String::new(),
-            pose: start,
-            unrefined: start,
-            confidence: 0.5,
-            refine_iterations: 0,
-            estimator_s: 0.0,
-            refiner_s: 0.0,
-            segmentation_s: 0.0,
-            sampling_s: 0.0,
-            icp_accepted: None,
-            icp_s: 0.0,
-            turned: None,
-        };
+        let mut p = object_pose(s.obj_id, start);
         try_turns(&models, s, &mut p, &icp, &cfg);
         let off = cfpose_geom::pose::re(&p.pose.r, &gt.r).to_degrees();
         assert_eq!(p.turned, Some(true), "{:?}", s.id);

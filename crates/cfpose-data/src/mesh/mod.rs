@@ -188,11 +188,13 @@ impl Mesh {
     }
 }
 
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
+/// `a - b`.
+pub(crate) fn sub(a: Vec3, b: Vec3) -> Vec3 {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
+/// `a x b`.
+pub(crate) fn cross(a: Vec3, b: Vec3) -> Vec3 {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],

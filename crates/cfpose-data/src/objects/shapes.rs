@@ -10,7 +10,7 @@ use std::collections::HashMap;
 
 use cfpose_geom::Vec3;
 
-use crate::mesh::Mesh;
+use crate::mesh::{Mesh, cross, sub};
 
 /// A colour as a function of a point (model frame, metres) and, where the builder knows one,
 /// an angle around the builder's axis in radians.
@@ -18,18 +18,6 @@ pub(crate) type ColorFn<'a> = &'a dyn Fn(Vec3, f64) -> [u8; 3];
 
 /// Positions closer than this (metres) are the same vertex when welding.
 const WELD_QUANTUM_M: f64 = 1e-7;
-
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
 
 fn dot(a: Vec3, b: Vec3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

@@ -119,45 +119,40 @@ impl Bundle {
 /// Writes the objects' model points to `dir/`[`POINTS_FILE`] (atomically), at most
 /// [`POINTS_PER_OBJECT`] per object, evenly spread over each list.
 pub fn save_object_points(dir: &Path, points: &BTreeMap<u32, Vec<[f64; 3]>>) -> Result<()> {
-    let tensors: Vec<(String, Tensor)> = points
-        .iter()
-        .filter(|(_, p)| !p.is_empty())
-        .map(|(id, p)| {
-            let step = p.len().div_ceil(POINTS_PER_OBJECT).max(1);
-            let flat: Vec<f32> = p
-                .iter()
-                .step_by(step)
-                .flatten()
-                .map(|&c| c as f32)
-                .collect();
-            let n = (flat.len() / 3) as i64;
-            (
-                format!("obj_{id:06}"),
-                Tensor::from_slice(&flat).view([n, 3]),
-            )
-        })
-        .collect();
-    fs::create_dir_all(dir).map_err(|source| NetError::CheckpointIo {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    write_safetensors(&dir.join(POINTS_FILE), &tensors)
+    save_per_object(dir, POINTS_FILE, points, |p| {
+        let flat: Vec<f32> = p.iter().flatten().map(|&c| c as f32).collect();
+        Tensor::from_slice(&flat)
+    })
 }
 
 /// Writes the colours of the objects' model points to `dir/`[`POINT_COLOURS_FILE`]
 /// (atomically), thinned as [`save_object_points`] thins the points, so the two files stay
 /// in step; objects without colours are left out.
 pub fn save_object_colours(dir: &Path, colours: &BTreeMap<u32, Vec<[u8; 3]>>) -> Result<()> {
-    let tensors: Vec<(String, Tensor)> = colours
+    save_per_object(dir, POINT_COLOURS_FILE, colours, |c| {
+        let flat: Vec<u8> = c.iter().flatten().copied().collect();
+        Tensor::from_slice(&flat)
+    })
+}
+
+/// Writes one `[P, 3]` tensor per object (`obj_NNNNNN`) to `dir/file`, each list thinned to at
+/// most [`POINTS_PER_OBJECT`] entries evenly spread over it; `flat` makes the flat tensor of
+/// the thinned entries.
+fn save_per_object<T: Clone>(
+    dir: &Path,
+    file: &str,
+    lists: &BTreeMap<u32, Vec<T>>,
+    flat: impl Fn(&[T]) -> Tensor,
+) -> Result<()> {
+    let tensors: Vec<(String, Tensor)> = lists
         .iter()
-        .filter(|(_, c)| !c.is_empty())
-        .map(|(id, c)| {
-            let step = c.len().div_ceil(POINTS_PER_OBJECT).max(1);
-            let flat: Vec<u8> = c.iter().step_by(step).flatten().copied().collect();
-            let n = (flat.len() / 3) as i64;
+        .filter(|(_, l)| !l.is_empty())
+        .map(|(id, l)| {
+            let step = l.len().div_ceil(POINTS_PER_OBJECT).max(1);
+            let kept: Vec<T> = l.iter().step_by(step).cloned().collect();
             (
                 format!("obj_{id:06}"),
-                Tensor::from_slice(&flat).view([n, 3]),
+                flat(&kept).view([kept.len() as i64, 3]),
             )
         })
         .collect();
@@ -165,7 +160,7 @@ pub fn save_object_colours(dir: &Path, colours: &BTreeMap<u32, Vec<[u8; 3]>>) ->
         path: dir.to_path_buf(),
         source,
     })?;
-    write_safetensors(&dir.join(POINT_COLOURS_FILE), &tensors)
+    write_safetensors(&dir.join(file), &tensors)
 }
 
 /// The objects' surface samples as training keeps them: drawn from each object's full mesh
@@ -233,6 +228,31 @@ pub fn save_object_samples(
     save_object_colours(dir, &colours)
 }
 
+/// The tensors of a per-object file ([`POINTS_FILE`], [`POINT_COLOURS_FILE`]) with the object
+/// id of each name (`obj_NNNNNN`); a name of another form is an error.
+fn read_object_tensors(path: &Path) -> Result<Vec<(u32, String, Tensor)>> {
+    read_safetensors(path)?
+        .into_iter()
+        .map(|(name, t)| {
+            let id = name
+                .strip_prefix("obj_")
+                .and_then(|s| s.parse().ok())
+                .ok_or_else(|| {
+                    object_error(path, &name, "expected a tensor named obj_NNNNNN".into())
+                })?;
+            Ok((id, name, t))
+        })
+        .collect()
+}
+
+/// The error of tensor `name` in the per-object file `path`.
+fn object_error(path: &Path, name: &str, reason: String) -> NetError {
+    NetError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: format!("{name}: {reason}"),
+    }
+}
+
 /// Reads `dir/`[`POINT_COLOURS_FILE`]: `None` when the folder has none. Each object's
 /// colours must match its points in `points` one for one.
 pub fn load_object_colours(
@@ -244,15 +264,8 @@ pub fn load_object_colours(
         return Ok(None);
     }
     let mut out = BTreeMap::new();
-    for (name, t) in read_safetensors(&path)? {
-        let bad = |reason: String| NetError::Checkpoint {
-            path: path.clone(),
-            reason: format!("{name}: {reason}"),
-        };
-        let id: u32 = name
-            .strip_prefix("obj_")
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| bad("expected a tensor named obj_NNNNNN".into()))?;
+    for (id, name, t) in read_object_tensors(&path)? {
+        let bad = |reason: String| object_error(&path, &name, reason);
         if t.dim() != 2 || t.size()[1] != 3 || t.kind() != Kind::Uint8 {
             return Err(bad(format!(
                 "shape {:?} of {:?}, expected [P, 3] of u8",
@@ -287,15 +300,8 @@ pub fn load_object_points(dir: &Path) -> Result<Option<BTreeMap<u32, Vec<[f64; 3
         return Ok(None);
     }
     let mut out = BTreeMap::new();
-    for (name, t) in read_safetensors(&path)? {
-        let bad = |reason: String| NetError::Checkpoint {
-            path: path.clone(),
-            reason: format!("{name}: {reason}"),
-        };
-        let id: u32 = name
-            .strip_prefix("obj_")
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| bad("expected a tensor named obj_NNNNNN".into()))?;
+    for (id, name, t) in read_object_tensors(&path)? {
+        let bad = |reason: String| object_error(&path, &name, reason);
         if t.dim() != 2 || t.size()[1] != 3 {
             return Err(bad(format!("shape {:?}, expected [P, 3]", t.size())));
         }
