@@ -15,9 +15,10 @@
 //!   normalisation of the networks (an affine map per channel) leaves unchanged.
 //!
 //! A hypothesis replaces the start only when it scores [`TurnConfig::margin`] higher, so a
-//! good start is kept when the evidence is even (a plain box turned half way fits as well).
-//! Objects whose symmetry the metric already forgives gain nothing from this; the caller skips
-//! them.
+//! good start is kept when the evidence is even (a plain box turned half way fits as well,
+//! and so does any turn an object's symmetry maps onto itself). Symmetric objects are worth
+//! trying all the same: a can is symmetric about its axis only, and one the network put upside
+//! down is an error the depth shows.
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 

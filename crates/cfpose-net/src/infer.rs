@@ -192,9 +192,10 @@ pub struct EstimateOptions {
     /// pose ([`cfpose_geom::icp`]). Objects without surface points are left as they are.
     pub icp: Option<IcpConfig>,
     /// Turn hypotheses after the networks (`None`: off; [`cfpose_geom::turns`]): the pose and
-    /// its quarter and half turns about the model's principal axes, each fitted to the depth
-    /// by the ICP ([`Self::icp`], or its defaults, which then also fit the start), scored by the depth they explain and by
-    /// how their surface colours ([`Estimator::point_colours`]) match the camera's.
+    /// its turns about the model's principal axes ([`TurnConfig::steps`] per revolution),
+    /// each fitted to the depth by the ICP ([`Self::icp`], or its defaults, which then also
+    /// fit the start), scored by the depth they explain and by how their surface colours
+    /// ([`Estimator::point_colours`]) match the camera's.
     pub turns: Option<TurnConfig>,
 }
 

@@ -178,10 +178,10 @@ pub struct IcpArgs {
     /// outliers, centimetres (the gate then shrinks with the fit).
     #[arg(long, default_value_t = IcpConfig::default().max_correspondence_m * 100.0)]
     pub icp_max_distance_cm: f64,
-    /// After the ICP (implies --icp), also try each non-symmetric object's pose turned by
-    /// quarter and half turns about its principal axes, fit each to the depth, and keep the
-    /// one that explains the most depth and best matches the object's surface colours
-    /// (weights trained by this version carry them; older ones compare the depth only).
+    /// After the ICP (implies --icp), also try each object's pose turned every 30° about its
+    /// model's principal axes, fit each to the depth, and keep the one that explains the most
+    /// depth and best matches the object's surface colours, when it is clearly better
+    /// (weights trained by this version carry the colours; older ones compare the depth only).
     #[arg(long)]
     pub turns: bool,
 }
