@@ -249,7 +249,7 @@ pub struct Estimator {
     pub point_colours: Option<BTreeMap<u32, Vec<[u8; 3]>>>,
     /// `object_points` indexed for the depth ICP (surface normals estimated), built on the
     /// first estimate that asks for ICP ([`Self::icp_models`]), so loads without ICP pay
-    /// nothing. Reset it after changing `object_points`.
+    /// nothing. Reset it after changing `object_points` or `point_colours`.
     pub icp_index: std::sync::OnceLock<BTreeMap<u32, IcpModel>>,
     pub options: EstimateOptions,
     /// The segmentation network, when loaded ([`Estimator::with_segmenter`]).
@@ -729,9 +729,14 @@ pub fn icp_models(
         .filter(|(_, p)| !p.is_empty())
         .map(|(id, p)| {
             let model = IcpModel::new(p);
-            let model = match colours.and_then(|c| c.get(id)) {
-                // The loader checked the counts; a mismatch leaves the model without colours.
-                Some(c) => model.clone().with_colours(c).unwrap_or(model),
+            // The loader checks the counts; colours that do not match are left out.
+            let model = match colours
+                .and_then(|c| c.get(id))
+                .filter(|c| c.len() == p.len())
+            {
+                Some(c) => model
+                    .with_colours(c)
+                    .unwrap_or_else(|e| unreachable!("counts checked: {e}")),
                 None => model,
             };
             (*id, model)

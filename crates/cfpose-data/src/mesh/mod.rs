@@ -115,24 +115,25 @@ impl Mesh {
             }
             cumulative.push(total);
         }
-        let texture = texture.filter(|_| self.uvs.is_some());
+        // Per-vertex attributes of another length than the vertices are ignored, as the
+        // renderer ignores them.
+        let uvs = self.uvs.as_ref().filter(|u| u.len() == v.len());
+        let vertex_colours = self.colors.as_ref().filter(|c| c.len() == v.len());
+        let texture = texture.filter(|_| uvs.is_some());
         if total <= 0.0 || n == 0 {
             let step = v.len().div_ceil(n.max(1)).max(1);
             let pick: Vec<usize> = (0..v.len()).step_by(step).take(n).collect();
             return SurfaceSamples {
                 points: pick.iter().map(|&i| v[i]).collect(),
                 normals: vec![[0.0; 3]; pick.len()],
-                colours: self
-                    .colors
-                    .as_ref()
-                    .map(|c| pick.iter().map(|&i| c[i]).collect()),
+                colours: vertex_colours.map(|c| pick.iter().map(|&i| c[i]).collect()),
             };
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut out = SurfaceSamples {
             points: Vec::with_capacity(n),
             normals: Vec::with_capacity(n),
-            colours: (texture.is_some() || self.colors.is_some()).then(|| Vec::with_capacity(n)),
+            colours: (texture.is_some() || vertex_colours.is_some()).then(|| Vec::with_capacity(n)),
         };
         for _ in 0..n {
             let pick = rng.random::<f64>() * total;
@@ -155,28 +156,15 @@ impl Mesh {
                 [0.0; 3]
             });
             let w = [1.0 - r1 - r2, r1, r2];
-            let colour = match (texture, &self.uvs, &self.colors) {
+            let colour = match (texture, uvs, vertex_colours) {
                 (Some(img), Some(uvs), _) => {
-                    let uv = face.map(|j| uvs[j as usize]);
-                    let at = |k: usize| {
-                        (w[0] * f64::from(uv[0][k])
-                            + w[1] * f64::from(uv[1][k])
-                            + w[2] * f64::from(uv[2][k])) as f32
-                    };
-                    Some(
-                        crate::render::sample_texture(img, [at(0), at(1)])
-                            .map(|x| x.round().clamp(0.0, 255.0) as u8),
-                    )
+                    let uv = mix(w, face.map(|j| uvs[j as usize].map(f64::from)));
+                    let rgb = crate::render::sample_texture(img, uv.map(|c| c as f32));
+                    Some(rgb.map(|x| x.round().clamp(0.0, 255.0) as u8))
                 }
                 (_, _, Some(cols)) => {
-                    let col = face.map(|j| cols[j as usize]);
-                    Some([0, 1, 2].map(|k| {
-                        (w[0] * f64::from(col[0][k])
-                            + w[1] * f64::from(col[1][k])
-                            + w[2] * f64::from(col[2][k]))
-                        .round()
-                        .clamp(0.0, 255.0) as u8
-                    }))
+                    let rgb = mix(w, face.map(|j| cols[j as usize].map(f64::from)));
+                    Some(rgb.map(|x| x.round().clamp(0.0, 255.0) as u8))
                 }
                 _ => None,
             };
@@ -186,6 +174,11 @@ impl Mesh {
         }
         out
     }
+}
+
+/// The barycentric mix `w[0] v[0] + w[1] v[1] + w[2] v[2]` of a face's per-vertex values.
+fn mix<const N: usize>(w: [f64; 3], v: [[f64; N]; 3]) -> [f64; N] {
+    std::array::from_fn(|k| w[0] * v[0][k] + w[1] * v[1][k] + w[2] * v[2][k])
 }
 
 /// `a - b`.
