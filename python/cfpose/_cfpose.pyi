@@ -91,6 +91,9 @@ class ObjectPose:
     def turned(self) -> bool | None:
         """Whether a turn hypothesis replaced the pose (None: they were not tried)."""
     @property
+    def fit(self) -> float | None:
+        """How well the pose explains the masked depth and colours (None: no ICP, no turns)."""
+    @property
     def unrefined(self) -> Pose:
         """The estimator's pose before refinement."""
     def to_dict(self) -> dict[str, Any]:

@@ -294,6 +294,8 @@ def test_turns_run_when_asked_and_say_what_they_did(weights, dataset):
         rgb, depth, K, frame.masks, depth_scale=scale
     )
     assert all(o.turned is None for o in plain.objects)
+    # The ICP measures each fit; it is finite, and the turns never fit worse than the ICP.
+    assert all(o.fit is not None and np.isfinite(o.fit) for o in plain.objects)
     tried = cfpose.Estimator(weights, turns=True).estimate(
         rgb, depth, K, frame.masks, depth_scale=scale
     )
@@ -302,6 +304,8 @@ def test_turns_run_when_asked_and_say_what_they_did(weights, dataset):
     for a, b in zip(plain.objects, tried.objects):
         d = b.to_dict()
         assert d["turned"] == b.turned
+        assert d["fit"] == b.fit
+        assert b.fit >= a.fit - 1e-9
         if not b.turned:
             # Kept: the ICP's pose, as without the turns.
             np.testing.assert_allclose(a.R, b.R, atol=1e-12)

@@ -86,6 +86,11 @@ pub struct ObjectRecord {
     /// were not tried.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub turned: Option<bool>,
+    /// How well the final pose explains the object's depth and colours: the share of its
+    /// masked depth points within 1 cm of the model plus the colour correlation (about -1 to
+    /// 2; the ranking score of `results.csv`); absent when neither ICP nor turns ran.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<f64>,
 }
 
 /// A pose, model → camera, in three spellings: the rotation row-major, the translation in
@@ -231,6 +236,7 @@ mod tests {
                     unrefined: (&pose(0.31, [0.011, -0.02, 0.71])).into(),
                     icp_accepted: Some(true),
                     turned: Some(false),
+                    fit: Some(1.42),
                 }],
                 lost: vec![LostRecord {
                     obj_id: 5,

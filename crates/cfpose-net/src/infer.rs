@@ -19,7 +19,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cfpose_data::masks::InstanceMask;
+use cfpose_data::masks::{BACKGROUND, InstanceMask, LabelMap};
 use cfpose_data::poses_file::{FrameRecord, LostRecord, ObjectRecord, StageTimesMs};
 use cfpose_data::sample::{
     CropMode, LostSample, ObjectInput, Sample, SampleConfig, SampleId, SampleOutcome, SampleSet,
@@ -83,6 +83,27 @@ pub struct ObjectPose {
     /// they were not tried (off, or no surface points).
     #[serde(default)]
     pub turned: Option<bool>,
+    /// How well the final pose explains the object's masked depth and colours
+    /// ([`cfpose_geom::turns::score`]: the share of depth points within 1 cm of the model plus
+    /// the colour correlation); `None` when neither the ICP nor the turns ran, or the object
+    /// has no surface points. [`Self::score`] ranks by it.
+    #[serde(default)]
+    pub fit: Option<f64>,
+}
+
+impl ObjectPose {
+    /// The ranking score of the pose (what `results.csv` writes as `score`, and what the
+    /// evaluator sorts one object's estimates of an image by): the depth-and-colour [`fit`]
+    /// where it was measured, else the estimator's [`confidence`]. A segment of the wrong
+    /// object (a grey box the segmenter took for the can) gets a confident network pose but
+    /// leaves most of its depth points unexplained, so among several masks of one object the
+    /// one that fits the model wins.
+    ///
+    /// [`fit`]: Self::fit
+    /// [`confidence`]: Self::confidence
+    pub fn score(&self) -> f64 {
+        self.fit.unwrap_or(self.confidence)
+    }
 }
 
 /// An object of a frame that got no pose, and why.
@@ -127,6 +148,7 @@ impl ObjectPose {
             unrefined: (&self.unrefined).into(),
             icp_accepted: self.icp_accepted,
             turned: self.turned,
+            fit: self.fit,
         }
     }
 }
@@ -197,6 +219,13 @@ pub struct EstimateOptions {
     /// fit the start), scored by the depth they explain and by how their surface colours
     /// ([`Estimator::point_colours`]) match the camera's.
     pub turns: Option<TurnConfig>,
+    /// One object per class and frame in the segmentation network's output (the YCB-Video
+    /// convention, as label maps are read by default): where the network gives one object
+    /// several separate components, each is estimated and fitted to the depth, and only the
+    /// one whose pose explains its depth and colours best ([`ObjectPose::fit`]) is kept; the
+    /// others become background ([`Estimator::keep_best_fitting`]). False keeps every
+    /// component as an instance of its own.
+    pub one_per_object: bool,
 }
 
 impl Default for EstimateOptions {
@@ -211,6 +240,7 @@ impl Default for EstimateOptions {
             votes: DEFAULT_VOTES,
             icp: None,
             turns: None,
+            one_per_object: true,
         }
     }
 }
@@ -342,6 +372,18 @@ impl Estimator {
         k: &Intrinsics,
         masks: Option<&[InstanceMask]>,
     ) -> Result<FramePoses> {
+        Ok(self.estimate_frame_with(frame, k, masks, &self.options)?.0)
+    }
+
+    /// [`Self::estimate_frame`] under `opts`, with the index of each pose's mask (in `masks`,
+    /// or in the segmented ones).
+    fn estimate_frame_with(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+        masks: Option<&[InstanceMask]>,
+        opts: &EstimateOptions,
+    ) -> Result<(FramePoses, Vec<usize>)> {
         let t0 = Instant::now();
         let (w, h) = (frame.width(), frame.height());
         let segmented;
@@ -349,11 +391,14 @@ impl Estimator {
             // Given masks: the stage did not run, and reports no time.
             Some(m) => (m, 0.0),
             None => {
-                segmented = self.segment(frame)?;
+                segmented = if opts.one_per_object {
+                    self.segment_one_per_object(frame, k)?
+                } else {
+                    self.segment(frame)?
+                };
                 (&segmented[..], t0.elapsed().as_secs_f64())
             }
         };
-        let opts = &self.options;
         let mut lost = Vec::new();
         let (mut inputs, mut seeds) = (Vec::new(), Vec::new());
         for (i, m) in masks.iter().enumerate() {
@@ -431,7 +476,11 @@ impl Estimator {
             }
         }
         let t_sample = t0.elapsed().as_secs_f64() - t_seg;
-        let mut poses = self.estimate_samples(&samples, opts.refine)?;
+        let mut poses = self.estimate_samples_with(&samples, opts.refine, opts)?;
+        let mask_of = samples
+            .iter()
+            .map(|s| s.id.gt_index.unwrap_or(usize::MAX))
+            .collect();
         let n = poses.len().max(1) as f64;
         for p in &mut poses {
             p.segmentation_s = t_seg / n;
@@ -445,11 +494,91 @@ impl Estimator {
             icp_s: poses.iter().map(|p| p.icp_s).sum(),
             total_s: t0.elapsed().as_secs_f64(),
         };
-        Ok(FramePoses {
-            poses,
-            lost,
-            timings,
-        })
+        Ok((
+            FramePoses {
+                poses,
+                lost,
+                timings,
+            },
+            mask_of,
+        ))
+    }
+
+    /// `labels` (the segmentation network's, of `frame`) with one component per object: where
+    /// an object has several components (of at least [`EstimateOptions::min_mask_pixels`] and
+    /// [`EstimateOptions::min_fraction_of_largest`] of its largest), each is estimated under
+    /// these options (with the default depth ICP when neither ICP nor turns is on) and all
+    /// but the one whose pose fits its depth and colours best ([`ObjectPose::score`]) are
+    /// painted background. Returns the map and how many components were cleared; objects
+    /// without surface points, and maps without such duplicates, are left as they are.
+    pub fn keep_best_fitting(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+        mut labels: LabelMap,
+    ) -> Result<(LabelMap, usize)> {
+        let models = self.icp_models();
+        let comps = labels.instances_relative(
+            self.options.min_mask_pixels.max(1),
+            self.options.min_fraction_of_largest,
+        );
+        let mut count: BTreeMap<u32, usize> = BTreeMap::new();
+        for m in &comps {
+            *count.entry(m.obj_id).or_default() += 1;
+        }
+        let dups: Vec<InstanceMask> = comps
+            .into_iter()
+            .filter(|m| count[&m.obj_id] > 1 && models.contains_key(&m.obj_id))
+            .collect();
+        if dups.is_empty() {
+            return Ok((labels, 0));
+        }
+        let mut opts = self.options.clone();
+        opts.objects = None;
+        if opts.icp.is_none() && opts.turns.is_none() {
+            opts.icp = Some(IcpConfig::default());
+        }
+        let (out, mask_of) = self.estimate_frame_with(frame, k, Some(&dups), &opts)?;
+        // The best-fitting mask of each object (ties: the first).
+        let mut best: BTreeMap<u32, (f64, usize)> = BTreeMap::new();
+        for (p, &i) in out.poses.iter().zip(&mask_of) {
+            let e = best.entry(p.obj_id).or_insert((f64::NEG_INFINITY, i));
+            if p.score() > e.0 {
+                *e = (p.score(), i);
+            }
+        }
+        let mut cleared = 0;
+        for (i, m) in dups.iter().enumerate() {
+            // A mask that gave no pose goes too when another of its object has one.
+            if best.get(&m.obj_id).is_some_and(|&(_, b)| b != i) {
+                for (l, &on) in labels.labels.iter_mut().zip(&m.mask) {
+                    if on {
+                        *l = BACKGROUND;
+                    }
+                }
+                cleared += 1;
+            }
+        }
+        tracing::debug!(
+            cleared,
+            "segments of duplicated objects cleared by their fit"
+        );
+        Ok((labels, cleared))
+    }
+
+    /// The segmentation network's instances of `frame` with one component per object
+    /// ([`Self::keep_best_fitting`]).
+    fn segment_one_per_object(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+    ) -> Result<Vec<InstanceMask>> {
+        let labels = self.segmenter()?.segment(frame)?;
+        let (labels, _) = self.keep_best_fitting(frame, k, labels)?;
+        Ok(labels.instances_relative(
+            self.options.min_mask_pixels.max(1),
+            self.options.min_fraction_of_largest,
+        ))
     }
 
     /// The same estimator with a segmentation network for [`Self::estimate`] without masks
@@ -469,7 +598,7 @@ impl Estimator {
             .card
             .obj_ids()
             .into_iter()
-            .find(|id| *id != cfpose_data::masks::BACKGROUND && !known.contains(id))
+            .find(|id| *id != BACKGROUND && !known.contains(id))
         {
             return Err(NetError::Input {
                 what: format!("segmentation weights {}", dir.display()),
@@ -549,6 +678,16 @@ impl Estimator {
     /// Poses of `samples` (their `class_index` in this model's object order), batched by
     /// crop size, with `refine` refiner iterations (0 without a refiner).
     pub fn estimate_samples(&self, samples: &[Sample], refine: usize) -> Result<Vec<ObjectPose>> {
+        self.estimate_samples_with(samples, refine, &self.options)
+    }
+
+    /// [`Self::estimate_samples`] with the ICP and turns of `opts`.
+    fn estimate_samples_with(
+        &self,
+        samples: &[Sample],
+        refine: usize,
+        opts: &EstimateOptions,
+    ) -> Result<Vec<ObjectPose>> {
         let refine = if self.has_refiner() { refine } else { 0 };
         let mut out: Vec<Option<ObjectPose>> = vec![None; samples.len()];
         for group in batch::group_by_crop(samples) {
@@ -560,15 +699,21 @@ impl Estimator {
         }
         let mut out: Vec<ObjectPose> = out.into_iter().flatten().collect();
         // Turns imply the ICP: the start is fitted as each turned hypothesis is.
-        let icp = (self.options.icp).or(self.options.turns.map(|_| IcpConfig::default()));
+        let icp = (opts.icp).or(opts.turns.map(|_| IcpConfig::default()));
         if let Some(cfg) = &icp {
             for (s, p) in samples.iter().zip(&mut out) {
                 fit_depth(self.icp_models(), s, p, cfg);
             }
         }
-        if let (Some(cfg), Some(icp)) = (&self.options.turns, &icp) {
+        if let (Some(cfg), Some(icp)) = (&opts.turns, &icp) {
             for (s, p) in samples.iter().zip(&mut out) {
                 try_turns(self.icp_models(), s, p, icp, cfg);
+            }
+        }
+        if icp.is_some() {
+            let cfg = opts.turns.unwrap_or_default();
+            for (s, p) in samples.iter().zip(&mut out) {
+                measure_fit(self.icp_models(), s, p, &cfg);
             }
         }
         Ok(out)
@@ -623,6 +768,7 @@ impl Estimator {
                         icp_accepted: None,
                         icp_s: 0.0,
                         turned: None,
+                        fit: None,
                     })
                     .collect())
             })
@@ -677,6 +823,29 @@ fn observed_colours(sample: &Sample) -> Option<Vec<[f32; 3]>> {
             }))
         })
         .collect()
+}
+
+/// The fit of one object's final pose to its masked depth and colours
+/// ([`ObjectPose::fit`], scored as the turns score, `cfg`); objects without surface points
+/// are left as they are.
+pub fn measure_fit(
+    models: &BTreeMap<u32, IcpModel>,
+    sample: &Sample,
+    pose: &mut ObjectPose,
+    cfg: &TurnConfig,
+) {
+    let Some(model) = models.get(&sample.obj_id) else {
+        return;
+    };
+    let rgb = observed_colours(sample);
+    let fit = turns::score(
+        model,
+        &observed_points(sample),
+        rgb.as_deref(),
+        &pose.pose,
+        cfg,
+    );
+    pose.fit = Some(fit.total);
 }
 
 /// The turn hypotheses on one object ([`EstimateOptions::turns`]), from its pose so far:
@@ -878,7 +1047,7 @@ pub fn infer_dataset(
                 scene_id: s.id.scene_id,
                 im_id: s.id.im_id,
                 obj_id: s.obj_id,
-                score: p.confidence,
+                score: p.score(),
                 pose: p.pose,
                 time_s: image_s,
             });

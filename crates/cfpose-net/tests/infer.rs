@@ -222,6 +222,7 @@ fn object_pose(obj_id: u32, start: cfpose_geom::Pose) -> cfpose_net::infer::Obje
         icp_accepted: None,
         icp_s: 0.0,
         turned: None,
+        fit: None,
     }
 }
 
@@ -361,4 +362,127 @@ fn the_turn_hypotheses_read_a_box_back_the_right_way_round_by_its_colours() {
         try_turns(&Default::default(), s, &mut q, &icp, &cfg);
         assert_eq!((q.pose, q.turned), (p.pose, None));
     }
+}
+
+#[test]
+fn the_fit_tells_an_objects_own_depth_from_another_objects() {
+    use cfpose_net::checkpoint::{object_surface_samples, save_object_samples};
+    use cfpose_net::infer::{fit_depth, icp_models, measure_fit, try_turns};
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, weights) = dataset_and_weights(tmp.path());
+    save_object_samples(&weights, &object_surface_samples(&ds.objects).unwrap()).unwrap();
+    let est = Estimator::load(&weights, Device::Cpu).unwrap();
+    let models = icp_models(est.object_points.as_ref(), est.point_colours.as_ref());
+    let mut sc = SampleSetConfig::reference(
+        ds.format,
+        est.sample_config(CropMode::Resize { size: 64 }),
+        false,
+    );
+    sc.classes = Some(est.obj_ids());
+    let set = SampleSet::new(ds.clone(), sc).unwrap();
+    let items: Vec<usize> = (0..set.len()).collect();
+    let batch = set.get_batch(&items, 0).unwrap();
+    let (icp, cfg) = (
+        cfpose_geom::icp::IcpConfig::default(),
+        cfpose_geom::turns::TurnConfig::default(),
+    );
+    let centroid = |pts: &mut dyn Iterator<Item = nalgebra::Vector3<f64>>| {
+        let (sum, n) = pts.fold((nalgebra::Vector3::zeros(), 0.0), |(a, n), p| {
+            (a + p, n + 1.0)
+        });
+        sum / n
+    };
+    let mut pairs = 0;
+    for s in &batch.samples {
+        let gt = s.pose.unwrap();
+        let mut right = object_pose(s.obj_id, gt);
+        measure_fit(&models, s, &mut right, &cfg);
+        let right = right.fit.unwrap();
+        assert!(right > 0.8, "object {}: {right} at its GT pose", s.obj_id);
+        for o in batch.samples.iter().filter(|o| o.obj_id != s.obj_id) {
+            // The object's model on the other's depth, from its centre, fitted and turned
+            // as the pipeline does: the best it can do there still explains less.
+            let mut fake = o.clone();
+            fake.obj_id = s.obj_id;
+            let c = centroid(
+                &mut o
+                    .cloud_m
+                    .iter()
+                    .zip(std::iter::repeat(o.add_t_m))
+                    .map(|(p, t)| {
+                        nalgebra::Vector3::from([0, 1, 2].map(|k| f64::from(p[k] - t[k])))
+                    }),
+            );
+            let m = centroid(
+                &mut models[&s.obj_id]
+                    .points()
+                    .iter()
+                    .map(|p| nalgebra::Vector3::from(*p)),
+            );
+            let mut p = object_pose(s.obj_id, cfpose_geom::Pose::new(gt.r, c - gt.r * m));
+            fit_depth(&models, &fake, &mut p, &icp);
+            try_turns(&models, &fake, &mut p, &icp, &cfg);
+            measure_fit(&models, &fake, &mut p, &cfg);
+            let wrong = p.fit.unwrap();
+            assert!(
+                right > wrong + 0.1,
+                "object {} fits object {}'s depth at {wrong} against {right} on its own",
+                s.obj_id,
+                o.obj_id
+            );
+            pairs += 1;
+        }
+    }
+    assert!(pairs >= 2, "{pairs} pairs");
+}
+
+#[test]
+fn of_two_segments_named_as_one_object_only_one_is_kept() {
+    use cfpose_data::masks::{BACKGROUND, LabelMap};
+    let tmp = tempfile::tempdir().unwrap();
+    let mut est = builtin_estimator(tmp.path());
+    let ex = cfpose_data::synth::example_frame(320, 240, 3, 21).unwrap();
+    let (w, h) = (ex.frame.width(), ex.frame.height());
+    let [a, b] = [&ex.instances[0], &ex.instances[1]];
+    // Both segments named as object a; b's has no depth, so it gets no pose and goes.
+    let mut frame = ex.frame.clone();
+    let mut labels = vec![BACKGROUND; (w * h) as usize];
+    for (i, l) in labels.iter_mut().enumerate() {
+        if a.mask[i] || b.mask[i] {
+            *l = a.obj_id;
+        }
+        if b.mask[i] && !a.mask[i] {
+            frame.depth_m[i] = 0.0;
+        }
+    }
+    let map = LabelMap::new(w, h, labels).unwrap();
+    // Without surface points nothing can be checked, and the map stays as it was.
+    let (same, none) = est
+        .keep_best_fitting(&frame, &ex.intrinsics, map.clone())
+        .unwrap();
+    assert_eq!((&same, none), (&map, 0));
+    est.object_points = Some(
+        cfpose_data::objects::builtin_objects()
+            .iter()
+            .map(|o| (o.obj_id, o.mesh.surface_points(500, u64::from(o.obj_id))))
+            .collect(),
+    );
+    est.icp_index = std::sync::OnceLock::new();
+    let (kept, cleared) = est
+        .keep_best_fitting(&frame, &ex.intrinsics, map.clone())
+        .unwrap();
+    assert_eq!(cleared, 1);
+    for (i, &l) in kept.labels.iter().enumerate() {
+        let expected = if b.mask[i] && !a.mask[i] {
+            BACKGROUND
+        } else {
+            map.labels[i]
+        };
+        assert_eq!(l, expected, "pixel {i}");
+    }
+    // A map with one segment per object is left as it is.
+    let (again, none) = est
+        .keep_best_fitting(&frame, &ex.intrinsics, kept.clone())
+        .unwrap();
+    assert_eq!((again, none), (kept, 0));
 }

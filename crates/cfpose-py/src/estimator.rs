@@ -192,6 +192,14 @@ impl ObjectPose {
         self.inner.turned
     }
 
+    /// How well the final pose explains the object's masked depth and colours (the share of
+    /// its depth points within 1 cm of the model plus the colour correlation): `None` when
+    /// neither the ICP nor the turns ran.
+    #[getter]
+    fn fit(&self) -> Option<f64> {
+        self.inner.fit
+    }
+
     /// The estimator's pose before refinement.
     #[getter]
     fn unrefined(&self) -> Pose {

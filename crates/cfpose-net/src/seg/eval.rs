@@ -302,6 +302,21 @@ pub fn evaluate_frames(
     frames: &[usize],
     on_frame: &mut dyn FnMut(&FrameInfo, &LabelMap) -> Result<()>,
 ) -> Result<SegReport> {
+    evaluate_frames_with(seg, dataset, frames, None, on_frame)
+}
+
+/// A step after the network on each frame's label map (its time counts as segmentation):
+/// e.g. [`crate::Estimator::keep_best_fitting`].
+pub type LabelPost<'a> = dyn Fn(&FrameInfo, &FrameImages, LabelMap) -> Result<LabelMap> + 'a;
+
+/// [`evaluate_frames`] with `post` applied to each predicted map before it is scored.
+pub fn evaluate_frames_with(
+    seg: &Segmenter,
+    dataset: &Dataset,
+    frames: &[usize],
+    post: Option<&LabelPost<'_>>,
+    on_frame: &mut dyn FnMut(&FrameInfo, &LabelMap) -> Result<()>,
+) -> Result<SegReport> {
     let mut confusion = Confusion::new(&seg.card.obj_ids());
     let mut seconds = 0.0;
     for &i in frames {
@@ -312,7 +327,10 @@ pub fn evaluate_frames(
         let images = FrameImages::load(frame)?;
         let gt = gt_label_map(frame)?;
         let t0 = Instant::now();
-        let pred = seg.segment(&images)?;
+        let mut pred = seg.segment(&images)?;
+        if let Some(post) = post {
+            pred = post(frame, &images, pred)?;
+        }
         seconds += t0.elapsed().as_secs_f64();
         confusion.add(&gt, &pred)?;
         on_frame(frame, &pred)?;

@@ -44,7 +44,10 @@ pub mod train;
 
 pub use card::{SEG_CARD_FILE, SEG_WEIGHTS_FILE, SegCard, SegClass};
 pub use data::gt_label_map;
-pub use eval::{ClassIou, Confusion, SegReport, SegReportPaths, evaluate, evaluate_frames};
+pub use eval::{
+    ClassIou, Confusion, LabelPost, SegReport, SegReportPaths, evaluate, evaluate_frames,
+    evaluate_frames_with,
+};
 pub use segmenter::Segmenter;
 pub use train::{
     ClassWeighting, SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegRunConfig,

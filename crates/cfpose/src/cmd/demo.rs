@@ -93,6 +93,11 @@ pub struct DemoArgs {
     /// Replace an existing demo folder.
     #[arg(long, alias = OVERWRITE_ALIAS)]
     pub overwrite: bool,
+    /// Score an existing demo folder again (steps 4 and 5: segmentation, poses, evaluation
+    /// and overlays with this version), without synthesising or training; `--objects` must
+    /// be the folder's own.
+    #[arg(long, conflicts_with = "overwrite")]
+    pub rescore: bool,
     /// Random seed (data, training).
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
@@ -216,6 +221,39 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             args.seg_share
         );
     }
+    let run_dir = args.out.join("run");
+    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
+    let data = args.out.join("data");
+    let preset = Preset::Small;
+    let device = args.runtime.apply()?;
+    let recipe = Recipe::new(args)?;
+    if args.rescore {
+        for p in [&data, &run_dir, &seg_dir] {
+            if !p.is_dir() {
+                bail!(
+                    "--rescore: {} is not a directory (run the demo into {} first)",
+                    p.display(),
+                    args.out.display()
+                );
+            }
+        }
+    } else {
+        train_demo(args, &recipe, device, started)?;
+    }
+    score_demo(args, &recipe, device, preset, started)
+}
+
+/// Steps 1-3 of the demo: the data, the segmentation network and the pose network.
+fn train_demo(
+    args: &DemoArgs,
+    recipe: &Recipe,
+    device: cfpose_net::Device,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let run_dir = args.out.join("run");
+    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
+    let data = args.out.join("data");
+    let preset = Preset::Small;
     if args.out.exists() {
         if !args.overwrite {
             bail!(
@@ -226,9 +264,6 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         std::fs::remove_dir_all(&args.out)
             .with_context(|| format!("removing {}", args.out.display()))?;
     }
-    let device = args.runtime.apply()?;
-    let recipe = Recipe::new(args)?;
-    let data = args.out.join("data");
     println!(
         "1/5 synthesising {} objects ({}) at {}x{} -> {}",
         recipe.objects.len(),
@@ -240,15 +275,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         recipe.synth.height,
         data.display()
     );
-    synth_split(&recipe, &data, "train", recipe.train, args.seed, false)?;
-    synth_split(&recipe, &data, "val", recipe.val, args.seed + 2_000, true)?;
-    synth_split(&recipe, &data, "test", recipe.test, args.seed + 1_000, true)?;
+    synth_split(recipe, &data, "train", recipe.train, args.seed, false)?;
+    synth_split(recipe, &data, "val", recipe.val, args.seed + 2_000, true)?;
+    synth_split(recipe, &data, "test", recipe.test, args.seed + 1_000, true)?;
 
     let spent = started.elapsed().as_secs_f64() / 60.0;
     let training = args.minutes - DEMO_RESERVE_MINUTES - spent;
     let seg_minutes = training * args.seg_share;
-    let run_dir = args.out.join("run");
-    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
     let seg_preset = SegPreset::default();
     println!(
         "2/5 training segmentation ({seg_preset}) for {seg_minutes:.1} minutes -> {}",
@@ -282,7 +315,6 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
 
     let spent = started.elapsed().as_secs_f64() / 60.0;
     let budget = args.minutes - DEMO_RESERVE_MINUTES - spent;
-    let preset = Preset::Small;
     println!(
         "3/5 training {preset}/{} on {} for {:.1} minutes -> {}",
         args.fusion,
@@ -315,6 +347,20 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             .map_or("-".into(), |d| format!("{:.2} cm", d * 100.0))
     );
 
+    Ok(())
+}
+
+/// Steps 4 and 5 of the demo: segmentation, poses and their evaluation, and overlays.
+fn score_demo(
+    args: &DemoArgs,
+    recipe: &Recipe,
+    device: cfpose_net::Device,
+    preset: Preset,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let run_dir = args.out.join("run");
+    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
+    let data = args.out.join("data");
     println!("4/5 segmenting the test split, inference and evaluation (segmented and GT masks)");
     let segmenter = Segmenter::load(&seg_dir, device)?;
     let mut est = Estimator::load(&run_dir, device)?;
@@ -441,13 +487,29 @@ fn score_split(
     what: &str,
 ) -> anyhow::Result<Refined> {
     let labels = out.join("seg_labels");
-    let seg_report = super::seg::segment_to_label_folder(segmenter, dataset, &labels)?;
+    let network = super::seg::segment_to_label_folder(segmenter, dataset, None, None)?;
+    // One object per class and frame: of an object's separate segments, the one whose pose
+    // fits the depth and colours best (the full pipeline's poses: ICP and turns).
+    est.options.icp = Some(IcpConfig::default());
+    est.options.turns = Some(TurnConfig::default());
+    let cleared = std::cell::Cell::new(0usize);
+    let post = |f: &cfpose_data::FrameInfo, im: &cfpose_data::RgbdFrame, l| {
+        let (l, n) = est.keep_best_fitting(im, &f.intrinsics, l)?;
+        cleared.set(cleared.get() + n);
+        Ok(l)
+    };
+    let seg_report =
+        super::seg::segment_to_label_folder(segmenter, dataset, Some(&labels), Some(&post))?;
+    let pct = |r: &cfpose_net::seg::SegReport| {
+        r.miou.map_or("-".into(), |m| format!("{:.1} %", m * 100.0))
+    };
     println!(
-        "  {what}test mIoU {} ({:.0} ms per frame) -> {}",
-        seg_report
-            .miou
-            .map_or("-".into(), |m| format!("{:.1} %", m * 100.0)),
+        "  {what}test mIoU {} ({:.0} ms per frame; the network alone {}, {} duplicate segments \
+         cleared by their fit) -> {}",
+        pct(&seg_report),
         seg_report.ms_per_frame,
+        pct(&network),
+        cleared.get(),
         labels.display()
     );
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));

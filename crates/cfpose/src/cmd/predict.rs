@@ -81,14 +81,20 @@ pub struct PredictArgs {
     pub min_mask_pixels: usize,
     /// How a label PNG becomes instances: `class` (one per object id, `mask = label == id`,
     /// the YCB-Video convention) or `components` (one per connected component of ≥
-    /// --min-mask-pixels). The segmentation network's own output is always split into
-    /// components (with --min-fraction).
+    /// --min-mask-pixels). The segmentation network's own output is split into
+    /// components (with --min-fraction), one kept per object unless --every-component.
     #[arg(long, default_value_t = InstanceSplit::Class)]
     pub instances: InstanceSplit,
     /// With `seg`: components under this fraction of the object's largest one are dropped
     /// as fragments (0 keeps every component).
     #[arg(long, default_value_t = DEFAULT_MIN_FRACTION_OF_LARGEST)]
     pub min_fraction: f64,
+    /// With `seg`: keep every component the network gives an object as an instance of its
+    /// own. By default an object has one instance per frame (the YCB-Video convention, as
+    /// for label PNGs): of several separate components, each is estimated and fitted to the
+    /// depth (ICP), and only the one whose pose explains its depth and colours best stays.
+    #[arg(long)]
+    pub every_component: bool,
     /// Do not draw overlays.
     #[arg(long)]
     pub no_overlay: bool,
@@ -131,6 +137,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             min_fraction_of_largest: args.min_fraction,
             icp: args.icp.config()?,
             turns: args.icp.turns_config(),
+            one_per_object: !args.every_component,
             ..EstimateOptions::default()
         });
     args.icp.warn_if_unusable(&est, &args.weights);
@@ -191,7 +198,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
                 scene_id: job.scene_id,
                 im_id: job.im_id,
                 obj_id: p.obj_id,
-                score: p.confidence,
+                score: p.score(),
                 pose: p.pose,
                 time_s: out.timings.total_s,
             });

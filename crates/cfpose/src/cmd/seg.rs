@@ -12,8 +12,8 @@ use anyhow::Context;
 use cfpose_data::Dataset;
 use cfpose_net::mask_source::label_path;
 use cfpose_net::seg::{
-    SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig, SegTrainConfig,
-    SegTrainer, Segmenter, evaluate_frames, preset::SegPreset,
+    LabelPost, SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig,
+    SegTrainConfig, SegTrainer, Segmenter, evaluate_frames_with, preset::SegPreset,
 };
 use clap::Args;
 
@@ -204,7 +204,7 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
     let (root, split) = (&args.data.source.dataset, &args.data.split);
     let dataset = Dataset::open(root, args.data.source.format, split, None)
         .with_context(|| format!("opening dataset {}", root.display()))?;
-    let report = segment_split(&seg, &dataset, args.save_labels.as_deref())?;
+    let report = segment_split(&seg, &dataset, args.save_labels.as_deref(), None)?;
     print_report(&report);
     if let Some(out) = &args.out {
         let paths = report
@@ -225,10 +225,11 @@ fn segment_split(
     seg: &Segmenter,
     dataset: &Dataset,
     labels: Option<&Path>,
+    post: Option<&LabelPost<'_>>,
 ) -> anyhow::Result<SegReport> {
     let bar = super::progress::bar(dataset.frames.len() as u64, "segment", "frames");
     let frames: Vec<usize> = (0..dataset.frames.len()).collect();
-    let report = evaluate_frames(seg, dataset, &frames, &mut |frame, map| {
+    let report = evaluate_frames_with(seg, dataset, &frames, post, &mut |frame, map| {
         if let Some(dir) = labels {
             map.write_png(&label_path(dir, frame.scene_id, frame.im_id))?;
         }
@@ -239,13 +240,15 @@ fn segment_split(
     report.with_context(|| format!("segmenting split {}", dataset.split))
 }
 
-/// [`segment_split`] into the label folder `labels` (the demo's segmented masks).
+/// [`segment_split`] into the label folder `labels` (the demo's segmented masks), each map
+/// passed through `post` first when given; without `labels`, the scores alone.
 pub fn segment_to_label_folder(
     seg: &Segmenter,
     dataset: &Dataset,
-    labels: &Path,
+    labels: Option<&Path>,
+    post: Option<&LabelPost<'_>>,
 ) -> anyhow::Result<SegReport> {
-    segment_split(seg, dataset, Some(labels))
+    segment_split(seg, dataset, labels, post)
 }
 
 fn print_report(r: &SegReport) {
