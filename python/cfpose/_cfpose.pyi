@@ -154,7 +154,8 @@ class Estimator:
     ) -> FramePoses:
         """Poses of the objects in one frame: `rgb` uint8 (H, W, 3); `depth` uint16 raw
         units (`depth_scale` mm per unit, default 1.0) or float32 metres (H, W); `K` (3, 3);
-        `masks` None (segmentation network), a label map (H, W) of object ids, a list of
+        `masks` None (segmentation network; one object per class, the best-fitting of an
+        object's separate segments), a label map (H, W) of object ids, a list of
         `(obj_id, bool mask)` or a dict `{obj_id: mask}`, or a list of boxes. TypeError for a
         wrong dtype, ValueError for a wrong shape. Releases the GIL."""
     @property

@@ -100,6 +100,19 @@ fn a_frame_batch_equals_its_objects_one_by_one() {
     }
 }
 
+/// Every GT instance of the split `ds` as one batch of samples, with `size`×`size` crops.
+fn split_batch(ds: &Dataset, est: &Estimator, size: u32) -> cfpose_data::sample::Batch {
+    let mut sc = SampleSetConfig::reference(
+        ds.format,
+        est.sample_config(CropMode::Resize { size }),
+        false,
+    );
+    sc.classes = Some(est.obj_ids());
+    let set = SampleSet::new(ds.clone(), sc).unwrap();
+    let items: Vec<usize> = (0..set.len()).collect();
+    set.get_batch(&items, 0).unwrap()
+}
+
 /// Fresh small weights for the nine built-in objects, loaded.
 fn builtin_estimator(dir: &std::path::Path) -> Estimator {
     let objects: Vec<ObjectEntry> = ObjectEntry::builtin();
@@ -249,15 +262,7 @@ fn the_depth_icp_pulls_a_nudged_pose_back_and_reports_what_it_did() {
         .collect();
     let models = icp_models(Some(&points), None);
     let mut est = Estimator::load(&weights, Device::Cpu).unwrap();
-    let mut sc = SampleSetConfig::reference(
-        ds.format,
-        est.sample_config(CropMode::Resize { size: 48 }),
-        false,
-    );
-    sc.classes = Some(est.obj_ids());
-    let set = SampleSet::new(ds.clone(), sc).unwrap();
-    let items: Vec<usize> = (0..set.len()).collect();
-    let batch = set.get_batch(&items, 0).unwrap();
+    let batch = split_batch(&ds, &est, 48);
     assert!(batch.samples.len() >= 3);
     let cfg = cfpose_geom::icp::IcpConfig::default();
     let mut best_box = f64::INFINITY;
@@ -322,15 +327,7 @@ fn the_turn_hypotheses_read_a_box_back_the_right_way_round_by_its_colours() {
     let colours = est.point_colours.as_ref().expect("colours not loaded");
     assert_eq!(colours[&2], *samples[&2].colours.as_ref().unwrap());
     let models = icp_models(est.object_points.as_ref(), est.point_colours.as_ref());
-    let mut sc = SampleSetConfig::reference(
-        ds.format,
-        est.sample_config(CropMode::Resize { size: 64 }),
-        false,
-    );
-    sc.classes = Some(est.obj_ids());
-    let set = SampleSet::new(ds.clone(), sc).unwrap();
-    let items: Vec<usize> = (0..set.len()).collect();
-    let batch = set.get_batch(&items, 0).unwrap();
+    let batch = split_batch(&ds, &est, 64);
     let boxes: Vec<_> = batch.samples.iter().filter(|s| s.obj_id == 2).collect();
     assert!(!boxes.is_empty());
     let icp = cfpose_geom::icp::IcpConfig::default();
@@ -373,15 +370,7 @@ fn the_fit_tells_an_objects_own_depth_from_another_objects() {
     save_object_samples(&weights, &object_surface_samples(&ds.objects).unwrap()).unwrap();
     let est = Estimator::load(&weights, Device::Cpu).unwrap();
     let models = icp_models(est.object_points.as_ref(), est.point_colours.as_ref());
-    let mut sc = SampleSetConfig::reference(
-        ds.format,
-        est.sample_config(CropMode::Resize { size: 64 }),
-        false,
-    );
-    sc.classes = Some(est.obj_ids());
-    let set = SampleSet::new(ds.clone(), sc).unwrap();
-    let items: Vec<usize> = (0..set.len()).collect();
-    let batch = set.get_batch(&items, 0).unwrap();
+    let batch = split_batch(&ds, &est, 64);
     let (icp, cfg) = (
         cfpose_geom::icp::IcpConfig::default(),
         cfpose_geom::turns::TurnConfig::default(),
