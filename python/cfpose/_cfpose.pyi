@@ -136,13 +136,16 @@ class Estimator:
         threads: int = 0,
         icp: bool = False,
         turns: bool = False,
+        every_component: bool = False,
     ) -> None:
         """Loads `weights_dir` (its `best/` when present) on `device` (`cpu`, `cuda`,
         `cuda:N`); the segmentation network from `seg`, default `weights_dir/segmentation`
         when it exists. `icp`: fit each object's surface points to its masked depth after
         the networks. `turns` (implies `icp`): also try each pose turned about the model's
         principal axes, each fitted to the depth, and keep the one that explains the most
-        depth and matches the object's colours best. Raises MissingFileError / InvalidError naming the file and field."""
+        depth and matches the object's colours best. `every_component`: with no masks, keep
+        every component the network gives an object (by default one per object: the one
+        whose pose fits the depth best). Raises MissingFileError / InvalidError naming the file and field."""
     def estimate(
         self,
         rgb: npt.NDArray[np.uint8],

@@ -266,6 +266,20 @@ def test_segmenter_and_boxes_equal_cli_predict(tmp_path, cfpose_bin, dataset, we
         found[label] = len(out)
     # One box per object: each gets a mask (the box's pixels with depth at worst).
     assert found["boxes"] == len(boxes)
+    # Every component as an instance, as `predict --every-component` gives them; never fewer
+    # than one per object.
+    out_dir = tmp_path / "every"
+    run_cli(
+        cfpose_bin, "predict", "--weights", weights, "--seg", seg, "--rgb", frame.rgb_path,
+        "--depth", frame.depth_path, "--camera", cam, "--every-component", "--no-overlay",
+        "--out", out_dir,
+    )
+    cli = json.loads((out_dir / "poses.json").read_text())["frames"][0]
+    every = cfpose.Estimator(weights, seg=seg, every_component=True).estimate(
+        frame.rgb, frame.depth_raw, frame.K, None, depth_scale=frame.depth_scale
+    )
+    assert_same_objects(cli["objects"], every.to_dict()["objects"])
+    assert len(every) >= found["seg"]
 
 
 def test_icp_runs_when_asked_and_says_what_it_did(weights, dataset):

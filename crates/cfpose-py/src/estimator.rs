@@ -343,7 +343,7 @@ impl Estimator {
         weights_dir, device = "cpu", *, seg = None, refine = DEFAULT_REFINE_ITERATIONS,
         objects = None, min_mask_pixels = DEFAULT_MIN_MASK_PIXELS,
         min_fraction = DEFAULT_MIN_FRACTION_OF_LARGEST, threads = 0, icp = false,
-        turns = false
+        turns = false, every_component = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -358,6 +358,7 @@ impl Estimator {
         threads: usize,
         icp: bool,
         turns: bool,
+        every_component: bool,
     ) -> Result<Self> {
         let dev = self::device(device, threads)?;
         let dir = weights_dir.clone();
@@ -369,6 +370,7 @@ impl Estimator {
                 min_fraction_of_largest: min_fraction,
                 icp: (icp || turns).then(cfpose_geom::icp::IcpConfig::default),
                 turns: turns.then(cfpose_geom::turns::TurnConfig::default),
+                one_per_object: !every_component,
                 ..EstimateOptions::default()
             });
             for id in objects.iter().flatten() {
