@@ -60,4 +60,17 @@ fn rescore_evaluates_an_existing_demo_folder_without_training() {
     assert!(!run.join("config.toml").exists());
     // --rescore and --overwrite contradict each other.
     fails(&["demo", "--out", &s(&demo), "--rescore", "--overwrite"]);
+    // A new run into the folder is refused before anything is written there (the YCB-Video
+    // recipe would build its model set first).
+    let e = fails(&[
+        "demo",
+        "--out",
+        &s(&demo),
+        "--objects",
+        "ycbv",
+        "--meshes",
+        &s(&tmp.path().join("no_meshes")),
+    ]);
+    assert!(e.contains("--overwrite"), "{e}");
+    assert!(!demo.join("models").exists());
 }

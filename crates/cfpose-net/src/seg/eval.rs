@@ -167,6 +167,10 @@ pub struct SegReport {
     /// Whether the labels were cleaned with the depth ([`Segmenter::depth_refine`]).
     #[serde(default)]
     pub depth_refined: bool,
+    /// With a step after the network ([`evaluate_frames_with`]): the mIoU of the network's
+    /// own labels, before the step (`miou` is after it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network_miou: Option<f64>,
 }
 
 /// The files [`SegReport::write`] wrote.
@@ -218,6 +222,7 @@ impl SegReport {
             pixel_accuracy: confusion.pixel_accuracy(),
             ms_per_frame: 0.0,
             depth_refined: false,
+            network_miou: None,
         }
     }
 
@@ -309,7 +314,8 @@ pub fn evaluate_frames(
 /// e.g. [`crate::Estimator::keep_best_fitting`].
 pub type LabelPost<'a> = dyn Fn(&FrameInfo, &FrameImages, LabelMap) -> Result<LabelMap> + 'a;
 
-/// [`evaluate_frames`] with `post` applied to each predicted map before it is scored.
+/// [`evaluate_frames`] with `post` applied to each predicted map before it is scored and
+/// handed on; the network's own maps are scored too ([`SegReport::network_miou`]).
 pub fn evaluate_frames_with(
     seg: &Segmenter,
     dataset: &Dataset,
@@ -318,6 +324,7 @@ pub fn evaluate_frames_with(
     on_frame: &mut dyn FnMut(&FrameInfo, &LabelMap) -> Result<()>,
 ) -> Result<SegReport> {
     let mut confusion = Confusion::new(&seg.card.obj_ids());
+    let mut network = post.map(|_| Confusion::new(&seg.card.obj_ids()));
     let mut seconds = 0.0;
     for &i in frames {
         let frame = dataset.frames.get(i).ok_or_else(|| NetError::Input {
@@ -328,7 +335,8 @@ pub fn evaluate_frames_with(
         let gt = gt_label_map(frame)?;
         let t0 = Instant::now();
         let mut pred = seg.segment(&images)?;
-        if let Some(post) = post {
+        if let (Some(post), Some(network)) = (post, network.as_mut()) {
+            network.add(&gt, &pred)?;
             pred = post(frame, &images, pred)?;
         }
         seconds += t0.elapsed().as_secs_f64();
@@ -348,6 +356,7 @@ pub fn evaluate_frames_with(
     report.split = dataset.split.clone();
     report.frames = frames.len();
     report.ms_per_frame = 1e3 * seconds / frames.len().max(1) as f64;
+    report.network_miou = network.and_then(|c| c.miou().0);
     report.depth_refined = seg.depth_refine.is_some();
     Ok(report)
 }

@@ -94,8 +94,8 @@ pub struct DemoArgs {
     #[arg(long, alias = OVERWRITE_ALIAS)]
     pub overwrite: bool,
     /// Score an existing demo folder again (steps 4 and 5: segmentation, poses, evaluation
-    /// and overlays with this version), without synthesising or training; `--objects` must
-    /// be the folder's own.
+    /// and overlays with this version) from its data and weights, without synthesising or
+    /// training; with `--objects ycbv` the real frames (`--real`) are scored too.
     #[arg(long, conflicts_with = "overwrite")]
     pub rescore: bool,
     /// Random seed (data, training).
@@ -153,15 +153,7 @@ impl Recipe {
             DemoObjects::Ycbv => {
                 let objects = ycbv_objects(&args.meshes, &args.out)?;
                 let scenes = (args.minutes * YCBV_SCENES_PER_MINUTE).round() as u32;
-                let real = if args.real.is_dir() {
-                    Some(args.real.clone())
-                } else {
-                    println!(
-                        "note: {} not found; no evaluation on real frames",
-                        args.real.display()
-                    );
-                    None
-                };
+                let real = real_frames(args);
                 Ok(Self {
                     objects,
                     // Every sim-to-real element on, at the YCB-Video camera (640×480,
@@ -221,14 +213,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             args.seg_share
         );
     }
-    let run_dir = args.out.join("run");
-    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
-    let data = args.out.join("data");
-    let preset = Preset::Small;
-    let device = args.runtime.apply()?;
-    let recipe = Recipe::new(args)?;
+    let dirs = DemoDirs::new(&args.out);
     if args.rescore {
-        for p in [&data, &run_dir, &seg_dir] {
+        for p in [&dirs.data, &dirs.run, &dirs.seg] {
             if !p.is_dir() {
                 bail!(
                     "--rescore: {} is not a directory (run the demo into {} first)",
@@ -237,23 +224,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 );
             }
         }
-    } else {
-        train_demo(args, &recipe, device, started)?;
+        let device = args.runtime.apply()?;
+        // The folder's data and weights as they are: no model set is built.
+        return score_demo(args, &dirs, real_frames(args).as_deref(), device, started);
     }
-    score_demo(args, &recipe, device, preset, started)
-}
-
-/// Steps 1-3 of the demo: the data, the segmentation network and the pose network.
-fn train_demo(
-    args: &DemoArgs,
-    recipe: &Recipe,
-    device: cfpose_net::Device,
-    started: Instant,
-) -> anyhow::Result<()> {
-    let run_dir = args.out.join("run");
-    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
-    let data = args.out.join("data");
-    let preset = Preset::Small;
+    // Before anything is written into the folder (the YCB-Video recipe builds its model set
+    // there).
     if args.out.exists() {
         if !args.overwrite {
             bail!(
@@ -264,6 +240,63 @@ fn train_demo(
         std::fs::remove_dir_all(&args.out)
             .with_context(|| format!("removing {}", args.out.display()))?;
     }
+    let device = args.runtime.apply()?;
+    let recipe = Recipe::new(args)?;
+    train_demo(args, &recipe, &dirs, device, started)?;
+    score_demo(args, &dirs, recipe.real.as_deref(), device, started)
+}
+
+/// Where a demo folder keeps its data, its pose weights and its segmentation weights.
+struct DemoDirs {
+    data: PathBuf,
+    run: PathBuf,
+    seg: PathBuf,
+}
+
+impl DemoDirs {
+    fn new(out: &Path) -> Self {
+        let run = out.join("run");
+        Self {
+            data: out.join("data"),
+            seg: run.join(super::predict::DEFAULT_SEG_DIR),
+            run,
+        }
+    }
+}
+
+/// The pose preset the demo trains and scores.
+const DEMO_PRESET: Preset = Preset::Small;
+
+/// The real frames the YCB-Video recipe also scores (`--real`), when the folder is there.
+fn real_frames(args: &DemoArgs) -> Option<PathBuf> {
+    if args.objects != DemoObjects::Ycbv {
+        return None;
+    }
+    if args.real.is_dir() {
+        Some(args.real.clone())
+    } else {
+        println!(
+            "note: {} not found; no evaluation on real frames",
+            args.real.display()
+        );
+        None
+    }
+}
+
+/// Steps 1-3 of the demo: the data, the segmentation network and the pose network.
+fn train_demo(
+    args: &DemoArgs,
+    recipe: &Recipe,
+    dirs: &DemoDirs,
+    device: cfpose_net::Device,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let DemoDirs {
+        data,
+        run: run_dir,
+        seg: seg_dir,
+    } = dirs;
+    let preset = DEMO_PRESET;
     println!(
         "1/5 synthesising {} objects ({}) at {}x{} -> {}",
         recipe.objects.len(),
@@ -275,9 +308,9 @@ fn train_demo(
         recipe.synth.height,
         data.display()
     );
-    synth_split(recipe, &data, "train", recipe.train, args.seed, false)?;
-    synth_split(recipe, &data, "val", recipe.val, args.seed + 2_000, true)?;
-    synth_split(recipe, &data, "test", recipe.test, args.seed + 1_000, true)?;
+    synth_split(recipe, data, "train", recipe.train, args.seed, false)?;
+    synth_split(recipe, data, "val", recipe.val, args.seed + 2_000, true)?;
+    synth_split(recipe, data, "test", recipe.test, args.seed + 1_000, true)?;
 
     let spent = started.elapsed().as_secs_f64() / 60.0;
     let training = args.minutes - DEMO_RESERVE_MINUTES - spent;
@@ -303,7 +336,7 @@ fn train_demo(
             val_split: "val".into(),
         },
     };
-    let mut seg_trainer = SegTrainer::create(&seg_dir, seg_cfg, device)?;
+    let mut seg_trainer = SegTrainer::create(seg_dir, seg_cfg, device)?;
     let s = seg_trainer.run(&mut super::seg::Bars::default())?;
     drop(seg_trainer);
     println!(
@@ -335,7 +368,7 @@ fn train_demo(
             replace_background: false,
         },
     };
-    let mut trainer = Trainer::create(&run_dir, cfg, device)?;
+    let mut trainer = Trainer::create(run_dir, cfg, device)?;
     let summary = trainer.run(&mut super::train::Bars::default())?;
     drop(trainer);
     println!(
@@ -353,21 +386,24 @@ fn train_demo(
 /// Steps 4 and 5 of the demo: segmentation, poses and their evaluation, and overlays.
 fn score_demo(
     args: &DemoArgs,
-    recipe: &Recipe,
+    dirs: &DemoDirs,
+    real: Option<&Path>,
     device: cfpose_net::Device,
-    preset: Preset,
     started: Instant,
 ) -> anyhow::Result<()> {
-    let run_dir = args.out.join("run");
-    let seg_dir = run_dir.join(super::predict::DEFAULT_SEG_DIR);
-    let data = args.out.join("data");
+    let DemoDirs {
+        data,
+        run: run_dir,
+        seg: seg_dir,
+    } = dirs;
+    let preset = DEMO_PRESET;
     println!("4/5 segmenting the test split, inference and evaluation (segmented and GT masks)");
-    let segmenter = Segmenter::load(&seg_dir, device)?;
-    let mut est = Estimator::load(&run_dir, device)?;
+    let segmenter = Segmenter::load(seg_dir, device)?;
+    let mut est = Estimator::load(run_dir, device)?;
     let crop = preset.default_crop();
-    let test = Dataset::open(&data, None, "test", None)?;
+    let test = Dataset::open(data, None, "test", None)?;
     let refined = score_split(&segmenter, &mut est, crop, &test, &args.out, "")?;
-    let real = match &recipe.real {
+    let real = match real {
         Some(root) => {
             let real = Dataset::open(root, None, "test", None)
                 .with_context(|| format!("opening the real frames in {}", root.display()))?;
@@ -487,7 +523,6 @@ fn score_split(
     what: &str,
 ) -> anyhow::Result<Refined> {
     let labels = out.join("seg_labels");
-    let network = super::seg::segment_to_label_folder(segmenter, dataset, None, None)?;
     // One object per class and frame: of an object's separate segments, the one whose pose
     // fits the depth and colours best (the full pipeline's poses: ICP and turns).
     est.options.icp = Some(IcpConfig::default());
@@ -498,17 +533,14 @@ fn score_split(
         cleared.set(cleared.get() + n);
         Ok(l)
     };
-    let seg_report =
-        super::seg::segment_to_label_folder(segmenter, dataset, Some(&labels), Some(&post))?;
-    let pct = |r: &cfpose_net::seg::SegReport| {
-        r.miou.map_or("-".into(), |m| format!("{:.1} %", m * 100.0))
-    };
+    let seg_report = super::seg::segment_split(segmenter, dataset, Some(&labels), Some(&post))?;
+    let pct = |m: Option<f64>| m.map_or("-".into(), |m| format!("{:.1} %", m * 100.0));
     println!(
         "  {what}test mIoU {} ({:.0} ms per frame; the network alone {}, {} duplicate segments \
          cleared by their fit) -> {}",
-        pct(&seg_report),
+        pct(seg_report.miou),
         seg_report.ms_per_frame,
-        pct(&network),
+        pct(seg_report.network_miou),
         cleared.get(),
         labels.display()
     );

@@ -220,8 +220,9 @@ pub fn eval(args: &EvalSegArgs) -> anyhow::Result<()> {
 }
 
 /// Segments every frame of `dataset` (with a progress bar) and scores it; with `labels`, also
-/// writes each frame's label PNG in the label-folder layout that `--masks DIR` reads.
-fn segment_split(
+/// writes each frame's label PNG in the label-folder layout that `--masks DIR` reads; with
+/// `post`, each map passes through it first (the demo's one-object-per-class check).
+pub fn segment_split(
     seg: &Segmenter,
     dataset: &Dataset,
     labels: Option<&Path>,
@@ -238,17 +239,6 @@ fn segment_split(
     });
     bar.finish_and_clear();
     report.with_context(|| format!("segmenting split {}", dataset.split))
-}
-
-/// [`segment_split`] into the label folder `labels` (the demo's segmented masks), each map
-/// passed through `post` first when given; without `labels`, the scores alone.
-pub fn segment_to_label_folder(
-    seg: &Segmenter,
-    dataset: &Dataset,
-    labels: Option<&Path>,
-    post: Option<&LabelPost<'_>>,
-) -> anyhow::Result<SegReport> {
-    segment_split(seg, dataset, labels, post)
 }
 
 fn print_report(r: &SegReport) {
