@@ -5,7 +5,8 @@
 //! with the feet grown by colour.
 //!
 //! `cargo run --release -p cfpose-net --example depth_refine_oracle -- DATASET SPLIT [FACTOR]`
-//! (`GROW=steps` overrides `grow_px`, `COLOR_TOL=levels` the colour tolerance of the feet).
+//! (`GROW=steps` overrides `grow_px`, `COLOR_TOL=levels` the colour tolerance of the feet,
+//! `PLANE_SIGMAS` and `PLANE_MIN_MM` the support plane's tolerance).
 
 use cfpose_data::Dataset;
 use cfpose_data::depth_seg::{DepthRefineConfig, DepthSegments, refine_labels};
@@ -37,6 +38,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut cfg = DepthRefineConfig::default();
     if let Ok(g) = std::env::var("GROW") {
         cfg.grow_px = g.parse()?;
+    }
+    if let Ok(v) = std::env::var("PLANE_SIGMAS") {
+        cfg.plane_sigmas = v.parse()?;
+    }
+    if let Ok(v) = std::env::var("PLANE_MIN_MM") {
+        cfg.plane_min_m = v.parse::<f64>()? / 1000.0;
     }
     for f in &ds.frames {
         let gt = gt_label_map(f)?;

@@ -40,8 +40,11 @@ use super::args::{BUDGET_ALIASES, DEFAULT_SEED, OVERWRITE_ALIAS, RuntimeArgs};
 /// Image size of the demo's frames (small images render and load fast; the crops are
 /// resized to 80×80 anyway).
 pub const DEMO_SIZE: (u32, u32) = (320, 240);
-/// Training scenes × frames, test scenes × frames.
-pub const DEMO_TRAIN: (u32, u32) = (60, 10);
+/// Training scenes × frames, test scenes × frames. 600 training frames as 300 arrangements
+/// seen twice, not 60 seen ten times: the same rendering time (about 6 s) gives the networks
+/// five times as many arrangements of objects, distractors and occluders (BENCHMARKS.md,
+/// session 18).
+pub const DEMO_TRAIN: (u32, u32) = (300, 2);
 pub const DEMO_TEST: (u32, u32) = (8, 5);
 /// Validation scenes × frames (model selection and the schedule look at these, never at
 /// the test split).
