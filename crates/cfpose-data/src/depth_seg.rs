@@ -454,6 +454,62 @@ impl DepthSegments {
     }
 }
 
+impl DepthSegments {
+    /// [`Self::paint`], then the objects grown into their feet ([`Self::grow_feet`]) where
+    /// neighbouring colours differ by less than `cfg.feet_color_tol` (the sum over R, G, B of
+    /// 0-255 levels): the label map the segment classifier's classes make. `rgb` holds the
+    /// frame's interleaved 8-bit colours.
+    pub fn paint_with_feet(
+        &self,
+        classes: &[u32],
+        rgb: &[u8],
+        depth_m: &[f32],
+        cfg: &DepthRefineConfig,
+    ) -> Result<LabelMap> {
+        let n = self.width as usize * self.height as usize;
+        if rgb.len() != 3 * n {
+            return Err(DataError::Config {
+                field: "rgb".into(),
+                reason: format!("{} values for {n} pixels (3 per pixel)", rgb.len()),
+            });
+        }
+        let mut labels = self.paint(classes, depth_m)?.labels;
+        let tol = cfg.feet_color_tol;
+        self.grow_feet(&mut labels, depth_m, cfg, &|i, j, _| {
+            (0..3)
+                .map(|c| (f64::from(rgb[3 * i + c]) - f64::from(rgb[3 * j + c])).abs())
+                .sum::<f64>()
+                < tol
+        });
+        LabelMap::new(self.width, self.height, labels)
+    }
+}
+
+/// A depth segment takes the class of the GT object covering at least this share of it in
+/// [`segment_oracle`] (and in the segment classifier's training crops); otherwise it is
+/// background.
+pub const MAJORITY_SHARE: f64 = 0.5;
+
+/// The label map a perfect segment classifier would give for the GT labels `gt`: every depth
+/// segment of at least `cfg.min_segment_px` pixels painted with the GT class covering at
+/// least [`MAJORITY_SHARE`] of it, then grown into its feet by colour
+/// ([`DepthSegments::paint_with_feet`]). What depth segmentation keeps of each object: thin
+/// parts lying within the support plane's tolerance and pixels without depth are lost, a
+/// segment two objects share goes to one of them.
+pub fn segment_oracle(
+    gt: &LabelMap,
+    rgb: &[u8],
+    depth_m: &[f32],
+    cfg: &DepthRefineConfig,
+) -> Result<LabelMap> {
+    let segs = DepthSegments::new(gt.width, gt.height, depth_m, cfg)?;
+    let mut classes = vec![BACKGROUND; segs.segments.len()];
+    for s in segs.large(cfg.min_segment_px) {
+        classes[s] = segs.majority_class(s, &gt.labels, MAJORITY_SHARE);
+    }
+    segs.paint_with_feet(&classes, rgb, depth_m, cfg)
+}
+
 /// The label with the most votes and its count (the smaller id on a tie).
 fn leading(votes: &BTreeMap<u32, usize>) -> Option<(u32, usize)> {
     votes
@@ -822,5 +878,55 @@ mod tests {
         .unwrap();
         assert!(r.plane.is_none());
         assert!(out.labels.iter().all(|&l| l == BACKGROUND));
+    }
+
+    /// The oracle keeps each object's raised pixels with its GT class, loses a thin part
+    /// lying on the table (within the plane's tolerance), leaves the unlabelled distractor
+    /// as background, and refuses colours of the wrong length.
+    #[test]
+    fn the_segment_oracle_keeps_what_the_depth_separates() {
+        let (w, h) = (64u32, 48u32);
+        let (mut depth, mut truth) = scene();
+        // A thin part of object 3 lying on the table, 2 mm above it, right of its box.
+        let thin: Vec<usize> = (40..58)
+            .flat_map(|x| (42..44).map(move |y| y * 64 + x))
+            .collect();
+        for &i in &thin {
+            depth[i] -= 0.002;
+            truth[i] = 3;
+        }
+        // Colours: the table mid grey, the objects and the thin part far from it and from
+        // each other, so the feet grow nowhere.
+        let mut rgb = vec![128u8; 3 * truth.len()];
+        for (i, &t) in truth.iter().enumerate() {
+            let c: [u8; 3] = match t {
+                3 => [250, 10, 10],
+                7 => [10, 250, 10],
+                _ => [128, 128, 128],
+            };
+            rgb[3 * i..3 * i + 3].copy_from_slice(&c);
+        }
+        for &i in &thin {
+            rgb[3 * i..3 * i + 3].copy_from_slice(&[10, 10, 250]);
+        }
+        let gt = LabelMap::new(w, h, truth.clone()).unwrap();
+        let cfg = DepthRefineConfig::default();
+        let out = segment_oracle(&gt, &rgb, &depth, &cfg).unwrap();
+        let (mut right, mut raised) = (0, 0);
+        for (i, (&t, &o)) in truth.iter().zip(&out.labels).enumerate() {
+            if thin.contains(&i) {
+                assert_eq!(o, BACKGROUND, "pixel {i} of the thin part");
+            } else if t != BACKGROUND {
+                raised += 1;
+                right += usize::from(o == t);
+            } else {
+                assert_eq!(o, BACKGROUND, "pixel {i}: table or distractor");
+            }
+        }
+        assert!(right as f64 >= 0.95 * raised as f64, "{right} of {raised}");
+        let e = segment_oracle(&gt, &rgb[3..], &depth, &cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rgb"), "{e}");
     }
 }

@@ -9,7 +9,7 @@
 //! `PLANE_SIGMAS` and `PLANE_MIN_MM` the support plane's tolerance).
 
 use cfpose_data::Dataset;
-use cfpose_data::depth_seg::{DepthRefineConfig, DepthSegments, refine_labels};
+use cfpose_data::depth_seg::{DepthRefineConfig, DepthSegments, refine_labels, segment_oracle};
 use cfpose_data::masks::LabelMap;
 use cfpose_data::sample::FrameImages;
 use cfpose_net::seg::segments::MAJORITY_SHARE;
@@ -25,7 +25,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if factor == 0 {
         return Err("FACTOR must be at least 1".into());
     }
-    let color_tol: i32 = std::env::var("COLOR_TOL").map_or(Ok(20), |s| s.parse())?;
     let ds = Dataset::open(&root, None, split, None)?;
     let mut ids: Vec<u32> = vec![0];
     ids.extend(ds.objects.keys().copied());
@@ -36,6 +35,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Confusion::new(&ids),
     );
     let mut cfg = DepthRefineConfig::default();
+    if let Ok(t) = std::env::var("COLOR_TOL") {
+        cfg.feet_color_tol = t.parse()?;
+    }
     if let Ok(g) = std::env::var("GROW") {
         cfg.grow_px = g.parse()?;
     }
@@ -73,15 +75,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let painted = segs.paint(&classes, &img.depth_m)?;
         major.add(&gt, &painted)?;
         // The same, grown into the feet by colour similarity.
-        let mut grown = painted.labels.clone();
-        let rgb = img.rgb.as_raw();
-        segs.grow_feet(&mut grown, &img.depth_m, &cfg, &|i, j, _| {
-            (0..3)
-                .map(|c| (i32::from(rgb[3 * i + c]) - i32::from(rgb[3 * j + c])).abs())
-                .sum::<i32>()
-                < color_tol
-        });
-        major_grown.add(&gt, &LabelMap::new(gt.width, gt.height, grown)?)?;
+        let grown = segment_oracle(&gt, img.rgb.as_raw(), &img.depth_m, &cfg)?;
+        major_grown.add(&gt, &grown)?;
         refined.add(&gt, &out)?;
     }
     for (name, c) in [

@@ -27,7 +27,7 @@ use crate::{NetError, Result};
 pub const CROP_MARGIN: f64 = 0.15;
 /// A training segment takes the GT object that covers at least this share of it; a segment
 /// that no object covers that much is background.
-pub const MAJORITY_SHARE: f64 = 0.5;
+pub use cfpose_data::depth_seg::MAJORITY_SHARE;
 /// Largest random change of a training crop's scale (±) and shift (± of its half side).
 pub const CROP_JITTER: f64 = 0.1;
 /// Crops per forward pass at inference.
@@ -431,16 +431,7 @@ pub fn segment_frame(
         taken[c] = true;
         classes[s] = ids[c];
     }
-    let mut labels = segs.paint(&classes, &frame.depth_m)?.labels;
-    let tol = cfg.feet_color_tol;
-    let raw = frame.rgb.as_raw();
-    segs.grow_feet(&mut labels, &frame.depth_m, cfg, &|i, j, _| {
-        (0..CHANNELS)
-            .map(|c| (f64::from(raw[i * CHANNELS + c]) - f64::from(raw[j * CHANNELS + c])).abs())
-            .sum::<f64>()
-            < tol
-    });
-    Ok(LabelMap::new(frame.width(), frame.height(), labels)?)
+    Ok(segs.paint_with_feet(&classes, frame.rgb.as_raw(), &frame.depth_m, cfg)?)
 }
 
 #[cfg(test)]
