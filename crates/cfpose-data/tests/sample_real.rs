@@ -325,6 +325,7 @@ fn augmentation_layers_touch_only_what_they_should() {
         occluder: None,
         background: Background::Procedural,
         synthetic_rgb_noise_sigma: 0.0,
+        segment_masks: 0.0,
     });
     let bg = SampleSet::new(ds.clone(), cfg).unwrap();
     let mut changed = 0;
@@ -378,6 +379,51 @@ fn augmentation_layers_touch_only_what_they_should() {
     }
     assert!(compared >= 12, "{compared}");
     assert!(occluded > 0, "no occluder was ever accepted");
+}
+
+/// With `segment_masks` every item learns from what depth segmentation keeps of its object:
+/// the same items and objects, points still on the posed model, most of each object kept, and
+/// the pixels near the table (the feet) lost on some items.
+#[test]
+fn segment_masks_keep_what_depth_segmentation_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synth_dataset(dir.path());
+    let surfaces_ds = ds.clone();
+    let surfaces = synth_surfaces(&surfaces_ds);
+    let plain = SampleSet::new(ds.clone(), eval_config(CropMode::Reference)).unwrap();
+    let mut cfg = eval_config(CropMode::Reference);
+    cfg.augment = Some(Augment {
+        jitter: None,
+        translation_noise_m: 0.0,
+        occluder: None,
+        background: Background::Keep,
+        synthetic_rgb_noise_sigma: 0.0,
+        segment_masks: 1.0,
+    });
+    let seg = SampleSet::new(ds, cfg).unwrap();
+    assert_eq!(seg.len(), plain.len());
+    let (mut fewer, mut kept, mut total, mut compared) = (0, 0usize, 0usize, 0);
+    for i in 0..plain.len() {
+        let (Some(a), Some(b)) = (
+            plain.get(i, 0).unwrap().sample(),
+            seg.get(i, 0).unwrap().sample(),
+        ) else {
+            continue;
+        };
+        assert_eq!((a.id, a.obj_id), (b.id, b.obj_id));
+        fewer += usize::from(b.num_valid < a.num_valid);
+        kept += b.num_valid.min(a.num_valid);
+        total += a.num_valid;
+        compared += 1;
+    }
+    assert!(compared >= 12, "{compared}");
+    assert!(fewer > 0, "no segment mask lost a pixel of the GT mask");
+    assert!(
+        kept as f64 >= 0.6 * total as f64,
+        "the segment masks kept {kept} of {total} valid pixels"
+    );
+    // The kept points are the object's: they lie on the posed model.
+    assert!(check_geometry(&seg, &surfaces, SYNTH_MEDIAN_MAX_M, 0).0 >= 8);
 }
 
 #[test]

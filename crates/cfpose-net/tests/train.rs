@@ -45,6 +45,7 @@ fn run_config(dataset: &Path, epochs: usize) -> RunConfig {
             val_split: "test".into(),
             crop: CropMode::Resize { size: 48 },
             replace_background: false,
+            segment_masks: 0.0,
         },
     }
 }

@@ -74,3 +74,21 @@ fn rescore_evaluates_an_existing_demo_folder_without_training() {
     assert!(e.contains("--overwrite"), "{e}");
     assert!(!demo.join("models").exists());
 }
+
+#[test]
+fn out_of_range_shares_are_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    let out = demo.to_str().unwrap();
+    for (flag, value) in [
+        ("--segment-masks", "1.5"),
+        ("--segment-masks", "-0.1"),
+        ("--segment-masks", "NaN"),
+        ("--seg-share", "1"),
+        ("--seg-share", "0"),
+    ] {
+        let e = fails(&["demo", "--out", out, &format!("{flag}={value}")]);
+        assert!(e.contains(flag), "{flag} {value}: {e}");
+        assert!(!demo.exists(), "{flag} {value}: the folder was created");
+    }
+}

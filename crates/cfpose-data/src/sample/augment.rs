@@ -254,6 +254,13 @@ pub struct Augment {
     pub background: Background,
     /// Gaussian RGB noise on synthetic frames, sigma on the 0-255 scale (0 = none).
     pub synthetic_rgb_noise_sigma: f32,
+    /// Probability that an item's mask is the one depth segmentation keeps of its object
+    /// ([`crate::depth_seg::segment_oracle`]: what a perfect segment classifier gives, without
+    /// thin parts lying on the table) instead of the GT mask, so that the network learns the
+    /// masks it is given at test time; 0 = always the GT mask. An item whose segment mask has
+    /// too few valid pixels keeps its GT mask.
+    #[serde(default)]
+    pub segment_masks: f64,
 }
 
 impl Augment {
@@ -266,6 +273,7 @@ impl Augment {
             occluder: Some(Occluder::default()),
             background: Background::OtherFrame,
             synthetic_rgb_noise_sigma: REFERENCE_SYNTH_RGB_NOISE_SIGMA,
+            segment_masks: 0.0,
         }
     }
 }

@@ -265,6 +265,21 @@ pub struct SampleSet {
     /// Frames backgrounds are taken from (real ones when there are any).
     background_frames: Vec<usize>,
     gauss: GaussTable,
+    /// Per frame, its instances as depth segmentation keeps them ([`Augment::segment_masks`]),
+    /// made on first use and kept while they fit in [`SEGMENT_MASK_CACHE_BYTES`].
+    segment_masks: SegmentMaskCache,
+}
+
+/// Bytes of per-frame segment label maps a [`SampleSet`] keeps (about 1,700 frames of 320×240,
+/// 430 of 640×480); later frames are segmented every time they are drawn.
+pub const SEGMENT_MASK_CACHE_BYTES: usize = 512 << 20;
+
+/// Per frame, the instance label map ([`instance label`](SampleSet::segment_labels): GT
+/// instance index + 1, 0 = none) of its depth segments.
+#[derive(Debug)]
+struct SegmentMaskCache {
+    frames: Vec<std::sync::OnceLock<Option<std::sync::Arc<Vec<u32>>>>>,
+    bytes: std::sync::atomic::AtomicUsize,
 }
 
 /// A loaded, augmented item ready to crop.
@@ -446,6 +461,16 @@ impl SampleSet {
             occluder_frames = occluder_frames.len(),
             "sample set"
         );
+        let segment_masks = SegmentMaskCache {
+            frames: if cfg.augment.is_some_and(|a| a.segment_masks > 0.0) {
+                (0..dataset.frames.len())
+                    .map(|_| std::sync::OnceLock::new())
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            bytes: 0.into(),
+        };
         Ok(Self {
             dataset,
             cfg,
@@ -458,7 +483,61 @@ impl SampleSet {
             occluder_frames,
             background_frames,
             gauss: GaussTable::new(),
+            segment_masks,
         })
+    }
+
+    /// Frame `f`'s depth segments labelled with the GT instance covering most of each
+    /// ([`crate::depth_seg::segment_oracle`] over the instances' masks): per pixel the
+    /// instance's index + 1, 0 for none. From the cache when it is there.
+    fn segment_labels(&self, f: usize, frame: &FrameImages) -> Result<std::sync::Arc<Vec<u32>>> {
+        use std::sync::atomic::Ordering;
+        let slot = self.segment_masks.frames.get(f);
+        if let Some(Some(l)) = slot.and_then(|s| s.get()) {
+            return Ok(l.clone());
+        }
+        let info = &self.dataset.frames[f];
+        let (w, h) = (frame.width(), frame.height());
+        let mut gt = vec![crate::masks::BACKGROUND; w as usize * h as usize];
+        let mut label = None;
+        for (k, inst) in info.instances.iter().enumerate() {
+            if !Self::has_mask(self.cfg.mask, info, inst) {
+                continue;
+            }
+            let m = self.load_instance_mask(info, inst, &mut label)?;
+            for (g, on) in gt.iter_mut().zip(m.mask) {
+                if on {
+                    *g = k as u32 + 1;
+                }
+            }
+        }
+        let gt = crate::masks::LabelMap::new(w, h, gt)?;
+        let cfg = crate::depth_seg::DepthRefineConfig::default();
+        let labels =
+            crate::depth_seg::segment_oracle(&gt, frame.rgb.as_raw(), &frame.depth_m, &cfg)
+                .map_err(|e| match e {
+                    DataError::Config { field, reason } => DataError::invalid(
+                        &info.rgb_path,
+                        &field,
+                        format!("segmenting the frame for segment masks: {reason}"),
+                    ),
+                    other => other,
+                })?;
+        let labels = std::sync::Arc::new(labels.labels);
+        if let Some(slot) = slot
+            && slot.get().is_none()
+        {
+            let n = 4 * labels.len();
+            let fits = self
+                .segment_masks
+                .bytes
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |b| {
+                    (b + n <= SEGMENT_MASK_CACHE_BYTES).then_some(b + n)
+                })
+                .is_ok();
+            let _ = slot.set(fits.then(|| labels.clone()));
+        }
+        Ok(labels)
     }
 
     fn has_mask(source: MaskSource, frame: &FrameInfo, inst: &GtInstance) -> bool {
@@ -681,10 +760,25 @@ impl SampleSet {
                 reason: LostReason::NoValidPixels,
             })));
         };
+        let mut mask = m.mask;
+        if let Some(p) = self
+            .cfg
+            .augment
+            .map(|a| a.segment_masks)
+            .filter(|&p| p > 0.0)
+            && rng.random_bool(p.min(1.0))
+        {
+            let labels = self.segment_labels(item.frame, &frame)?;
+            let k = item.instance as u32 + 1;
+            let seg: Vec<bool> = labels.iter().map(|&l| l == k).collect();
+            if count_valid(&seg, &frame, m.tight_box.as_ref()) >= min_valid {
+                mask = seg;
+            }
+        }
         let mut prepared = Prepared {
             item,
             frame,
-            mask: m.mask,
+            mask,
             tight_box: m.tight_box,
             jitter: None,
             background: None,

@@ -124,6 +124,11 @@ pub struct DataConfig {
     pub crop: CropMode,
     /// Replace the background of training frames (for black-background renders).
     pub replace_background: bool,
+    /// Probability that a training item's mask is what depth segmentation keeps of its
+    /// object instead of the GT mask (`cfpose_data::sample::Augment::segment_masks`), in
+    /// [0, 1]; 0 = the GT masks only.
+    #[serde(default)]
+    pub segment_masks: f64,
 }
 
 /// Everything a run was started with.
@@ -153,6 +158,7 @@ impl RunConfig {
                 val_split: DEFAULT_VAL_SPLIT.into(),
                 crop: preset.default_crop(),
                 replace_background: false,
+                segment_masks: 0.0,
             },
         }
     }
@@ -180,6 +186,12 @@ impl RunConfig {
         {
             return bad("refine_at_fraction", "must lie in [0, 1]");
         }
+        if !(0.0..=1.0).contains(&self.data.segment_masks) {
+            return Err(NetError::config(
+                "data.segment_masks",
+                "a probability: must lie in [0, 1]",
+            ));
+        }
         self.model.validate().map_err(|e| e.in_field("model"))
     }
 
@@ -199,5 +211,35 @@ impl RunConfig {
         })?;
         cfg.validate()?;
         Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Fusion;
+    use crate::preset::Preset;
+
+    #[test]
+    fn segment_masks_must_be_a_probability() {
+        let mut cfg = RunConfig::from_preset(Preset::Small, Fusion::V2, "ds".into());
+        cfg.data.segment_masks = 0.5;
+        cfg.validate().unwrap();
+        for bad in [-0.1, 1.5, f64::NAN] {
+            cfg.data.segment_masks = bad;
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("data.segment_masks"), "{e}");
+        }
+        // A config written before the field existed reads as GT masks only.
+        let mut text = RunConfig::from_preset(Preset::Small, Fusion::V2, "ds".into())
+            .to_toml()
+            .unwrap();
+        text = text
+            .lines()
+            .filter(|l| !l.starts_with("segment_masks"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let back = RunConfig::from_toml(&text, std::path::Path::new("config.toml")).unwrap();
+        assert_eq!(back.data.segment_masks, 0.0);
     }
 }

@@ -658,6 +658,9 @@ fn sample_set(
     let mut sc = SampleSetConfig::reference(dataset.format, sample, train);
     sc.classes = Some(classes.to_vec());
     sc.seed = cfg.train.seed ^ if train { 0 } else { 0x005E_ED0F_7E57 };
+    if let Some(aug) = sc.augment.as_mut() {
+        aug.segment_masks = cfg.data.segment_masks;
+    }
     if let (true, Some(aug)) = (cfg.data.replace_background, sc.augment.as_mut()) {
         aug.background = Background::Procedural;
         sc.synthetic = SyntheticFrames::All;

@@ -212,6 +212,7 @@ pub fn run(args: &AblateArgs) -> anyhow::Result<()> {
                 val_split: args.val_split.clone().unwrap_or(args.test_split.clone()),
                 crop,
                 replace_background: false,
+                segment_masks: 0.0,
             },
         })
     };

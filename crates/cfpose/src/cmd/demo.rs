@@ -57,6 +57,9 @@ pub const DEMO_RESERVE_MINUTES: f64 = 1.5;
 /// demo's frames and its validation mIoU flattens after about 25 (BENCHMARKS.md), while the
 /// estimator still improves at 9 minutes. Not yet a measured optimum.
 pub const DEMO_SEG_SHARE: f64 = 0.3;
+/// The share of the pose network's training items that learn from the mask depth
+/// segmentation keeps of their object rather than the GT mask.
+pub const DEMO_SEGMENT_MASKS: f64 = 0.0;
 /// The demo's default budget in minutes (README's first command).
 pub const DEMO_MINUTES: f64 = 12.0;
 /// Test frames drawn as overlays.
@@ -120,6 +123,10 @@ pub struct DemoArgs {
     /// the rest), in (0, 1).
     #[arg(long, default_value_t = DEMO_SEG_SHARE)]
     pub seg_share: f64,
+    /// Probability that a pose training item's mask is what depth segmentation keeps of
+    /// its object instead of the GT mask (`cfpose train --segment-masks`), in [0, 1].
+    #[arg(long, default_value_t = DEMO_SEGMENT_MASKS)]
+    pub segment_masks: f64,
 }
 
 /// What one demo synthesises: objects, the look and camera, and split sizes.
@@ -214,6 +221,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         bail!(
             "--seg-share {}: must lie strictly between 0 and 1 (both networks train)",
             args.seg_share
+        );
+    }
+    if !(0.0..=1.0).contains(&args.segment_masks) {
+        bail!(
+            "--segment-masks {}: a probability, must lie in [0, 1]",
+            args.segment_masks
         );
     }
     let dirs = DemoDirs::new(&args.out);
@@ -369,6 +382,7 @@ fn train_demo(
             val_split: "val".into(),
             crop: preset.default_crop(),
             replace_background: false,
+            segment_masks: args.segment_masks,
         },
     };
     let mut trainer = Trainer::create(run_dir, cfg, device)?;

@@ -90,6 +90,11 @@ pub struct TrainArgs {
     /// Replace the background of training frames with procedural textures.
     #[arg(long)]
     pub replace_background: bool,
+    /// Probability that a training item's mask is what depth segmentation keeps of its
+    /// object (the segment classifier's masks, without thin parts lying on the table)
+    /// instead of the GT mask, in [0, 1].
+    #[arg(long, default_value_t = 0.0)]
+    pub segment_masks: f64,
     /// Data worker threads.
     #[arg(long)]
     pub workers: Option<usize>,
@@ -186,6 +191,7 @@ pub fn run_config(args: &TrainArgs) -> anyhow::Result<RunConfig> {
     cfg.data.train_split.clone_from(&args.train_split);
     cfg.data.val_split.clone_from(&args.val_split);
     cfg.data.replace_background = args.replace_background;
+    cfg.data.segment_masks = args.segment_masks;
     Ok(cfg)
 }
 
