@@ -11,7 +11,11 @@
 //!    pinhole camera, so no intrinsics are needed), within a tolerance of the sensor's noise
 //!    `sigma(z) = a + b z^2`. Pixels on it, or behind it, are background.
 //! 2. **Depth segments.** The other valid pixels are split into 4-connected segments wherever
-//!    neighbouring depths jump by more than `max(jump_m, jump_sigmas · sigma(z))`.
+//!    neighbouring depths jump by more than `max(jump_m, jump_sigmas · sigma(z))`, or the
+//!    medians of their 3×3 neighbourhoods step by more than `max(step_m, step_sigmas ·
+//!    sigma(z))` (where two objects touch: on real frames their surfaces meet a few
+//!    millimetres apart, under the jump, and the median keeps the pixel noise from
+//!    splitting one surface).
 //! 3. **Votes.** Each segment takes its class from the network's labels inside it: a segment
 //!    whose pixels the network mostly calls background (a distractor, clutter) stays
 //!    background; otherwise every class with at least `min_class_share` of the segment's
@@ -53,6 +57,12 @@ pub struct DepthRefineConfig {
     /// `max(jump_m, jump_sigmas · sigma(z))`.
     pub jump_m: f64,
     pub jump_sigmas: f64,
+    /// And the medians of their 3×3 neighbourhoods differ by less than
+    /// `max(step_m, step_sigmas · sigma(z))`: the median removes the pixel noise, so this
+    /// splits objects that touch, whose surfaces meet with a step of a few millimetres.
+    /// Steps at least as large as the jump's turn this test off.
+    pub step_m: f64,
+    pub step_sigmas: f64,
     /// A segment becomes an object when at least this share of its pixels carry an object
     /// label.
     pub min_object_share: f64,
@@ -89,6 +99,8 @@ impl Default for DepthRefineConfig {
             ransac_iters: 300,
             jump_m: 0.015,
             jump_sigmas: 5.0,
+            step_m: 0.007,
+            step_sigmas: 3.0,
             min_object_share: 0.3,
             min_class_share: 0.2,
             min_segment_px: 20,
@@ -114,6 +126,10 @@ impl DepthRefineConfig {
         self.jump_m.max(self.jump_sigmas * self.sigma(z))
     }
 
+    fn step(&self, z: f64) -> f64 {
+        self.step_m.max(self.step_sigmas * self.sigma(z))
+    }
+
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, reason: &str| {
@@ -129,6 +145,8 @@ impl DepthRefineConfig {
             ("plane_min_m", self.plane_min_m),
             ("jump_m", self.jump_m),
             ("jump_sigmas", self.jump_sigmas),
+            ("step_m", self.step_m),
+            ("step_sigmas", self.step_sigmas),
             ("feet_color_tol", self.feet_color_tol),
         ];
         for (f, v) in non_neg {
@@ -156,6 +174,12 @@ impl DepthRefineConfig {
             return bad(
                 "jump_m",
                 "the depth-jump tolerance is 0 (and jump_sigmas is 0)",
+            );
+        }
+        if self.step_m + self.step_sigmas == 0.0 {
+            return bad(
+                "step_m",
+                "the depth-step tolerance is 0 (and step_sigmas is 0)",
             );
         }
         Ok(())
@@ -304,6 +328,9 @@ impl DepthSegments {
                 dz >= tol
             })
             .collect();
+        // The sensor's pixel noise is as large as the step between two objects that touch:
+        // the step test compares 3×3 medians.
+        let link = median3(w, h, depth_m, &front, cfg);
         let mut segment_of = vec![NO_SEGMENT; n];
         let mut segments: Vec<Vec<u32>> = Vec::new();
         let mut stack = Vec::new();
@@ -318,9 +345,14 @@ impl DepthSegments {
             while let Some(i) = stack.pop() {
                 members.push(i as u32);
                 let zi = z(i);
-                let jump = cfg.jump(zi);
+                let (jump, step) = (cfg.jump(zi), cfg.step(zi));
                 for j in neighbours4(i, w, h) {
-                    if front[j] && segment_of[j] == NO_SEGMENT && (z(j) - zi).abs() < jump {
+                    if !front[j] || segment_of[j] != NO_SEGMENT {
+                        continue;
+                    }
+                    let dz = (z(j) - zi).abs();
+                    let dl = (f64::from(link[j]) - f64::from(link[i])).abs();
+                    if dz < jump && dl < step {
                         segment_of[j] = id;
                         stack.push(j);
                     }
@@ -516,6 +548,46 @@ fn leading(votes: &BTreeMap<u32, usize>) -> Option<(u32, usize)> {
         .iter()
         .max_by_key(|&(id, &n)| (n, std::cmp::Reverse(*id)))
         .map(|(&id, &n)| (id, n))
+}
+
+/// The median depth of each object pixel's 3×3 neighbourhood, over the neighbours that may
+/// be objects and lie within the jump of it (so a corner pixel does not take the depth of
+/// the surface behind it).
+fn median3(
+    w: usize,
+    h: usize,
+    depth_m: &[f32],
+    front: &[bool],
+    cfg: &DepthRefineConfig,
+) -> Vec<f32> {
+    let mut out = depth_m.to_vec();
+    let mut v = Vec::with_capacity(9);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if !front[i] {
+                continue;
+            }
+            let zi = depth_m[i];
+            let jump = cfg.jump(f64::from(zi));
+            v.clear();
+            for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                    let k = yy * w + xx;
+                    if front[k] && f64::from((depth_m[k] - zi).abs()) < jump {
+                        v.push(depth_m[k]);
+                    }
+                }
+            }
+            // Empty only with a zero jump tolerance (no noise model), where the pixel keeps
+            // its own depth.
+            v.sort_unstable_by(f32::total_cmp);
+            if let Some(&m) = v.get(v.len() / 2) {
+                out[i] = m;
+            }
+        }
+    }
+    out
 }
 
 /// The 4-neighbours of pixel `i` in a `w`×`h` frame.
@@ -722,6 +794,93 @@ mod tests {
         assert_eq!(wrong, 0, "before: {wrong_before} wrong pixels");
         assert!(wrong_before > 200);
         assert_eq!(report.changed_px, wrong_before);
+    }
+
+    #[test]
+    fn objects_that_touch_a_few_millimetres_apart_are_two_segments_despite_the_noise() {
+        // A table at 1 m; on it a slanted face (4 mm deeper per pixel, as a side seen at a
+        // grazing angle) and, touching its right edge, a second object 12 mm behind the
+        // first's last pixel: under the jump (15 mm at 0.6 m), over the step (3 sigma,
+        // 7.2 mm). Every pixel carries the sensor's noise at 0.6 m (2.4 mm), drawn
+        // deterministically.
+        let (w, h) = (60usize, 30usize);
+        let cfg = DepthRefineConfig::default();
+        let sigma = cfg.sigma(0.6) as f32;
+        let mut state = 7u64;
+        let mut noise = || {
+            // Sum of 4 uniforms: close enough to a Gaussian for the test, unit variance.
+            let mut t = 0.0f32;
+            for _ in 0..4 {
+                state = splitmix64(state);
+                t += (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
+            }
+            t * 3.0f32.sqrt()
+        };
+        let mut depth = vec![0f32; w * h];
+        let mut truth = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let (z, t) = if (5..25).contains(&y) && (10..30).contains(&x) {
+                    (0.52 + 0.004 * (x - 10) as f32, 1)
+                } else if (5..25).contains(&y) && (30..50).contains(&x) {
+                    (0.52 + 0.004 * 19.0 + 0.012, 2)
+                } else {
+                    (1.0, 0)
+                };
+                depth[i] = z + sigma * noise();
+                truth[i] = t;
+            }
+        }
+        let segs = DepthSegments::new(w as u32, h as u32, &depth, &cfg).unwrap();
+        let big = segs.large(cfg.min_segment_px);
+
+        let of = |t: u8| -> Vec<u32> {
+            (0..w * h)
+                .filter(|&i| truth[i] == t && segs.segment_of[i] != NO_SEGMENT)
+                .map(|i| segs.segment_of[i])
+                .collect()
+        };
+        // Each object is (nearly) one segment of its own: the slanted face does not break
+        // into strips, and the two do not merge.
+        for t in [1u8, 2] {
+            let ids = of(t);
+            let mut counts = BTreeMap::<u32, usize>::new();
+            for id in &ids {
+                *counts.entry(*id).or_default() += 1;
+            }
+            let (&main, &n) = counts.iter().max_by_key(|(_, n)| **n).unwrap();
+            assert!(big.contains(&(main as usize)));
+            assert!(
+                n >= 380,
+                "object {t}: {n} of 400 px in its main segment, {counts:?}"
+            );
+            let other = if t == 1 { 2 } else { 1 };
+            assert!(
+                !of(other).contains(&main),
+                "objects 1 and 2 share a segment"
+            );
+        }
+        // Without the median step test (the step as large as the jump), they merge.
+        let merged = DepthSegments::new(
+            w as u32,
+            h as u32,
+            &depth,
+            &DepthRefineConfig {
+                step_m: cfg.jump_m,
+                step_sigmas: cfg.jump_sigmas,
+                ..cfg.clone()
+            },
+        )
+        .unwrap();
+        let (a, b) = (
+            truth.iter().position(|&t| t == 1),
+            truth.iter().position(|&t| t == 2),
+        );
+        assert_eq!(
+            merged.segment_of[a.unwrap() + 5 * w + 5],
+            merged.segment_of[b.unwrap() + 5 * w + 5]
+        );
     }
 
     #[test]

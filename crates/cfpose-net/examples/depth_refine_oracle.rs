@@ -6,7 +6,9 @@
 //!
 //! `cargo run --release -p cfpose-net --example depth_refine_oracle -- DATASET SPLIT [FACTOR]`
 //! (`GROW=steps` overrides `grow_px`, `COLOR_TOL=levels` the colour tolerance of the feet,
-//! `PLANE_SIGMAS` and `PLANE_MIN_MM` the support plane's tolerance).
+//! `PLANE_SIGMAS` and `PLANE_MIN_MM` the support plane's tolerance, `JUMP_MM` and
+//! `JUMP_SIGMAS` the depth jump and `STEP_MM` and `STEP_SIGMAS` the median-depth step that
+//! separate two segments; `VERBOSE=1` lists each frame's segments with their GT votes).
 
 use cfpose_data::Dataset;
 use cfpose_data::depth_seg::{DepthRefineConfig, DepthSegments, refine_labels, segment_oracle};
@@ -47,6 +49,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Ok(v) = std::env::var("PLANE_MIN_MM") {
         cfg.plane_min_m = v.parse::<f64>()? / 1000.0;
     }
+    if let Ok(v) = std::env::var("JUMP_MM") {
+        cfg.jump_m = v.parse::<f64>()? / 1000.0;
+    }
+    if let Ok(v) = std::env::var("JUMP_SIGMAS") {
+        cfg.jump_sigmas = v.parse()?;
+    }
+    if let Ok(v) = std::env::var("STEP_MM") {
+        cfg.step_m = v.parse::<f64>()? / 1000.0;
+    }
+    if let Ok(v) = std::env::var("STEP_SIGMAS") {
+        cfg.step_sigmas = v.parse()?;
+    }
+    let verbose = std::env::var_os("VERBOSE").is_some();
     for f in &ds.frames {
         let gt = gt_label_map(f)?;
         let img = FrameImages::load(f)?;
@@ -71,6 +86,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut classes = vec![0; segs.segments.len()];
         for s in segs.large(cfg.min_segment_px) {
             classes[s] = segs.majority_class(s, &gt.labels, MAJORITY_SHARE);
+        }
+        if verbose {
+            let plane_share = segs.plane.map_or(0.0, |(_, s)| s);
+            println!(
+                "{}: plane share {plane_share:.2}, {} segments",
+                f.rgb_path.display(),
+                segs.segments.len()
+            );
+            for s in segs.large(cfg.min_segment_px) {
+                println!(
+                    "  segment {s}: {} px, box {:?}, GT votes {:?} -> {}",
+                    segs.segments[s].len(),
+                    segs.bbox(s),
+                    segs.votes(s, &gt.labels),
+                    classes[s]
+                );
+            }
         }
         let painted = segs.paint(&classes, &img.depth_m)?;
         major.add(&gt, &painted)?;
