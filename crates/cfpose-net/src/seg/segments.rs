@@ -439,7 +439,7 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    /// A 20×10 frame: a flat background at 1 m with a 4×2 segment at 0.79-0.8 m in columns
+    /// A 20×10 frame: a flat background at 1 m with a 4×2 segment at 0.795-0.8 m in columns
     /// 2-5, rows 4-5, whose left half is red.
     fn frame() -> (Vec<u8>, Vec<f32>, DepthSegments) {
         let (w, h) = (20usize, 10usize);
@@ -447,7 +447,7 @@ mod tests {
         let mut rgb = vec![0u8; w * h * 3];
         for y in 4..6 {
             for x in 2..6 {
-                depth[y * w + x] = if x < 4 { 0.79 } else { 0.8 };
+                depth[y * w + x] = if x < 4 { 0.795 } else { 0.8 };
                 if x < 4 {
                     rgb[(y * w + x) * 3] = 255;
                 }
@@ -508,10 +508,11 @@ mod tests {
             "red on the left"
         );
         assert!((at(0, 3, 1) - normalise(0.0, 0)).abs() < 1e-6);
-        // The median of 0.79 ×4 and 0.8 ×4 is one of them (1 cm apart: one surface).
+        // The median of 0.795 ×4 and 0.8 ×4 is one of them (5 mm apart, under the 9 mm step
+        // at 0.8 m: one surface).
         let m = median_depth(&segs, s, &depth);
-        assert!(m == 0.79 || m == 0.8);
-        assert!((at(4, 0, 1) - DEPTH_GAIN * (0.79 - m) / m).abs() < 1e-5);
+        assert!(m == 0.795 || m == 0.8);
+        assert!((at(4, 0, 1) - DEPTH_GAIN * (0.795 - m) / m).abs() < 1e-5);
         assert!((at(4, 3, 1) - DEPTH_GAIN * (0.8 - m) / m).abs() < 1e-5);
         // The background at 1 m is clamped.
         assert_eq!(at(4, 0, 0), DEPTH_CLAMP.min(DEPTH_GAIN * (1.0 - m) / m));
