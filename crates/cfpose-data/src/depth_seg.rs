@@ -60,7 +60,8 @@ pub struct DepthRefineConfig {
     /// And the medians of their 3×3 neighbourhoods differ by less than
     /// `max(step_m, step_sigmas · sigma(z))`: the median removes the pixel noise, so this
     /// splits objects that touch, whose surfaces meet with a step of a few millimetres.
-    /// Steps at least as large as the jump's turn this test off.
+    /// `step_m >= jump_m` and `step_sigmas >= jump_sigmas` turn this test off (the segments
+    /// before it).
     pub step_m: f64,
     pub step_sigmas: f64,
     /// A segment becomes an object when at least this share of its pixels carry an object
@@ -329,8 +330,9 @@ impl DepthSegments {
             })
             .collect();
         // The sensor's pixel noise is as large as the step between two objects that touch:
-        // the step test compares 3×3 medians.
-        let link = median3(w, h, depth_m, &front, cfg);
+        // the step test compares 3×3 medians (none where the step is never under the jump).
+        let link = (cfg.step_m < cfg.jump_m || cfg.step_sigmas < cfg.jump_sigmas)
+            .then(|| median3(w, h, depth_m, &front, cfg));
         let mut segment_of = vec![NO_SEGMENT; n];
         let mut segments: Vec<Vec<u32>> = Vec::new();
         let mut stack = Vec::new();
@@ -350,9 +352,8 @@ impl DepthSegments {
                     if !front[j] || segment_of[j] != NO_SEGMENT {
                         continue;
                     }
-                    let dz = (z(j) - zi).abs();
-                    let dl = (f64::from(link[j]) - f64::from(link[i])).abs();
-                    if dz < jump && dl < step {
+                    let steps = |l: &Vec<f32>| (f64::from(l[j]) - f64::from(l[i])).abs() < step;
+                    if (z(j) - zi).abs() < jump && link.as_ref().is_none_or(steps) {
                         segment_of[j] = id;
                         stack.push(j);
                     }
@@ -861,7 +862,7 @@ mod tests {
                 "objects 1 and 2 share a segment"
             );
         }
-        // Without the median step test (the step as large as the jump), they merge.
+        // Without the median step test (the step as large as the jump: off), they merge.
         let merged = DepthSegments::new(
             w as u32,
             h as u32,
