@@ -87,8 +87,8 @@ pub struct ObjectRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub turned: Option<bool>,
     /// How well the final pose explains the object's depth and colours: the share of its
-    /// masked depth points within 1 cm of the model plus the colour correlation (about -1 to
-    /// 2; the ranking score of `results.csv`); absent when neither ICP nor turns ran.
+    /// masked depth points within 1 cm of the model times one plus the colour correlation (0
+    /// to 2; the ranking score of `results.csv`); absent when neither ICP nor turns ran.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fit: Option<f64>,
 }

@@ -12,11 +12,18 @@
 //! * when the model has colours ([`IcpModel::with_colours`]), how well the colours of those
 //!   matched model points correlate with the observed colours: the normalised
 //!   cross-correlation per channel, which a change of exposure, white balance or the image
-//!   normalisation of the networks (an affine map per channel) leaves unchanged.
+//!   normalisation of the networks (an affine map per channel) leaves unchanged;
+//!
+//! the score is `inliers * (1 + colour_weight * colour)`: the colours count in proportion
+//! to the points they are compared on, so a wrong pose that lines up one printed patch (a
+//! high correlation on a fifth of the points) does not outscore the truth (all the points,
+//! a moderate correlation under real lighting).
 //!
 //! A hypothesis replaces the start only when it scores [`TurnConfig::margin`] higher, so a
 //! good start is kept when the evidence is even (a plain box turned half way fits as well,
-//! and so does any turn an object's symmetry maps onto itself). Symmetric objects are worth
+//! and so does any turn an object's symmetry maps onto itself). A round that turns is
+//! followed by another from its choice ([`TurnConfig::rounds`] at most), so an error that
+//! takes two turns about different axes is undone in steps. Symmetric objects are worth
 //! trying all the same: a can is symmetric about its axis only, and one the network put upside
 //! down is an error the depth shows.
 
@@ -44,7 +51,8 @@ pub struct TurnConfig {
     pub steps: usize,
     /// An observed point within this distance of its nearest model point is an inlier.
     pub inlier_m: f64,
-    /// Weight of the colour correlation (-1..1) beside the inlier share (0..1).
+    /// Weight of the colour correlation (-1..1) beside the inlier share (0..1): the score is
+    /// `inliers * (1 + colour_weight * colour)`.
     pub colour_weight: f64,
     /// A hypothesis must beat the start's score by this much to replace it.
     pub margin: f64,
@@ -55,6 +63,13 @@ pub struct TurnConfig {
     pub screen_iterations: usize,
     /// ... and the best this many go on to the full fit on every point.
     pub finalists: usize,
+    /// Rounds at most: a round that turns is followed by another from the pose it chose, so
+    /// an error that no single turn about a principal axis undoes (a half turn about one
+    /// axis and a quarter turn about another, or a start the screen misjudges) is undone in
+    /// steps. The search stops at the first round in which no hypothesis beats the current
+    /// pose by [`Self::margin`]; each round that turns raises the score by at least the
+    /// margin, so it cannot cycle. 1 is the single round of session 16.
+    pub rounds: usize,
 }
 
 impl Default for TurnConfig {
@@ -67,6 +82,7 @@ impl Default for TurnConfig {
             screen_points: 256,
             screen_iterations: 6,
             finalists: 3,
+            rounds: 6,
         }
     }
 }
@@ -78,6 +94,12 @@ impl TurnConfig {
             return Err(format!(
                 "turns.steps must be in 2..=36 (turns per revolution), got {}",
                 self.steps
+            ));
+        }
+        if !(1..=32).contains(&self.rounds) {
+            return Err(format!(
+                "turns.rounds must be in 1..=32 (rounds of hypotheses at most), got {}",
+                self.rounds
             ));
         }
         for (name, v) in [
@@ -108,7 +130,7 @@ pub struct FitScore {
     /// Mean normalised cross-correlation of matched model and observed colours over the
     /// channels that vary; `None` without model colours, observed colours or enough pairs.
     pub colour: Option<f64>,
-    /// `inliers + colour_weight * colour` (colour counted as 0 when `None`).
+    /// `inliers * (1 + colour_weight * colour)` (colour counted as 0 when `None`).
     pub total: f64,
 }
 
@@ -121,6 +143,9 @@ pub struct TurnOutcome {
     pub turned: bool,
     /// Hypotheses scored, the start included.
     pub hypotheses: usize,
+    /// Rounds run ([`TurnConfig::rounds`] at most): the last is the one that did not turn,
+    /// unless the limit stopped the search.
+    pub rounds: usize,
     /// The start's score.
     pub start: FitScore,
     /// The chosen pose's score.
@@ -193,7 +218,7 @@ pub fn score(
     FitScore {
         inliers,
         colour,
-        total: inliers + cfg.colour_weight * colour.unwrap_or(0.0),
+        total: inliers * (1.0 + cfg.colour_weight * colour.unwrap_or(0.0)),
     }
 }
 
@@ -224,7 +249,9 @@ fn turned(start: &Pose, centre: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) 
 
 /// Tries `start` and its turns (module documentation), each fitted to `observed` by the ICP
 /// under `icp`, and returns the best by [`score`], the start unless a turn beats it by
-/// [`TurnConfig::margin`]. `start` itself is scored as given (fit it first if it should be).
+/// [`TurnConfig::margin`]; while a round turns, the next round starts from its choice
+/// ([`TurnConfig::rounds`] at most). `start` itself is scored as given (fit it first if it
+/// should be).
 pub fn best_turn(
     model: &IcpModel,
     observed: &[Vec3],
@@ -234,48 +261,100 @@ pub fn best_turn(
     cfg: &TurnConfig,
 ) -> TurnOutcome {
     let start_score = score(model, observed, observed_rgb, start, cfg);
-    let mut best = (*start, start_score);
-    let mut hypotheses = 1;
-    if !model.points.is_empty() {
-        let (centre, axes) = principal_axes(&model.points);
-        // The screen: every turn, a short fit on a subset of the points.
-        let step = observed.len().div_ceil(cfg.screen_points.max(1)).max(1);
-        let few: Vec<Vec3> = observed.iter().step_by(step).copied().collect();
-        let few_rgb: Option<Vec<[f32; 3]>> =
-            observed_rgb.map(|c| c.iter().step_by(step).copied().collect());
-        let quick = IcpConfig {
-            iterations: cfg.screen_iterations.max(1),
-            min_pairs: icp.min_pairs.min(few.len().max(3)),
-            ..*icp
-        };
-        let mut screened: Vec<(f64, Pose)> = Vec::new();
-        for axis in &axes {
-            for k in 1..cfg.steps {
-                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
-                let h = turned(start, &centre, axis, angle);
-                let fitted = refine(model, &few, &h, &quick).pose;
-                let s = score(model, &few, few_rgb.as_deref(), &fitted, cfg);
-                screened.push((s.total, h));
-                hypotheses += 1;
-            }
-        }
-        screened.sort_by(|a, b| b.0.total_cmp(&a.0));
-        // The finalists: the full fit from their turned starts, scored on every point.
-        for (_, h) in screened.iter().take(cfg.finalists.max(1)) {
-            let fitted = refine(model, observed, h, icp).pose;
-            let s = score(model, observed, observed_rgb, &fitted, cfg);
-            if s.total > best.1.total {
-                best = (fitted, s);
-            }
+    let mut out = TurnOutcome {
+        pose: *start,
+        turned: false,
+        hypotheses: 1,
+        rounds: 0,
+        start: start_score,
+        chosen: start_score,
+    };
+    if model.points.is_empty() {
+        return out;
+    }
+    let (centre, axes) = principal_axes(&model.points);
+    // The screen's points: a subset spread evenly over the list.
+    let step = observed.len().div_ceil(cfg.screen_points.max(1)).max(1);
+    let few: Vec<Vec3> = observed.iter().step_by(step).copied().collect();
+    let few_rgb: Option<Vec<[f32; 3]>> =
+        observed_rgb.map(|c| c.iter().step_by(step).copied().collect());
+    let search = Search {
+        model,
+        observed,
+        observed_rgb,
+        few: &few,
+        few_rgb: few_rgb.as_deref(),
+        centre,
+        axes,
+        icp,
+        cfg,
+    };
+    while out.rounds < cfg.rounds.max(1) {
+        out.rounds += 1;
+        let (pose, s, tried) = search.round(&out.pose);
+        out.hypotheses += tried;
+        if s.total > out.chosen.total + cfg.margin {
+            out.pose = pose;
+            out.chosen = s;
+            out.turned = true;
+        } else {
+            break;
         }
     }
-    let turned = best.1.total > start_score.total + cfg.margin;
-    TurnOutcome {
-        pose: if turned { best.0 } else { *start },
-        turned,
-        hypotheses,
-        start: start_score,
-        chosen: if turned { best.1 } else { start_score },
+    out
+}
+
+/// What one round of [`best_turn`] needs.
+struct Search<'a> {
+    model: &'a IcpModel,
+    observed: &'a [Vec3],
+    observed_rgb: Option<&'a [[f32; 3]]>,
+    few: &'a [Vec3],
+    few_rgb: Option<&'a [[f32; 3]]>,
+    centre: Vector3<f64>,
+    axes: [Vector3<f64>; 3],
+    icp: &'a IcpConfig,
+    cfg: &'a TurnConfig,
+}
+
+impl Search<'_> {
+    /// The best turn of `from` (fitted, scored on every point) and the hypotheses tried.
+    fn round(&self, from: &Pose) -> (Pose, FitScore, usize) {
+        let cfg = self.cfg;
+        // The screen: every turn, a short fit on the subset of the points.
+        let quick = IcpConfig {
+            iterations: cfg.screen_iterations.max(1),
+            min_pairs: self.icp.min_pairs.min(self.few.len().max(3)),
+            ..*self.icp
+        };
+        let mut screened: Vec<(f64, Pose)> = Vec::new();
+        for axis in &self.axes {
+            for k in 1..cfg.steps {
+                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
+                let h = turned(from, &self.centre, axis, angle);
+                let fitted = refine(self.model, self.few, &h, &quick).pose;
+                let s = score(self.model, self.few, self.few_rgb, &fitted, cfg);
+                screened.push((s.total, h));
+            }
+        }
+        let tried = screened.len();
+        screened.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // The finalists: the full fit from their turned starts, scored on every point.
+        let mut best: Option<(Pose, FitScore)> = None;
+        for (_, h) in screened.iter().take(cfg.finalists.max(1)) {
+            let fitted = refine(self.model, self.observed, h, self.icp).pose;
+            let s = score(self.model, self.observed, self.observed_rgb, &fitted, cfg);
+            if best.as_ref().is_none_or(|b| s.total > b.1.total) {
+                best = Some((fitted, s));
+            }
+        }
+        let (pose, s) = best.unwrap_or_else(|| {
+            (
+                *from,
+                score(self.model, self.observed, self.observed_rgb, from, cfg),
+            )
+        });
+        (pose, s, tried)
     }
 }
 
@@ -419,12 +498,93 @@ mod tests {
     }
 
     #[test]
+    fn further_rounds_undo_two_turns_that_one_round_cannot() {
+        let (model, obs, rgb, gt) = scene();
+        let (centre, _) = principal_axes(model.points());
+        let off = |p: &Pose| re(&p.r, &gt.r).to_degrees();
+        let icp = IcpConfig::default();
+        let one = TurnConfig {
+            rounds: 1,
+            ..TurnConfig::default()
+        };
+        let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
+        let quarter = std::f64::consts::FRAC_PI_2;
+        // The truth turned about one principal axis and then about another, by a quarter or
+        // half turn each (a half and a half is one half turn about the third axis, left out).
+        let (mut cases, mut one_round_right) = (0, 0);
+        for a in 0..3 {
+            for b in (0..3).filter(|&b| b != a) {
+                for (ta, tb) in [(1.0, 1.0), (2.0, 1.0), (1.0, 2.0)] {
+                    let start = turned(
+                        &turned(&gt, &centre, &axes[a], ta * quarter),
+                        &centre,
+                        &axes[b],
+                        tb * quarter,
+                    );
+                    assert!(off(&start) > 90.0);
+                    let out = best_turn(&model, &obs, Some(&rgb), &start, &icp, &one);
+                    assert_eq!(out.rounds, 1);
+                    one_round_right += usize::from(off(&out.pose) < 3.0);
+                    let out = best_turn(
+                        &model,
+                        &obs,
+                        Some(&rgb),
+                        &start,
+                        &icp,
+                        &TurnConfig::default(),
+                    );
+                    assert!(
+                        off(&out.pose) < 3.0,
+                        "axes {a}, {b} by {ta}, {tb} quarters: {:.1} deg off after {} rounds",
+                        off(&out.pose),
+                        out.rounds
+                    );
+                    assert_eq!(out.hypotheses, 1 + 33 * out.rounds);
+                    // The search stops at the first round that does not turn.
+                    assert!(out.rounds < TurnConfig::default().rounds, "{out:?}");
+                    cases += 1;
+                }
+            }
+        }
+        assert_eq!(cases, 18);
+        assert!(one_round_right <= cases / 2, "{one_round_right} of {cases}");
+    }
+
+    #[test]
+    fn colours_that_match_on_a_few_points_do_not_outweigh_a_whole_fit() {
+        let (model, obs, rgb, gt) = scene();
+        let cfg = TurnConfig::default();
+        let truth = score(&model, &obs, Some(&rgb), &gt, &cfg);
+        // A model of the +x half of the top face alone, yellow band included: where it
+        // matches, its colours correlate perfectly, but it explains a small share of what the
+        // camera sees (as a wrong pose that lines up one printed patch does).
+        let (pts, cols) = printed_box(3000, [0.16, 0.10, 0.05], 3);
+        let (part, part_cols): (Vec<Vec3>, Vec<[u8; 3]>) = pts
+            .iter()
+            .zip(&cols)
+            .filter(|(p, _)| p[2] > 0.0249 && p[0] > 0.0)
+            .map(|(p, c)| (*p, *c))
+            .unzip();
+        let partial = IcpModel::new(&part).with_colours(&part_cols).unwrap();
+        let s = score(&partial, &obs, Some(&rgb), &gt, &cfg);
+        assert!(s.inliers < 0.35 && s.colour.unwrap() > 0.8, "{s:?}");
+        // Colour counts in proportion to the points it is measured on.
+        assert!(
+            s.total <= s.inliers * (1.0 + cfg.colour_weight) + 1e-12,
+            "{s:?}"
+        );
+        assert!(truth.total > 2.0 * s.total, "{truth:?} against {s:?}");
+    }
+
+    #[test]
     fn scores_and_config_checks() {
         let (model, obs, rgb, gt) = scene();
         let cfg = TurnConfig::default();
         let s = score(&model, &obs, Some(&rgb), &gt, &cfg);
         assert!(s.inliers > 0.99 && s.colour.unwrap() > 0.99, "{s:?}");
-        assert!((s.total - (s.inliers + cfg.colour_weight * s.colour.unwrap())).abs() < 1e-12);
+        assert!(
+            (s.total - s.inliers * (1.0 + cfg.colour_weight * s.colour.unwrap())).abs() < 1e-12
+        );
         // Far away: nothing matches, no colours to compare.
         let away = Pose::new(gt.r, gt.t + Vector3::new(0.5, 0.0, 0.0));
         let s = score(&model, &obs, Some(&rgb), &away, &cfg);
@@ -445,6 +605,7 @@ mod tests {
                 colour_weight: -1.0,
                 ..cfg
             },
+            TurnConfig { rounds: 0, ..cfg },
         ] {
             assert!(bad.validate().is_err(), "{bad:?}");
         }

@@ -84,8 +84,8 @@ pub struct ObjectPose {
     #[serde(default)]
     pub turned: Option<bool>,
     /// How well the final pose explains the object's masked depth and colours
-    /// ([`cfpose_geom::turns::score`]: the share of depth points within 1 cm of the model plus
-    /// the colour correlation); `None` when neither the ICP nor the turns ran, or the object
+    /// ([`cfpose_geom::turns::score`]: the share of depth points within 1 cm of the model times
+    /// one plus the colour correlation); `None` when neither the ICP nor the turns ran, or the object
     /// has no surface points. [`Self::score`] ranks by it.
     #[serde(default)]
     pub fit: Option<f64>,

@@ -193,8 +193,8 @@ impl ObjectPose {
     }
 
     /// How well the final pose explains the object's masked depth and colours (the share of
-    /// its depth points within 1 cm of the model plus the colour correlation): `None` when
-    /// neither the ICP nor the turns ran.
+    /// its depth points within 1 cm of the model times one plus the colour correlation, 0 to
+    /// 2): `None` when neither the ICP nor the turns ran.
     #[getter]
     fn fit(&self) -> Option<f64> {
         self.inner.fit
