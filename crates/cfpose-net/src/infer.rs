@@ -507,7 +507,8 @@ impl Estimator {
     /// `labels` (the segmentation network's, of `frame`) with one component per object: where
     /// an object has several components (of at least [`EstimateOptions::min_mask_pixels`] and
     /// [`EstimateOptions::min_fraction_of_largest`] of its largest), each is estimated under
-    /// these options (with the default depth ICP when neither ICP nor turns is on) and all
+    /// these options (with the default depth ICP when neither ICP nor turns is on, and one
+    /// round of turns, [`TurnConfig::rounds`]) and all
     /// but the one whose pose fits its depth and colours best ([`ObjectPose::score`]) are
     /// painted background. Returns the map and how many components were cleared; objects
     /// without surface points, and maps without such duplicates, are left as they are.
@@ -537,6 +538,12 @@ impl Estimator {
         opts.objects = None;
         if opts.icp.is_none() && opts.turns.is_none() {
             opts.icp = Some(IcpConfig::default());
+        }
+        // One round of turns for the choice: further rounds also let an object's model
+        // explain another object's depth (a bowl's base fits a can seen from above), which
+        // blurs the comparison; the kept component is estimated afterwards with every round.
+        if let Some(t) = opts.turns.as_mut() {
+            t.rounds = 1;
         }
         let (out, mask_of) = self.estimate_frame_with(frame, k, Some(&dups), &opts)?;
         // The best-fitting mask of each object (ties: the first).

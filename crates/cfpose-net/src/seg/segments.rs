@@ -298,9 +298,32 @@ pub struct SegmentCache {
     limit: usize,
 }
 
-/// Bytes of prepared frames a [`SegmentCache`] keeps by default (about 2,000 frames of
-/// 320×240, 500 of 640×480).
+/// Bytes of prepared frames a [`SegmentCache`] keeps at least (about 1,500 frames of
+/// 320×240, 380 of 640×480); [`segment_cache_limit`] allows more where memory is free.
 pub const SEGMENT_CACHE_BYTES: usize = 1 << 30;
+
+/// The byte limit of a training run's [`SegmentCache`] on this machine: a third of the
+/// memory available now (`MemAvailable` in `/proc/meminfo`), at least
+/// [`SEGMENT_CACHE_BYTES`]; that floor where the system does not say. A frame that does not
+/// fit is read and segmented again every epoch, which at 640×480 costs more than the
+/// network's step (the YCB-Video recipe's 4,000 frames need about 11 GB).
+pub fn segment_cache_limit() -> usize {
+    std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|t| mem_available_bytes(&t))
+        .map_or(SEGMENT_CACHE_BYTES, |b| (b / 3).max(SEGMENT_CACHE_BYTES))
+}
+
+/// `MemAvailable` of a `/proc/meminfo` text, in bytes.
+fn mem_available_bytes(meminfo: &str) -> Option<usize> {
+    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let mut parts = line["MemAvailable:".len()..].split_whitespace();
+    let value: usize = parts.next()?.parse().ok()?;
+    match parts.next() {
+        Some("kB") => value.checked_mul(1024),
+        _ => None,
+    }
+}
 
 impl SegmentCache {
     pub fn new(frames: usize, limit: usize) -> Self {
@@ -531,5 +554,27 @@ mod tests {
         };
         let out = crops(&rgb, &depth, &segs, s, &[corner], 4);
         assert!((0..5).all(|ch| out[ch * plane] == 0.0));
+    }
+
+    #[test]
+    fn the_cache_takes_a_third_of_the_available_memory_and_never_less_than_the_floor() {
+        let text = "MemTotal:       24681216 kB\nMemFree:        19000000 kB\nMemAvailable:   21963264 kB\n";
+        assert_eq!(mem_available_bytes(text), Some(21_963_264 * 1024));
+        for bad in [
+            "MemTotal:       24681216 kB\n",
+            "MemAvailable:   lots kB\n",
+            "MemAvailable:   100 MB\n",
+        ] {
+            assert_eq!(mem_available_bytes(bad), None, "{bad}");
+        }
+        // On this machine, whatever it has free.
+        let limit = segment_cache_limit();
+        assert!(limit >= SEGMENT_CACHE_BYTES);
+        if let Some(avail) = std::fs::read_to_string("/proc/meminfo")
+            .ok()
+            .and_then(|t| mem_available_bytes(&t))
+        {
+            assert!(limit <= (avail / 3).max(SEGMENT_CACHE_BYTES));
+        }
     }
 }

@@ -45,7 +45,7 @@ use super::card::{SEG_CARD_FILE, SegCard};
 use super::data::{SegAugment, SegItem, load_item};
 use super::eval::evaluate_frames;
 use super::segmenter::Segmenter;
-use super::segments::{SEGMENT_CACHE_BYTES, SegmentCache};
+use super::segments::{SegmentCache, segment_cache_limit};
 use crate::model::{SegArch, SegNetConfig};
 use crate::optim::Adam;
 use crate::train::LogObserver;
@@ -420,7 +420,15 @@ impl SegTrainer {
             .then_some(self.seg.card.config.crop_px);
         let depth_cfg = self.seg.depth_refine.clone().unwrap_or_default();
         // The segment classifier's training frames, read and segmented once.
-        let cache = SegmentCache::new(self.train.frames.len(), SEGMENT_CACHE_BYTES);
+        let cache_bytes = segment_cache_limit();
+        if crop_side.is_some() {
+            obs.event(SegEvent::Note(format!(
+                "segment cache: up to {:.1} GiB of prepared frames (a third of the memory \
+                 available)",
+                cache_bytes as f64 / f64::from(1u32 << 30)
+            )));
+        }
+        let cache = SegmentCache::new(self.train.frames.len(), cache_bytes);
         let augment = t.augment.then_some(SegAugment {
             flip_probability: FLIP_PROBABILITY,
             jitter: Some(REFERENCE_JITTER),
