@@ -278,84 +278,49 @@ pub fn best_turn(
     let few: Vec<Vec3> = observed.iter().step_by(step).copied().collect();
     let few_rgb: Option<Vec<[f32; 3]>> =
         observed_rgb.map(|c| c.iter().step_by(step).copied().collect());
-    let search = Search {
-        model,
-        observed,
-        observed_rgb,
-        few: &few,
-        few_rgb: few_rgb.as_deref(),
-        centre,
-        axes,
-        icp,
-        cfg,
+    // The quick fit of the screen.
+    let quick = IcpConfig {
+        iterations: cfg.screen_iterations.max(1),
+        min_pairs: icp.min_pairs.min(few.len().max(3)),
+        ..*icp
     };
-    while out.rounds < cfg.rounds.max(1) {
-        out.rounds += 1;
-        let (pose, s, tried) = search.round(&out.pose);
-        out.hypotheses += tried;
-        if s.total > out.chosen.total + cfg.margin {
-            out.pose = pose;
-            out.chosen = s;
-            out.turned = true;
-        } else {
-            break;
-        }
-    }
-    out
-}
-
-/// What one round of [`best_turn`] needs.
-struct Search<'a> {
-    model: &'a IcpModel,
-    observed: &'a [Vec3],
-    observed_rgb: Option<&'a [[f32; 3]]>,
-    few: &'a [Vec3],
-    few_rgb: Option<&'a [[f32; 3]]>,
-    centre: Vector3<f64>,
-    axes: [Vector3<f64>; 3],
-    icp: &'a IcpConfig,
-    cfg: &'a TurnConfig,
-}
-
-impl Search<'_> {
-    /// The best turn of `from` (fitted, scored on every point) and the hypotheses tried.
-    fn round(&self, from: &Pose) -> (Pose, FitScore, usize) {
-        let cfg = self.cfg;
-        // The screen: every turn, a short fit on the subset of the points.
-        let quick = IcpConfig {
-            iterations: cfg.screen_iterations.max(1),
-            min_pairs: self.icp.min_pairs.min(self.few.len().max(3)),
-            ..*self.icp
-        };
+    // One round: every turn of `from` screened on the subset, the best few fitted and
+    // scored on every point; the best of those.
+    let round = |from: &Pose| -> Option<(Pose, FitScore)> {
         let mut screened: Vec<(f64, Pose)> = Vec::new();
-        for axis in &self.axes {
+        for axis in &axes {
             for k in 1..cfg.steps {
                 let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
-                let h = turned(from, &self.centre, axis, angle);
-                let fitted = refine(self.model, self.few, &h, &quick).pose;
-                let s = score(self.model, self.few, self.few_rgb, &fitted, cfg);
+                let h = turned(from, &centre, axis, angle);
+                let fitted = refine(model, &few, &h, &quick).pose;
+                let s = score(model, &few, few_rgb.as_deref(), &fitted, cfg);
                 screened.push((s.total, h));
             }
         }
-        let tried = screened.len();
         screened.sort_by(|a, b| b.0.total_cmp(&a.0));
-        // The finalists: the full fit from their turned starts, scored on every point.
-        let mut best: Option<(Pose, FitScore)> = None;
-        for (_, h) in screened.iter().take(cfg.finalists.max(1)) {
-            let fitted = refine(self.model, self.observed, h, self.icp).pose;
-            let s = score(self.model, self.observed, self.observed_rgb, &fitted, cfg);
-            if best.as_ref().is_none_or(|b| s.total > b.1.total) {
-                best = Some((fitted, s));
+        screened
+            .iter()
+            .take(cfg.finalists.max(1))
+            .map(|(_, h)| {
+                let fitted = refine(model, observed, h, icp).pose;
+                (fitted, score(model, observed, observed_rgb, &fitted, cfg))
+            })
+            .reduce(|best, c| if c.1.total > best.1.total { c } else { best })
+    };
+    let per_round = 3 * (cfg.steps.max(1) - 1);
+    while out.rounds < cfg.rounds.max(1) {
+        out.rounds += 1;
+        out.hypotheses += per_round;
+        match round(&out.pose) {
+            Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
+                out.pose = pose;
+                out.chosen = s;
+                out.turned = true;
             }
+            _ => break,
         }
-        let (pose, s) = best.unwrap_or_else(|| {
-            (
-                *from,
-                score(self.model, self.observed, self.observed_rgb, from, cfg),
-            )
-        });
-        (pose, s, tried)
     }
+    out
 }
 
 #[cfg(test)]

@@ -14,49 +14,14 @@
 //! `cargo run --release -p cfpose-net --example turn_diag -- DATASET SPLIT WEIGHTS`
 
 use cfpose_data::Dataset;
-use cfpose_data::sample::{
-    IMAGENET_MEAN, IMAGENET_STD, Sample, SampleOutcome, SampleSet, SampleSetConfig,
-};
+use cfpose_data::sample::{Sample, SampleOutcome, SampleSet, SampleSetConfig};
 use cfpose_geom::icp::{IcpConfig, IcpModel, refine};
+use cfpose_geom::metrics::{AdiDirection, add, adi_brute_force};
 use cfpose_geom::pose::re;
 use cfpose_geom::turns::{TurnConfig, score};
 use cfpose_geom::{Pose, Vec3};
-use cfpose_net::infer::{EstimateOptions, Estimator};
+use cfpose_net::infer::{EstimateOptions, Estimator, observed_colours, observed_points};
 use nalgebra::Vector3;
-
-fn observed(s: &Sample) -> (Vec<Vec3>, Option<Vec<[f32; 3]>>) {
-    let pts = s
-        .cloud_m
-        .iter()
-        .map(|p| [0, 1, 2].map(|k| f64::from(p[k] - s.add_t_m[k])))
-        .collect();
-    let plane = (s.crop_hw.0 as usize) * (s.crop_hw.1 as usize);
-    let rgb = s
-        .choose
-        .iter()
-        .map(|&i| {
-            let i = usize::try_from(i).ok().filter(|&i| i < plane)?;
-            Some(
-                [0, 1, 2]
-                    .map(|c| 255.0 * (s.image[c * plane + i] * IMAGENET_STD[c] + IMAGENET_MEAN[c])),
-            )
-        })
-        .collect();
-    (pts, rgb)
-}
-
-/// Mean distance of the model points under `a` and `b` (ADD, metres).
-fn add(points: &[Vec3], a: &Pose, b: &Pose) -> f64 {
-    let n = points.len().max(1) as f64;
-    points
-        .iter()
-        .map(|p| {
-            let v = Vector3::from(*p);
-            ((a.r * v + a.t) - (b.r * v + b.t)).norm()
-        })
-        .sum::<f64>()
-        / n
-}
 
 /// Writes `DIR/S_I_O.png`: the crop's observed colours at its cloud points (left) beside the
 /// colour of the nearest model point under `pose` (right), each point a 3x3 block.
@@ -106,25 +71,6 @@ fn splat(
     Ok(())
 }
 
-/// Mean distance of each model point under `a` to the nearest under `b` (ADD-S, metres).
-fn adds(points: &[Vec3], a: &Pose, b: &Pose) -> f64 {
-    let bs: Vec<Vector3<f64>> = points
-        .iter()
-        .map(|p| b.r * Vector3::from(*p) + b.t)
-        .collect();
-    let n = points.len().max(1) as f64;
-    points
-        .iter()
-        .map(|p| {
-            let q = a.r * Vector3::from(*p) + a.t;
-            bs.iter()
-                .map(|m| (m - q).norm())
-                .fold(f64::INFINITY, f64::min)
-        })
-        .sum::<f64>()
-        / n
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let (Some(root), Some(split), Some(weights)) = (args.get(1), args.get(2), args.get(3)) else {
@@ -162,12 +108,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             continue;
         };
         let chosen = est.estimate_samples(std::slice::from_ref(&*s), 2)?[0].pose;
-        let (obs, rgb) = observed(&s);
+        let (obs, rgb) = (observed_points(&s), observed_colours(&s));
         let sc_chosen = score(model, &obs, rgb.as_deref(), &chosen, &turns);
         let gt_fit = refine(model, &obs, &gt, &icp).pose;
         let sc_gt = score(model, &obs, rgb.as_deref(), &gt_fit, &turns);
         let err_deg = re(&chosen.r, &gt.r).to_degrees();
-        let add_cm = 100.0 * add(pts, &chosen, &gt);
+        let add_cm = 100.0 * add(&chosen, &gt, pts);
         let verdict = if add_cm < 2.0 {
             right += 1;
             "ok"
@@ -185,9 +131,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             splat(&dir, &s, &obs, rgb.as_deref(), pts, cols, &gt_fit)?;
         }
         errors.push(if s.symmetric {
-            adds(pts, &chosen, &gt)
+            adi_brute_force(&chosen, &gt, pts, AdiDirection::GtToEst)
         } else {
-            add(pts, &chosen, &gt)
+            add(&chosen, &gt, pts)
         });
         let c = |x: Option<f64>| x.map_or("  -  ".to_string(), |v| format!("{v:5.2}"));
         println!(

@@ -84,9 +84,9 @@ pub struct ObjectPose {
     #[serde(default)]
     pub turned: Option<bool>,
     /// How well the final pose explains the object's masked depth and colours
-    /// ([`cfpose_geom::turns::score`]: the share of depth points within 1 cm of the model times
-    /// one plus the colour correlation); `None` when neither the ICP nor the turns ran, or the object
-    /// has no surface points. [`Self::score`] ranks by it.
+    /// ([`cfpose_geom::turns::score`]: the share of depth points within 1 cm of the model
+    /// times one plus the colour correlation); `None` when neither the ICP nor the turns ran,
+    /// or the object has no surface points. [`Self::score`] ranks by it.
     #[serde(default)]
     pub fit: Option<f64>,
 }
@@ -255,6 +255,12 @@ pub const DEFAULT_REFINE_ITERATIONS: usize = 2;
 
 /// Default of [`EstimateOptions::votes`].
 pub const DEFAULT_VOTES: usize = 1;
+
+/// Rounds of turns ([`TurnConfig::rounds`]) with which [`Estimator::keep_best_fitting`]
+/// compares an object's components: further rounds also let an object's model explain
+/// another object's depth (a bowl's base fits a can seen from above), which blurs the
+/// comparison. The kept component is then estimated with the options' own rounds.
+pub const COMPONENT_CHOICE_TURN_ROUNDS: usize = 1;
 
 /// Default of [`EstimateOptions::min_fraction_of_largest`].
 pub const DEFAULT_MIN_FRACTION_OF_LARGEST: f64 = 0.25;
@@ -507,8 +513,8 @@ impl Estimator {
     /// `labels` (the segmentation network's, of `frame`) with one component per object: where
     /// an object has several components (of at least [`EstimateOptions::min_mask_pixels`] and
     /// [`EstimateOptions::min_fraction_of_largest`] of its largest), each is estimated under
-    /// these options (with the default depth ICP when neither ICP nor turns is on, and one
-    /// round of turns, [`TurnConfig::rounds`]) and all
+    /// these options (with the default depth ICP when neither ICP nor turns is on, and
+    /// [`COMPONENT_CHOICE_TURN_ROUNDS`] rounds of turns) and all
     /// but the one whose pose fits its depth and colours best ([`ObjectPose::score`]) are
     /// painted background. Returns the map and how many components were cleared; objects
     /// without surface points, and maps without such duplicates, are left as they are.
@@ -539,11 +545,8 @@ impl Estimator {
         if opts.icp.is_none() && opts.turns.is_none() {
             opts.icp = Some(IcpConfig::default());
         }
-        // One round of turns for the choice: further rounds also let an object's model
-        // explain another object's depth (a bowl's base fits a can seen from above), which
-        // blurs the comparison; the kept component is estimated afterwards with every round.
         if let Some(t) = opts.turns.as_mut() {
-            t.rounds = 1;
+            t.rounds = COMPONENT_CHOICE_TURN_ROUNDS;
         }
         let (out, mask_of) = self.estimate_frame_with(frame, k, Some(&dups), &opts)?;
         // The best-fitting mask of each object (ties: the first).
@@ -803,7 +806,7 @@ pub fn fit_depth(
 }
 
 /// The sample's cloud without any training offset: the object's masked depth points.
-fn observed_points(sample: &Sample) -> Vec<cfpose_geom::Vec3> {
+pub fn observed_points(sample: &Sample) -> Vec<cfpose_geom::Vec3> {
     sample
         .cloud_m
         .iter()
@@ -813,7 +816,7 @@ fn observed_points(sample: &Sample) -> Vec<cfpose_geom::Vec3> {
 
 /// The colour of each cloud point: its pixel in the sample's crop, back from the networks'
 /// normalisation to 0..255.
-fn observed_colours(sample: &Sample) -> Option<Vec<[f32; 3]>> {
+pub fn observed_colours(sample: &Sample) -> Option<Vec<[f32; 3]>> {
     let plane = (sample.crop_hw.0 as usize) * (sample.crop_hw.1 as usize);
     if sample.image.len() != 3 * plane {
         return None;

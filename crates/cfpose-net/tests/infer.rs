@@ -371,9 +371,14 @@ fn the_fit_tells_an_objects_own_depth_from_another_objects() {
     let est = Estimator::load(&weights, Device::Cpu).unwrap();
     let models = icp_models(est.object_points.as_ref(), est.point_colours.as_ref());
     let batch = split_batch(&ds, &est, 64);
+    // Turned as the choice between an object's components turns them
+    // (`keep_best_fitting`); more rounds can fit a bowl's base to a can seen from above.
     let (icp, cfg) = (
         cfpose_geom::icp::IcpConfig::default(),
-        cfpose_geom::turns::TurnConfig::default(),
+        cfpose_geom::turns::TurnConfig {
+            rounds: cfpose_net::infer::COMPONENT_CHOICE_TURN_ROUNDS,
+            ..Default::default()
+        },
     );
     let centroid = |pts: &mut dyn Iterator<Item = nalgebra::Vector3<f64>>| {
         let (sum, n) = pts.fold((nalgebra::Vector3::zeros(), 0.0), |(a, n), p| {
@@ -381,8 +386,7 @@ fn the_fit_tells_an_objects_own_depth_from_another_objects() {
         });
         sum / n
     };
-    // (own fit - the best fit of its model on another object's depth, object, other)
-    let mut gaps: Vec<(f64, u32, u32)> = Vec::new();
+    let mut pairs = 0;
     for s in &batch.samples {
         let gt = s.pose.unwrap();
         let mut right = object_pose(s.obj_id, gt);
@@ -414,21 +418,16 @@ fn the_fit_tells_an_objects_own_depth_from_another_objects() {
             try_turns(&models, &fake, &mut p, &icp, &cfg);
             measure_fit(&models, &fake, &mut p, &cfg);
             let wrong = p.fit.unwrap();
-            gaps.push((right - wrong, s.obj_id, o.obj_id));
+            assert!(
+                right > wrong + 0.1,
+                "object {} fits object {}'s depth at {wrong} against {right} on its own",
+                s.obj_id,
+                o.obj_id
+            );
+            pairs += 1;
         }
     }
-    // The turns search several rounds, and where another object shows only a surface the
-    // model has too (a can seen from above is a disc, as a bowl's base is), its depth is
-    // explained as well as the object's own: such views are rare, so the fit must tell the
-    // two apart in most pairs and by a clear margin on average.
-    let n = gaps.len();
-    assert!(n >= 10, "{n} pairs");
-    let clear = gaps.iter().filter(|g| g.0 > 0.1).count();
-    let mean = gaps.iter().map(|g| g.0).sum::<f64>() / n as f64;
-    assert!(
-        4 * clear >= 3 * n && mean > 0.3,
-        "{clear} of {n} pairs apart by 0.1, mean gap {mean:.3}: {gaps:?}"
-    );
+    assert!(pairs >= 10, "{pairs} pairs");
 }
 
 #[test]

@@ -308,9 +308,13 @@ pub const SEGMENT_CACHE_BYTES: usize = 1 << 30;
 /// fit is read and segmented again every epoch, which at 640×480 costs more than the
 /// network's step (the YCB-Video recipe's 4,000 frames need about 11 GB).
 pub fn segment_cache_limit() -> usize {
-    std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|t| mem_available_bytes(&t))
+    cache_limit_for(std::fs::read_to_string("/proc/meminfo").ok().as_deref())
+}
+
+/// [`segment_cache_limit`] for a `/proc/meminfo` text (`None`: none to read).
+fn cache_limit_for(meminfo: Option<&str>) -> usize {
+    meminfo
+        .and_then(mem_available_bytes)
         .map_or(SEGMENT_CACHE_BYTES, |b| (b / 3).max(SEGMENT_CACHE_BYTES))
 }
 
@@ -567,14 +571,13 @@ mod tests {
         ] {
             assert_eq!(mem_available_bytes(bad), None, "{bad}");
         }
-        // On this machine, whatever it has free.
-        let limit = segment_cache_limit();
-        assert!(limit >= SEGMENT_CACHE_BYTES);
-        if let Some(avail) = std::fs::read_to_string("/proc/meminfo")
-            .ok()
-            .and_then(|t| mem_available_bytes(&t))
-        {
-            assert!(limit <= (avail / 3).max(SEGMENT_CACHE_BYTES));
-        }
+        assert_eq!(cache_limit_for(Some(text)), 21_963_264 * 1024 / 3);
+        // Little free, or nothing said: the floor.
+        assert_eq!(
+            cache_limit_for(Some("MemAvailable:   1000 kB\n")),
+            SEGMENT_CACHE_BYTES
+        );
+        assert_eq!(cache_limit_for(None), SEGMENT_CACHE_BYTES);
+        assert!(segment_cache_limit() >= SEGMENT_CACHE_BYTES);
     }
 }
