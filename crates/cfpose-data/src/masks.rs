@@ -346,6 +346,39 @@ pub fn read_boxes(path: &Path) -> Result<Vec<ObjectBox>> {
     Ok(boxes)
 }
 
+/// Clears the pixels of `mask` whose depth lies more than `reach_m` from the median depth of
+/// its pixels with valid depth (finite and positive); returns how many were cleared.
+///
+/// With `reach_m` the object's diameter this drops no pixel of the object as long as at
+/// least half the mask's valid pixels are on it (no two points of the object are farther
+/// apart than its diameter): what it drops is depth the mask does not belong to. A real
+/// dataset's labels are its models rendered at their GT poses, and at their edges and
+/// through their holes the camera sees the background behind them; YCB-Video's pitcher base
+/// has 418 such pixels up to 2.5 m behind a median of 0.77 m. Synthetic masks and depth come
+/// from one render and have none, so the networks never learn to ignore them.
+pub fn drop_far_depth(mask: &mut [bool], depth_m: &[f32], reach_m: f64) -> usize {
+    let valid = |d: f32| d.is_finite() && d > 0.0;
+    let mut depths: Vec<f32> = mask
+        .iter()
+        .zip(depth_m)
+        .filter(|&(&on, &d)| on && valid(d))
+        .map(|(_, &d)| d)
+        .collect();
+    if depths.is_empty() || !(reach_m.is_finite() && reach_m > 0.0) {
+        return 0;
+    }
+    let mid = depths.len() / 2;
+    let (_, &mut median, _) = depths.select_nth_unstable_by(mid, f32::total_cmp);
+    let mut cleared = 0;
+    for (on, &d) in mask.iter_mut().zip(depth_m) {
+        if *on && valid(d) && (f64::from(d) - f64::from(median)).abs() > reach_m {
+            *on = false;
+            cleared += 1;
+        }
+    }
+    cleared
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -536,5 +569,36 @@ mod tests {
         assert!(e.contains("[1].bbox") && e.contains("b.json"), "{e}");
         std::fs::write(&p, "{").unwrap();
         assert!(read_boxes(&p).unwrap_err().to_string().contains("b.json"));
+    }
+
+    #[test]
+    fn far_depth_inside_a_mask_is_dropped_and_the_object_kept() {
+        // An object 0.25 m across at 0.75-0.85 m, with background seen through it at 1.3 m
+        // and 2.5 m, a pixel without depth and one outside the mask.
+        let mut depth: Vec<f32> = (0..100).map(|i| 0.75 + 0.001 * i as f32).collect();
+        depth.extend([1.3, 2.5, 0.0, 0.8]);
+        let mut mask = vec![true; depth.len()];
+        *mask.last_mut().unwrap() = false;
+        depth[99] = 1.0; // 0.2 m behind the median: still within the diameter.
+        let cleared = drop_far_depth(&mut mask, &depth, 0.25);
+        assert_eq!(cleared, 2);
+        assert!(
+            mask[..100].iter().all(|&m| m),
+            "an object pixel was dropped"
+        );
+        assert_eq!(&mask[100..], &[false, false, true, false]);
+        // A tighter reach cuts into the object; none, or no valid depth, changes nothing.
+        let mut tight = vec![true; 100];
+        assert!(drop_far_depth(&mut tight, &depth[..100], 0.02) > 0);
+        let mut same = vec![true; 4];
+        assert_eq!(
+            drop_far_depth(&mut same, &[0.0, f32::NAN, 0.0, -1.0], 0.25),
+            0
+        );
+        assert_eq!(
+            drop_far_depth(&mut same, &[0.7, 0.8, 5.0, 0.75], f64::NAN),
+            0
+        );
+        assert_eq!(same, vec![true; 4]);
     }
 }

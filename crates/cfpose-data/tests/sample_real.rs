@@ -426,18 +426,24 @@ fn segment_masks_keep_what_depth_segmentation_keeps() {
     assert!(check_geometry(&seg, &surfaces, SYNTH_MEDIAN_MAX_M, 0).0 >= 8);
 }
 
-#[test]
-fn ycbv_clouds_lie_on_the_posed_points_xyz() {
-    let Some(root) = shared_data("ycbv_sample") else {
-        return;
-    };
+/// The real YCB-Video sample frames' test split and their evaluation setting; `None` (with a
+/// printed reason) without `shared/data`.
+fn ycbv_sample_eval() -> Option<(Dataset, SampleSetConfig)> {
+    let root = shared_data("ycbv_sample")?;
     let ds = Dataset::open(&root, None, "test", None).unwrap();
     let sample = SampleConfig::reference(YCBV_NUM_POINTS, M);
-    let set = SampleSet::new(
-        ds.clone(),
+    Some((
+        ds,
         SampleSetConfig::reference(DatasetFormat::Ycbv, sample, false),
-    )
-    .unwrap();
+    ))
+}
+
+#[test]
+fn ycbv_clouds_lie_on_the_posed_points_xyz() {
+    let Some((ds, cfg)) = ycbv_sample_eval() else {
+        return;
+    };
+    let set = SampleSet::new(ds.clone(), cfg).unwrap();
     assert_eq!(set.len(), 7);
     let surfaces = |obj_id: u32| {
         let info = &ds.objects[&obj_id];
@@ -454,6 +460,51 @@ fn ycbv_clouds_lie_on_the_posed_points_xyz() {
         assert_eq!(s.class_index as u32, s.obj_id - 1);
         assert_eq!(s.symmetric, [13, 16, 19, 20, 21].contains(&s.obj_id));
     }
+}
+
+/// The largest distance of a sample's cloud points from their median depth, in metres.
+fn depth_spread(s: &Sample) -> f64 {
+    let z: Vec<f64> = s.cloud_m.iter().map(|p| f64::from(p[2])).collect();
+    let m = median(z.clone());
+    z.iter().map(|v| (v - m).abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn ycbv_evaluation_drops_background_depth_inside_the_labels() {
+    let Some((ds, on)) = ycbv_sample_eval() else {
+        return;
+    };
+    assert!(on.far_depth, "evaluation drops far depth by default");
+    assert!(!SampleSetConfig::reference(DatasetFormat::Ycbv, on.sample, true).far_depth);
+    let off = SampleSetConfig {
+        far_depth: false,
+        ..on.clone()
+    };
+    let (with, without) = (
+        SampleSet::new(ds.clone(), on).unwrap(),
+        SampleSet::new(ds.clone(), off).unwrap(),
+    );
+    let mut pitcher = None;
+    for i in 0..with.len() {
+        let s = with.get(i, 0).unwrap().sample().unwrap();
+        let d = ds.objects[&s.obj_id].diameter_m;
+        // Every point is within the diameter of the mask's median depth (the cloud's median
+        // is a draw of it: a margin of 2 cm).
+        assert!(
+            depth_spread(&s) < d + 0.02,
+            "object {}: {}",
+            s.obj_id,
+            depth_spread(&s)
+        );
+        if s.obj_id == 11 {
+            let raw = without.get(i, 0).unwrap().sample().unwrap();
+            pitcher = Some((depth_spread(&raw), d));
+        }
+    }
+    // The pitcher base's label (frame 2) holds background up to 2.5 m behind its 0.77 m
+    // median: without the filter its cloud keeps some of it.
+    let (raw, d) = pitcher.expect("the pitcher base is in the sample frames");
+    assert!(raw > d + 0.2, "{raw} m against a diameter of {d} m");
 }
 
 #[test]

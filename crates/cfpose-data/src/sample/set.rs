@@ -107,6 +107,11 @@ pub struct SampleSetConfig {
     /// reporting it lost (evaluation).
     pub redraw_lost: bool,
     pub seed: u64,
+    /// Masked pixels farther than the object's diameter from the mask's median depth are
+    /// dropped ([`crate::masks::drop_far_depth`]): on at evaluation, where real labels hold
+    /// background depth at their edges; off in training, whose samples stay as they were.
+    #[serde(default)]
+    pub far_depth: bool,
 }
 
 impl SampleSetConfig {
@@ -135,6 +140,7 @@ impl SampleSetConfig {
             synthetic: SyntheticFrames::None,
             redraw_lost: train,
             seed: 0,
+            far_depth: !train,
         };
         let mut augment = Augment::reference();
         match format {
@@ -761,6 +767,12 @@ impl SampleSet {
             })));
         };
         let mut mask = m.mask;
+        if self.cfg.far_depth {
+            let obj_id = self.dataset.frames[item.frame].instances[item.instance].obj_id;
+            if let Some(o) = self.dataset.objects.get(&obj_id) {
+                crate::masks::drop_far_depth(&mut mask, &frame.depth_m, o.diameter_m);
+            }
+        }
         if let Some(p) = self
             .cfg
             .augment
