@@ -226,6 +226,11 @@ pub struct EstimateOptions {
     /// others become background ([`Estimator::keep_best_fitting`]). False keeps every
     /// component as an instance of its own.
     pub one_per_object: bool,
+    /// Drop each mask's pixels whose depth lies farther than the object's diameter (from the
+    /// weights' card) from the mask's median depth: background the mask does not belong to
+    /// ([`cfpose_data::masks::drop_far_depth`]). Objects without a diameter are left as
+    /// they are.
+    pub far_depth: bool,
 }
 
 impl Default for EstimateOptions {
@@ -241,6 +246,7 @@ impl Default for EstimateOptions {
             icp: None,
             turns: None,
             one_per_object: true,
+            far_depth: true,
         }
     }
 }
@@ -406,6 +412,23 @@ impl Estimator {
             }
         };
         let mut lost = Vec::new();
+        // The masks without their far depth and their pixel counts, where any was dropped.
+        let near: Vec<Option<(Vec<bool>, usize)>> = masks
+            .iter()
+            .map(|m| {
+                let d = self
+                    .bundle
+                    .card
+                    .objects
+                    .iter()
+                    .find(|o| o.obj_id == m.obj_id)
+                    .and_then(|o| o.diameter_m)
+                    .filter(|_| opts.far_depth && m.mask.len() == frame.depth_m.len())?;
+                let mut near = m.mask.clone();
+                let dropped = cfpose_data::masks::drop_far_depth(&mut near, &frame.depth_m, d);
+                (dropped > 0).then(|| (near, m.pixel_count() - dropped))
+            })
+            .collect();
         let (mut inputs, mut seeds) = (Vec::new(), Vec::new());
         for (i, m) in masks.iter().enumerate() {
             if (m.width, m.height) != (w, h) {
@@ -437,7 +460,10 @@ impl Estimator {
             {
                 continue;
             }
-            let px = m.pixel_count();
+            // The pixels of the mask in use (without its far depth).
+            let px = near[i]
+                .as_ref()
+                .map_or_else(|| m.pixel_count(), |(_, n)| *n);
             if px < opts.min_mask_pixels.max(1) {
                 lost.push(LostObject {
                     obj_id: m.obj_id,
@@ -458,7 +484,7 @@ impl Estimator {
                 obj_id: m.obj_id,
                 class_index,
                 symmetric: self.bundle.card.objects[class_index].symmetric,
-                mask: &m.mask,
+                mask: near[i].as_ref().map_or(&m.mask, |(n, _)| n),
                 tight_box: None,
                 gt: None,
             });

@@ -480,3 +480,49 @@ fn of_two_segments_named_as_one_object_only_one_is_kept() {
         .unwrap();
     assert_eq!((again, none), (kept, 0));
 }
+
+#[test]
+fn background_depth_inside_a_mask_is_dropped_before_the_networks_see_it() {
+    use cfpose_data::masks::InstanceMask;
+    let tmp = tempfile::tempdir().unwrap();
+    let est = builtin_estimator(tmp.path());
+    let mut ex = cfpose_data::synth::example_frame(320, 240, 3, 21).unwrap();
+    let (w, h) = (ex.frame.width(), ex.frame.height());
+    let inst = &ex.instances[0];
+    let clean = InstanceMask::new(inst.obj_id, w, h, inst.mask.clone()).unwrap();
+    // A label that also covers 40 pixels of no object, 1.5 m behind: the background a real
+    // label rendered from the model sees at its edges.
+    let taken: Vec<bool> = (0..clean.mask.len())
+        .map(|i| ex.instances.iter().any(|o| o.mask[i]))
+        .collect();
+    let z: Vec<f32> = (0..clean.mask.len())
+        .filter(|&i| clean.mask[i] && ex.frame.depth_valid(i))
+        .map(|i| ex.frame.depth_m[i])
+        .collect();
+    let far = z.iter().sum::<f32>() / z.len() as f32 + 1.5;
+    let mut dirty = clean.clone();
+    let mut added = 0;
+    for i in (0..clean.mask.len()).step_by(37) {
+        if added < 40 && !taken[i] {
+            ex.frame.depth_m[i] = far;
+            dirty.mask[i] = true;
+            added += 1;
+        }
+    }
+    assert_eq!(added, 40);
+    let poses = |e: &Estimator, m: &InstanceMask| {
+        e.estimate(&ex.frame, &ex.intrinsics, Some(std::slice::from_ref(m)))
+            .unwrap()[0]
+            .pose
+    };
+    // On by default: the label with background gives exactly the clean label's pose.
+    assert!(EstimateOptions::default().far_depth);
+    assert_eq!(poses(&est, &dirty), poses(&est, &clean));
+    // Off, the background reaches the networks and the pose changes.
+    let raw = builtin_estimator(&tmp.path().join("off")).with_options(EstimateOptions {
+        far_depth: false,
+        ..EstimateOptions::default()
+    });
+    assert_eq!(poses(&raw, &clean), poses(&est, &clean));
+    assert_ne!(poses(&raw, &dirty), poses(&raw, &clean));
+}
