@@ -519,10 +519,14 @@ fn background_depth_inside_a_mask_is_dropped_before_the_networks_see_it() {
     assert!(EstimateOptions::default().far_depth);
     assert_eq!(poses(&est, &dirty), poses(&est, &clean));
     // Off, the background reaches the networks and the pose changes.
-    let raw = builtin_estimator(&tmp.path().join("off")).with_options(EstimateOptions {
-        far_depth: false,
-        ..EstimateOptions::default()
-    });
+    // The same weights loaded again (a second `builtin_estimator` would draw its weights
+    // from the global RNG that the tests running beside this one draw from too).
+    let raw = Estimator::load(tmp.path(), Device::Cpu)
+        .unwrap()
+        .with_options(EstimateOptions {
+            far_depth: false,
+            ..EstimateOptions::default()
+        });
     assert_eq!(poses(&raw, &clean), poses(&est, &clean));
     assert_ne!(poses(&raw, &dirty), poses(&raw, &clean));
 }
