@@ -96,6 +96,64 @@ impl Intrinsics {
     }
 }
 
+/// A window of a depth image with its camera: what [`crate::turns`] needs to tell a pose
+/// that puts surface where the camera sees through to something farther away.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthView {
+    /// The whole image's intrinsics (the window keeps the image's pixel coordinates).
+    pub intrinsics: Intrinsics,
+    /// The window's first column and row in the image.
+    pub origin: (u32, u32),
+    /// The window's width and height, pixels.
+    pub size: (u32, u32),
+    /// Row-major over the window, metres; zero or non-finite where nothing was measured.
+    pub depth_m: Vec<f32>,
+}
+
+impl DepthView {
+    /// A view, checked: one depth per window pixel.
+    pub fn new(
+        intrinsics: Intrinsics,
+        origin: (u32, u32),
+        size: (u32, u32),
+        depth_m: Vec<f32>,
+    ) -> Result<Self, GeomError> {
+        if depth_m.len() != size.0 as usize * size.1 as usize {
+            return Err(GeomError::DepthView {
+                reason: format!(
+                    "a window of {}x{} pixels holds {} depths",
+                    size.0,
+                    size.1,
+                    depth_m.len()
+                ),
+            });
+        }
+        Ok(Self {
+            intrinsics,
+            origin,
+            size,
+            depth_m,
+        })
+    }
+
+    /// The measured depth (metres) at the pixel nearest to image coordinates `(u, v)`
+    /// (column, row); `None` outside the window or where nothing was measured.
+    #[inline]
+    pub fn depth_at(&self, u: f64, v: f64) -> Option<f32> {
+        let (c, r) = (u.round(), v.round());
+        let (c0, r0) = (f64::from(self.origin.0), f64::from(self.origin.1));
+        if !(c >= c0 && r >= r0) {
+            return None;
+        }
+        let (c, r) = ((c - c0) as usize, (r - r0) as usize);
+        if c >= self.size.0 as usize || r >= self.size.1 as usize {
+            return None;
+        }
+        let d = self.depth_m[r * self.size.0 as usize + c];
+        (d.is_finite() && d > 0.0).then_some(d)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -20,6 +20,9 @@ pub enum GeomError {
     /// Camera intrinsics that cannot describe a pinhole camera.
     #[error("invalid intrinsics: {reason}")]
     Intrinsics { reason: String },
+    /// A depth window whose pixel count does not match its size.
+    #[error("invalid depth view: {reason}")]
+    DepthView { reason: String },
     /// A point set that cannot serve as an object model.
     #[error("invalid model points: {reason}")]
     Model { reason: String },

@@ -15,7 +15,7 @@ pub mod pose;
 pub mod symmetry;
 pub mod turns;
 
-pub use camera::Intrinsics;
+pub use camera::{DepthView, Intrinsics};
 pub use error::GeomError;
 pub use model::ModelPoints;
 pub use pose::Pose;

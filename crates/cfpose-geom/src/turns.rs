@@ -14,10 +14,19 @@
 //!   cross-correlation per channel, which a change of exposure, white balance or the image
 //!   normalisation of the networks (an affine map per channel) leaves unchanged;
 //!
-//! the score is `inliers * (1 + colour_weight * colour)`: the colours count in proportion
-//! to the points they are compared on, so a wrong pose that lines up one printed patch (a
-//! high correlation on a fifth of the points) does not outscore the truth (all the points,
-//! a moderate correlation under real lighting).
+//! * when the depth image around the object is given ([`DepthView`]), the share of the
+//!   model's points that the pose puts in free space: nearer to the camera than the depth
+//!   measured at their pixel by more than [`TurnConfig::free_space_m`], where the camera sees
+//!   through them to something farther away ([`free_space`]). The masked points alone cannot
+//!   see this: a pose whose front face lies on them fits them as well whether the rest of the
+//!   model hides behind that face or sticks out over the table beside it. Points behind the
+//!   measured depth (the back of the object, or parts an occluder hides) are consistent with
+//!   any depth, so occlusion costs nothing;
+//!
+//! the score is `inliers * (1 + colour_weight * colour) * exp(-free_space_weight * free)`:
+//! the colours count in proportion to the points they are compared on, so a wrong pose that
+//! lines up one printed patch (a high correlation on a fifth of the points) does not outscore
+//! the truth (all the points, a moderate correlation under real lighting).
 //!
 //! A hypothesis replaces the start only when it scores [`TurnConfig::margin`] higher, so a
 //! good start is kept when the evidence is even (a plain box turned half way fits as well,
@@ -31,6 +40,7 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 use crate::Pose;
 use crate::Vec3;
+use crate::camera::DepthView;
 use crate::icp::{IcpConfig, IcpModel, refine};
 use crate::pose::axis_angle;
 
@@ -40,6 +50,9 @@ const MIN_COLOUR_PAIRS: usize = 20;
 /// A channel whose colours vary less than this (standard deviation, 0..255 units) over the
 /// matched points carries no pattern to compare.
 const MIN_CHANNEL_STD: f64 = 4.0;
+
+/// Fewer model points than this land on measured depth and the free space is not judged.
+const MIN_FREE_SPACE_POINTS: usize = 20;
 
 /// How [`best_turn`] runs. Lengths in metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,6 +67,15 @@ pub struct TurnConfig {
     /// Weight of the colour correlation (-1..1) beside the inlier share (0..1): the score is
     /// `inliers * (1 + colour_weight * colour)`.
     pub colour_weight: f64,
+    /// A model point nearer to the camera than the depth measured at its pixel by more than
+    /// this lies in free space ([`free_space`]): a margin over the sensor's noise and the
+    /// blur of depth edges.
+    pub free_space_m: f64,
+    /// Weight of the free-space share (0..1): the score is multiplied by
+    /// `exp(-free_space_weight * free)`, which never reaches 0, so that hypotheses that all
+    /// put much of the model in free space (a start far off, a screen's quick fit) are still
+    /// ranked by how well they explain the depth. 0 ignores the depth image.
+    pub free_space_weight: f64,
     /// A hypothesis must beat the start's score by this much to replace it.
     pub margin: f64,
     /// Every hypothesis is first fitted and scored on this many observed points (evenly
@@ -78,6 +100,8 @@ impl Default for TurnConfig {
             steps: 12,
             inlier_m: 0.01,
             colour_weight: 1.0,
+            free_space_m: 0.02,
+            free_space_weight: 4.0,
             margin: 0.05,
             screen_points: 256,
             screen_iterations: 6,
@@ -105,16 +129,15 @@ impl TurnConfig {
         for (name, v) in [
             ("inlier_m", self.inlier_m),
             ("colour_weight", self.colour_weight),
+            ("free_space_m", self.free_space_m),
+            ("free_space_weight", self.free_space_weight),
             ("margin", self.margin),
         ] {
-            if !v.is_finite() || v < 0.0 || (name == "inlier_m" && v == 0.0) {
+            let positive = matches!(name, "inlier_m" | "free_space_m");
+            if !v.is_finite() || v < 0.0 || (positive && v == 0.0) {
                 return Err(format!(
                     "turns.{name} must be finite and {}, got {v}",
-                    if name == "inlier_m" {
-                        "positive"
-                    } else {
-                        "non-negative"
-                    }
+                    if positive { "positive" } else { "non-negative" }
                 ));
             }
         }
@@ -130,7 +153,11 @@ pub struct FitScore {
     /// Mean normalised cross-correlation of matched model and observed colours over the
     /// channels that vary; `None` without model colours, observed colours or enough pairs.
     pub colour: Option<f64>,
-    /// `inliers * (1 + colour_weight * colour)` (colour counted as 0 when `None`).
+    /// Share of the model's points that the pose puts in free space ([`free_space`]);
+    /// `None` without a depth view or with too few points on measured depth.
+    pub free: Option<f64>,
+    /// `inliers * (1 + colour_weight * colour) * exp(-free_space_weight * free)` (colour and
+    /// free space counted as 0 when `None`).
     pub total: f64,
 }
 
@@ -152,12 +179,37 @@ pub struct TurnOutcome {
     pub chosen: FitScore,
 }
 
-/// Scores `pose` against `observed` (camera-frame points) and, when given, their colours
-/// (`observed_rgb`, one per point, any per-channel affine scale).
+/// The share of `model`'s points that `pose` puts more than `gap_m` nearer to the camera
+/// than the depth `view` measured at their pixel: surface where the camera sees through to
+/// something farther away. Points outside the window or on pixels without depth are not
+/// counted; `None` when fewer than 20 are.
+pub fn free_space(model: &IcpModel, view: &DepthView, pose: &Pose, gap_m: f64) -> Option<f64> {
+    let (mut seen, mut through) = (0usize, 0usize);
+    for q in &model.points {
+        let p = pose.transform(q);
+        let Some(d) = view
+            .intrinsics
+            .project(&p)
+            .and_then(|[u, v]| view.depth_at(u, v))
+        else {
+            continue;
+        };
+        seen += 1;
+        if p[2] < f64::from(d) - gap_m {
+            through += 1;
+        }
+    }
+    (seen >= MIN_FREE_SPACE_POINTS).then(|| through as f64 / seen as f64)
+}
+
+/// Scores `pose` against `observed` (camera-frame points), when given their colours
+/// (`observed_rgb`, one per point, any per-channel affine scale) and the depth image around
+/// them (`view`).
 pub fn score(
     model: &IcpModel,
     observed: &[Vec3],
     observed_rgb: Option<&[[f32; 3]]>,
+    view: Option<&DepthView>,
     pose: &Pose,
     cfg: &TurnConfig,
 ) -> FitScore {
@@ -215,10 +267,16 @@ pub fn score(
             (!ncc.is_empty()).then(|| ncc.iter().sum::<f64>() / ncc.len() as f64)
         })
         .flatten();
+    let free = view
+        .filter(|_| cfg.free_space_weight > 0.0)
+        .and_then(|v| free_space(model, v, pose, cfg.free_space_m));
     FitScore {
         inliers,
         colour,
-        total: inliers * (1.0 + cfg.colour_weight * colour.unwrap_or(0.0)),
+        free,
+        total: inliers
+            * (1.0 + cfg.colour_weight * colour.unwrap_or(0.0))
+            * (-cfg.free_space_weight * free.unwrap_or(0.0)).exp(),
     }
 }
 
@@ -248,7 +306,8 @@ fn turned(start: &Pose, centre: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) 
 }
 
 /// Tries `start` and its turns (module documentation), each fitted to `observed` by the ICP
-/// under `icp`, and returns the best by [`score`], the start unless a turn beats it by
+/// under `icp`, and returns the best by [`score`] (with `observed_rgb` and `view` where
+/// given), the start unless a turn beats it by
 /// [`TurnConfig::margin`]; while a round turns, the next round starts from its choice
 /// ([`TurnConfig::rounds`] at most). `start` itself is scored as given (fit it first if it
 /// should be).
@@ -256,11 +315,12 @@ pub fn best_turn(
     model: &IcpModel,
     observed: &[Vec3],
     observed_rgb: Option<&[[f32; 3]]>,
+    view: Option<&DepthView>,
     start: &Pose,
     icp: &IcpConfig,
     cfg: &TurnConfig,
 ) -> TurnOutcome {
-    let start_score = score(model, observed, observed_rgb, start, cfg);
+    let start_score = score(model, observed, observed_rgb, view, start, cfg);
     let mut out = TurnOutcome {
         pose: *start,
         turned: false,
@@ -293,7 +353,7 @@ pub fn best_turn(
                 let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
                 let h = turned(from, &centre, axis, angle);
                 let fitted = refine(model, &few, &h, &quick).pose;
-                let s = score(model, &few, few_rgb.as_deref(), &fitted, cfg);
+                let s = score(model, &few, few_rgb.as_deref(), view, &fitted, cfg);
                 screened.push((s.total, h));
             }
         }
@@ -303,7 +363,10 @@ pub fn best_turn(
             .take(cfg.finalists.max(1))
             .map(|(_, h)| {
                 let fitted = refine(model, observed, h, icp).pose;
-                (fitted, score(model, observed, observed_rgb, &fitted, cfg))
+                (
+                    fitted,
+                    score(model, observed, observed_rgb, view, &fitted, cfg),
+                )
             })
             .reduce(|best, c| if c.1.total > best.1.total { c } else { best })
     };
@@ -410,6 +473,7 @@ mod tests {
             &model,
             &obs,
             Some(&rgb),
+            None,
             &start,
             &IcpConfig::default(),
             &cfg,
@@ -425,7 +489,15 @@ mod tests {
         assert!(out.start.colour.unwrap() < 0.5, "{out:?}");
         // Without the colours the two are even and the start is kept.
         let plain = IcpModel::new(model.points());
-        let out = best_turn(&plain, &obs, None, &start, &IcpConfig::default(), &cfg);
+        let out = best_turn(
+            &plain,
+            &obs,
+            None,
+            None,
+            &start,
+            &IcpConfig::default(),
+            &cfg,
+        );
         assert!(!out.turned, "{out:?}");
         assert_eq!(out.pose, start);
     }
@@ -437,7 +509,15 @@ mod tests {
         let start = turned(&gt, &centre, &Vector3::z(), std::f64::consts::FRAC_PI_2);
         let plain = IcpModel::new(model.points());
         let cfg = TurnConfig::default();
-        let out = best_turn(&plain, &obs, None, &start, &IcpConfig::default(), &cfg);
+        let out = best_turn(
+            &plain,
+            &obs,
+            None,
+            None,
+            &start,
+            &IcpConfig::default(),
+            &cfg,
+        );
         assert!(out.turned, "{out:?}");
         // Without colours a half turn of the box fits the depth as well as the truth.
         let off = re(&out.pose.r, &gt.r).to_degrees();
@@ -451,13 +531,22 @@ mod tests {
             &model,
             &obs,
             Some(&rgb),
+            None,
             &start,
             &IcpConfig::default(),
             &cfg,
         );
         assert!(re(&out.pose.r, &gt.r).to_degrees() < 3.0, "{out:?}");
         // From the truth nothing beats the start.
-        let out = best_turn(&model, &obs, Some(&rgb), &gt, &IcpConfig::default(), &cfg);
+        let out = best_turn(
+            &model,
+            &obs,
+            Some(&rgb),
+            None,
+            &gt,
+            &IcpConfig::default(),
+            &cfg,
+        );
         assert!(!out.turned, "{out:?}");
         assert_eq!(out.hypotheses, 34);
     }
@@ -487,13 +576,14 @@ mod tests {
                         tb * quarter,
                     );
                     assert!(off(&start) > 90.0);
-                    let out = best_turn(&model, &obs, Some(&rgb), &start, &icp, &one);
+                    let out = best_turn(&model, &obs, Some(&rgb), None, &start, &icp, &one);
                     assert_eq!(out.rounds, 1);
                     one_round_right += usize::from(off(&out.pose) < 3.0);
                     let out = best_turn(
                         &model,
                         &obs,
                         Some(&rgb),
+                        None,
                         &start,
                         &icp,
                         &TurnConfig::default(),
@@ -519,7 +609,7 @@ mod tests {
     fn colours_that_match_on_a_few_points_do_not_outweigh_a_whole_fit() {
         let (model, obs, rgb, gt) = scene();
         let cfg = TurnConfig::default();
-        let truth = score(&model, &obs, Some(&rgb), &gt, &cfg);
+        let truth = score(&model, &obs, Some(&rgb), None, &gt, &cfg);
         // A model of the +x half of the top face alone, yellow band included: where it
         // matches, its colours correlate perfectly, but it explains a small share of what the
         // camera sees (as a wrong pose that lines up one printed patch does).
@@ -531,7 +621,7 @@ mod tests {
             .map(|(p, c)| (*p, *c))
             .unzip();
         let partial = IcpModel::new(&part).with_colours(&part_cols).unwrap();
-        let s = score(&partial, &obs, Some(&rgb), &gt, &cfg);
+        let s = score(&partial, &obs, Some(&rgb), None, &gt, &cfg);
         assert!(s.inliers < 0.35 && s.colour.unwrap() > 0.8, "{s:?}");
         // Colour counts in proportion to the points it is measured on.
         assert!(
@@ -545,14 +635,14 @@ mod tests {
     fn scores_and_config_checks() {
         let (model, obs, rgb, gt) = scene();
         let cfg = TurnConfig::default();
-        let s = score(&model, &obs, Some(&rgb), &gt, &cfg);
+        let s = score(&model, &obs, Some(&rgb), None, &gt, &cfg);
         assert!(s.inliers > 0.99 && s.colour.unwrap() > 0.99, "{s:?}");
         assert!(
             (s.total - s.inliers * (1.0 + cfg.colour_weight * s.colour.unwrap())).abs() < 1e-12
         );
         // Far away: nothing matches, no colours to compare.
         let away = Pose::new(gt.r, gt.t + Vector3::new(0.5, 0.0, 0.0));
-        let s = score(&model, &obs, Some(&rgb), &away, &cfg);
+        let s = score(&model, &obs, Some(&rgb), None, &away, &cfg);
         assert_eq!((s.inliers, s.colour), (0.0, None));
         assert!(model.clone().with_colours(&[[0, 0, 0]]).is_err());
         assert!(cfg.validate().is_ok());
@@ -571,8 +661,145 @@ mod tests {
                 ..cfg
             },
             TurnConfig { rounds: 0, ..cfg },
+            TurnConfig {
+                free_space_m: 0.0,
+                ..cfg
+            },
+            TurnConfig {
+                free_space_weight: f64::INFINITY,
+                ..cfg
+            },
         ] {
             assert!(bad.validate().is_err(), "{bad:?}");
         }
+        let k = crate::Intrinsics::new(100.0, 100.0, 10.0, 10.0).unwrap();
+        assert!(DepthView::new(k, (0, 0), (4, 3), vec![1.0; 11]).is_err());
+        let v = DepthView::new(k, (5, 7), (2, 2), vec![1.0, 0.0, f32::NAN, 2.0]).unwrap();
+        assert_eq!(v.depth_at(5.2, 6.8), Some(1.0));
+        assert_eq!(v.depth_at(6.4, 8.4), Some(2.0));
+        assert_eq!((v.depth_at(6.0, 7.0), v.depth_at(5.0, 8.0)), (None, None));
+        assert_eq!((v.depth_at(4.0, 7.0), v.depth_at(7.0, 7.0)), (None, None));
+    }
+
+    /// Points on the surface of the box between corners `lo` and `hi`, about `per_m2` of
+    /// them per square metre.
+    fn box_surface(lo: Vec3, hi: Vec3, per_m2: f64, rng: &mut ChaCha8Rng) -> Vec<Vec3> {
+        let size = [0, 1, 2].map(|k| hi[k] - lo[k]);
+        let mut pts = Vec::new();
+        for axis in 0..3 {
+            let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+            let n = (per_m2 * size[a] * size[b]).round() as usize;
+            for side in [lo[axis], hi[axis]] {
+                for _ in 0..n {
+                    let mut p = [0.0; 3];
+                    p[axis] = side;
+                    p[a] = lo[a] + rng.random::<f64>() * size[a];
+                    p[b] = lo[b] + rng.random::<f64>() * size[b];
+                    pts.push(p);
+                }
+            }
+        }
+        pts
+    }
+
+    /// A mug-like model: a box 10 x 8 x 6 cm with a handle 6 cm long and 1 cm thick on its
+    /// +x face.
+    fn mug(per_m2: f64, seed: u64) -> Vec<Vec3> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut pts = box_surface([-0.05, -0.04, -0.03], [0.05, 0.04, 0.03], per_m2, &mut rng);
+        pts.extend(box_surface(
+            [0.05, -0.005, -0.005],
+            [0.11, 0.005, 0.005],
+            per_m2,
+            &mut rng,
+        ));
+        pts
+    }
+
+    /// The depth image of `pts` at `pose` (each point splatted on its nearest pixel, the
+    /// nearest point winning) in front of a wall at 1 m, and the points the camera sees.
+    fn render(
+        pts: &[Vec3],
+        pose: &Pose,
+        k: &crate::Intrinsics,
+        w: u32,
+        h: u32,
+    ) -> (DepthView, Vec<Vec3>) {
+        let wall = 1.0f32;
+        let mut depth = vec![wall; (w * h) as usize];
+        for q in pts {
+            let p = pose.transform(q);
+            let [u, v] = k.project(&p).unwrap();
+            let (c, r) = (u.round(), v.round());
+            if c >= 0.0 && r >= 0.0 && c < f64::from(w) && r < f64::from(h) {
+                let d = &mut depth[r as usize * w as usize + c as usize];
+                *d = d.min(p[2] as f32);
+            }
+        }
+        let seen = (0..h)
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .filter_map(|(r, c)| {
+                let d = depth[(r * w + c) as usize];
+                (d < wall).then(|| k.backproject(f64::from(c), f64::from(r), f64::from(d)))
+            })
+            .collect();
+        (DepthView::new(*k, (0, 0), (w, h), depth).unwrap(), seen)
+    }
+
+    #[test]
+    fn free_space_undoes_a_turn_that_puts_the_handle_where_the_camera_sees_through() {
+        // The mug seen straight on its -x face with the handle behind it: the masked depth
+        // is one flat face, which the mug turned half way (handle towards the camera) fits as
+        // well. The depth image says the handle cannot be there: the camera sees the face
+        // through it.
+        let k = crate::Intrinsics::new(300.0, 300.0, 100.0, 80.0).unwrap();
+        let gt = Pose::new(
+            axis_angle([0.0, 0.0, 1.0], 0.4)
+                * axis_angle([0.0, 1.0, 0.0], -std::f64::consts::FRAC_PI_2),
+            Vector3::new(0.01, -0.005, 0.6),
+        );
+        let (view, obs) = render(&mug(4.0e6, 1), &gt, &k, 200, 160);
+        assert!(obs.len() > 800, "{} points seen", obs.len());
+        let model = IcpModel::new(&mug(6.0e4, 2));
+        // The body where the truth has it, the handle towards the camera.
+        let start = Pose::new(
+            gt.r * axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI),
+            gt.t,
+        );
+        assert!(re(&start.r, &gt.r).to_degrees() > 179.0);
+        let cfg = TurnConfig::default();
+        let (truth, wrong) = (
+            score(&model, &obs, None, Some(&view), &gt, &cfg),
+            score(&model, &obs, None, Some(&view), &start, &cfg),
+        );
+        // Both explain the face; only the wrong one puts surface in free space.
+        assert!(
+            truth.inliers > 0.95 && wrong.inliers > 0.95,
+            "{truth:?} {wrong:?}"
+        );
+        assert!(truth.free.unwrap() < 0.02, "{truth:?}");
+        assert!(wrong.free.unwrap() > 0.03, "{wrong:?}");
+        assert!(
+            truth.total > wrong.total + cfg.margin,
+            "{truth:?} {wrong:?}"
+        );
+        // Without the depth image the two are even and the wrong start is kept.
+        let icp = IcpConfig::default();
+        let out = best_turn(&model, &obs, None, None, &start, &icp, &cfg);
+        assert!(re(&out.pose.r, &gt.r).to_degrees() > 90.0, "{out:?}");
+        // With it the turns find the truth, and from the truth nothing beats it.
+        let out = best_turn(&model, &obs, None, Some(&view), &start, &icp, &cfg);
+        assert!(out.turned, "{out:?}");
+        assert!(re(&out.pose.r, &gt.r).to_degrees() < 5.0, "{out:?}");
+        assert!((out.pose.t - gt.t).norm() < 0.01, "{out:?}");
+        let out = best_turn(&model, &obs, None, Some(&view), &gt, &icp, &cfg);
+        assert!(!out.turned, "{out:?}");
+        // A weight of 0 ignores the view.
+        let off = TurnConfig {
+            free_space_weight: 0.0,
+            ..cfg
+        };
+        let s = score(&model, &obs, None, Some(&view), &start, &off);
+        assert_eq!((s.free, s.total), (None, s.inliers));
     }
 }

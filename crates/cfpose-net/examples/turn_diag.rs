@@ -1,13 +1,14 @@
 //! Why a pose ends turned: for every GT-masked object of a split, the estimate with the ICP
 //! and the turns, its rotation error, and the turns' score ([`cfpose_geom::turns::score`]:
-//! inlier share, colour correlation) of the chosen pose beside the score of the GT pose
+//! inlier share, colour correlation, free-space share) of the chosen pose beside the score of the GT pose
 //! fitted by the same ICP. A wrong pose that scores below the GT is a search miss (the
 //! hypotheses never reached it); one that scores above it is a scoring miss (the depth and
 //! colours cannot tell them apart).
 //!
 //! It ends with the ADD(-S) of the estimates (ADD-S for symmetric objects) as the mean of
 //! `max(0, 1 - e / 10 cm)` (the AUC without the curve's steps) and the count under 2 cm.
-//! `ROUNDS=K` sets [`TurnConfig::rounds`]; `SPLAT_DIR=DIR` writes per object the observed
+//! `ROUNDS=K` sets [`TurnConfig::rounds`], `FREE_SPACE=W` [`TurnConfig::free_space_weight`];
+//! `SPLAT_DIR=DIR` writes per object the observed
 //! colours at its cloud points beside its model's colours there under the GT pose (to check
 //! that a texture is mapped the right way round).
 //!
@@ -82,6 +83,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(r) = std::env::var("ROUNDS").ok().and_then(|v| v.parse().ok()) {
         turns.rounds = r;
     }
+    if let Some(w) = std::env::var("FREE_SPACE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        turns.free_space_weight = w;
+    }
     let est = Estimator::load(weights.as_ref(), tch::Device::Cpu)?.with_options(EstimateOptions {
         icp: Some(icp),
         turns: Some(turns),
@@ -93,7 +100,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let models: &std::collections::BTreeMap<u32, IcpModel> = est.icp_models();
     let points = est.object_points.clone().unwrap_or_default();
     println!(
-        "scene im obj | rot err deg  ADD cm | chosen: inl colour total | GT+ICP: inl colour total | verdict"
+        "scene im obj | rot err deg  ADD cm | chosen: inl colour free total | GT+ICP: inl colour free total | verdict"
     );
     let (mut search, mut scoring, mut right) = (0, 0, 0);
     // ADD(-S) of each estimate, metres.
@@ -109,9 +116,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let chosen = est.estimate_samples(std::slice::from_ref(&*s), 2)?[0].pose;
         let (obs, rgb) = (observed_points(&s), observed_colours(&s));
-        let sc_chosen = score(model, &obs, rgb.as_deref(), &chosen, &turns);
+        let sc_chosen = score(
+            model,
+            &obs,
+            rgb.as_deref(),
+            s.view.as_ref(),
+            &chosen,
+            &turns,
+        );
         let gt_fit = refine(model, &obs, &gt, &icp).pose;
-        let sc_gt = score(model, &obs, rgb.as_deref(), &gt_fit, &turns);
+        let sc_gt = score(
+            model,
+            &obs,
+            rgb.as_deref(),
+            s.view.as_ref(),
+            &gt_fit,
+            &turns,
+        );
         let err_deg = re(&chosen.r, &gt.r).to_degrees();
         let add_cm = 100.0 * add(&chosen, &gt, pts);
         let verdict = if add_cm < 2.0 {
@@ -137,7 +158,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         });
         let c = |x: Option<f64>| x.map_or("  -  ".to_string(), |v| format!("{v:5.2}"));
         println!(
-            "{:5} {:3} {:3} | {:7.1} {:7.1} | {:5.2} {} {:5.2} | {:5.2} {} {:5.2} | {verdict}",
+            "{:5} {:3} {:3} | {:7.1} {:7.1} | {:5.2} {} {} {:5.2} | {:5.2} {} {} {:5.2} | {verdict} | GT free {}",
             s.id.scene_id,
             s.id.im_id,
             s.obj_id,
@@ -145,10 +166,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             add_cm,
             sc_chosen.inliers,
             c(sc_chosen.colour),
+            c(sc_chosen.free),
             sc_chosen.total,
             sc_gt.inliers,
             c(sc_gt.colour),
+            c(sc_gt.free),
             sc_gt.total,
+            c(score(model, &obs, None, s.view.as_ref(), &gt, &turns).free),
         );
     }
     let n = errors.len().max(1) as f64;

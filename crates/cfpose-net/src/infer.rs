@@ -85,7 +85,8 @@ pub struct ObjectPose {
     pub turned: Option<bool>,
     /// How well the final pose explains the object's masked depth and colours
     /// ([`cfpose_geom::turns::score`]: the share of depth points within 1 cm of the model
-    /// times one plus the colour correlation); `None` when neither the ICP nor the turns ran,
+    /// times one plus the colour correlation, less the share of the model the pose puts in
+    /// free space); `None` when neither the ICP nor the turns ran,
     /// or the object has no surface points. [`Self::score`] ranks by it.
     #[serde(default)]
     pub fit: Option<f64>,
@@ -694,13 +695,16 @@ impl Estimator {
         self.bundle.card.objects.iter().map(|o| o.obj_id).collect()
     }
 
-    /// The sample settings this model expects (N from its config).
+    /// The sample settings this model expects (N from its config), with the depth view the
+    /// turns' free-space check uses.
     pub fn sample_config(&self, crop: CropMode) -> SampleConfig {
         SampleConfig {
             num_points: self.bundle.card.config.num_points as usize,
             num_model_points: NO_MODEL_POINTS,
             crop,
             min_valid_pixels: 1,
+            // The turns' free-space check ([`cfpose_geom::turns::free_space`]).
+            depth_view: true,
         }
     }
 
@@ -878,6 +882,7 @@ pub fn measure_fit(
         model,
         &observed_points(sample),
         rgb.as_deref(),
+        sample.view.as_ref(),
         &pose.pose,
         cfg,
     );
@@ -905,6 +910,7 @@ pub fn try_turns(
         model,
         &observed_points(sample),
         rgb.as_deref(),
+        sample.view.as_ref(),
         &pose.pose,
         icp,
         cfg,

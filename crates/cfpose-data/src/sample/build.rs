@@ -1,7 +1,7 @@
 //! One sample from a frame held in memory: crop, pixel choice, back-projection, normalised
 //! image, model points and target (steps 1-5 of the [module docs](super)).
 
-use cfpose_geom::{Intrinsics, Pose};
+use cfpose_geom::{DepthView, Intrinsics, Pose};
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -340,6 +340,9 @@ pub(crate) fn build_with(
         _ => (Vec::new(), Vec::new()),
     };
 
+    let view = cfg
+        .depth_view
+        .then(|| depth_window(frame, intrinsics, &crop));
     let pixels = compose_crop(frame, &crop, layers);
     let pixels = if (out_h, out_w) == (ch, cw) {
         pixels
@@ -361,7 +364,32 @@ pub(crate) fn build_with(
         pose: object.gt.map(|g| g.pose),
         add_t_m: [0.0; 3],
         num_valid,
+        view,
     })))
+}
+
+/// The frame's depth around `crop` ([`Sample::view`]): the crop grown by half its longer
+/// side each way, within the frame, so that a pose that puts part of the object beside the
+/// crop is seen there too.
+fn depth_window(frame: &FrameImages, intrinsics: &Intrinsics, crop: &PixelBox) -> DepthView {
+    let (w, h) = (frame.width(), frame.height());
+    let grow = crop.height().max(crop.width()).div_ceil(2);
+    let (c0, r0) = (
+        crop.cmin.saturating_sub(grow),
+        crop.rmin.saturating_sub(grow),
+    );
+    let (c1, r1) = ((crop.cmax + grow).min(w), (crop.rmax + grow).min(h));
+    let fw = w as usize;
+    let depth: Vec<f32> = (r0..r1)
+        .flat_map(|r| {
+            let row = r as usize * fw;
+            frame.depth_m[row + c0 as usize..row + c1 as usize]
+                .iter()
+                .copied()
+        })
+        .collect();
+    DepthView::new(*intrinsics, (c0, r0), (c1 - c0, r1 - r0), depth)
+        .unwrap_or_else(|e| unreachable!("the window's size is its pixel count: {e}"))
 }
 
 /// The crop of an RGB image as interleaved `f32` on the 0-255 scale.
@@ -581,6 +609,37 @@ mod tests {
         assert!((s.image[420] - normalise(20.0, 0)).abs() < 1e-4);
         assert!((s.image[n + 420] - normalise(10.0, 1)).abs() < 1e-4);
         assert!((s.image[2 * n + 420] - normalise(7.0, 2)).abs() < 1e-4);
+    }
+
+    #[test]
+    fn the_depth_view_is_the_crop_grown_by_half_within_the_frame_when_asked() {
+        let (mut frame, mask) = frame_and_mask(2..4, 2..4);
+        for (i, d) in frame.depth_m.iter_mut().enumerate() {
+            *d = 0.5 + i as f32 * 1e-4;
+        }
+        let s = build(&frame, &object(&mask), &cfg(10)).sample().unwrap();
+        assert!(s.view.is_none(), "training samples carry no depth view");
+        let asked = SampleConfig {
+            depth_view: true,
+            ..cfg(10)
+        };
+        let s = build(&frame, &object(&mask), &asked).sample().unwrap();
+        let crop = PixelBox {
+            rmin: 0,
+            rmax: 40,
+            cmin: 0,
+            cmax: 40,
+        };
+        assert_eq!(s.crop, crop);
+        // 40 x 40 grown by 20 each way: columns 0..60 of 64, rows 0..48 (the frame's).
+        let v = s.view.unwrap();
+        assert_eq!((v.origin, v.size, v.intrinsics), ((0, 0), (60, 48), intr()));
+        for r in 0..H {
+            for c in 0..W {
+                let want = (c < 60).then(|| frame.depth_m[(r * W + c) as usize]);
+                assert_eq!(v.depth_at(f64::from(c), f64::from(r)), want, "({r}, {c})");
+            }
+        }
     }
 
     #[test]

@@ -43,7 +43,7 @@ pub mod crop;
 pub mod loader;
 pub mod set;
 
-use cfpose_geom::Pose;
+use cfpose_geom::{DepthView, Pose};
 use serde::{Deserialize, Serialize};
 
 pub use augment::{Augment, Background, ColorJitter, Occluder};
@@ -88,6 +88,11 @@ pub struct SampleConfig {
     /// Fewer valid pixels (on the mask, with depth) than this and the sample is lost
     /// (1 = only an empty selection is lost, as at evaluation).
     pub min_valid_pixels: usize,
+    /// Keep the depth image around the crop ([`Sample::view`]) for the turns' free-space
+    /// check ([`cfpose_geom::turns::free_space`]): on at inference, off in training, which
+    /// has no use for it.
+    #[serde(default)]
+    pub depth_view: bool,
 }
 
 impl SampleConfig {
@@ -99,6 +104,7 @@ impl SampleConfig {
             num_model_points,
             crop: CropMode::Reference,
             min_valid_pixels: 1,
+            depth_view: false,
         }
     }
 }
@@ -143,6 +149,11 @@ pub struct Sample {
     pub add_t_m: [f32; 3],
     /// Valid pixels in the crop before subsampling or padding.
     pub num_valid: usize,
+    /// The frame's depth around the crop, at the frame's resolution and in its pixel
+    /// coordinates (the crop grown by half its longer side each way, within the frame), with
+    /// the camera; `None` unless [`SampleConfig::depth_view`] asks for it. Without the
+    /// translation noise of `add_t_m`.
+    pub view: Option<DepthView>,
 }
 
 impl Sample {

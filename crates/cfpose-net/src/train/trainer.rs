@@ -654,6 +654,7 @@ fn sample_set(
         num_model_points,
         crop: cfg.data.crop,
         min_valid_pixels: 1,
+        depth_view: false,
     };
     let mut sc = SampleSetConfig::reference(dataset.format, sample, train);
     sc.classes = Some(classes.to_vec());

@@ -184,6 +184,12 @@ pub struct IcpArgs {
     /// (weights trained by this version carry the colours; older ones compare the depth only).
     #[arg(long)]
     pub turns: bool,
+    /// With --turns: how much a pose's score loses for putting the object where the camera
+    /// sees through it to something farther away (the score times exp(-W x the share of model
+    /// points more than 2 cm in front of the depth measured at their pixel)); 0 ignores the
+    /// depth image around the mask.
+    #[arg(long, value_name = "W", default_value_t = cfpose_geom::turns::TurnConfig::default().free_space_weight)]
+    pub turns_free_space: f64,
 }
 
 impl IcpArgs {
@@ -202,8 +208,17 @@ impl IcpArgs {
     }
 
     /// The turn hypotheses' settings, or `None` without `--turns`.
-    pub fn turns_config(&self) -> Option<cfpose_geom::turns::TurnConfig> {
-        self.turns.then(cfpose_geom::turns::TurnConfig::default)
+    pub fn turns_config(&self) -> anyhow::Result<Option<cfpose_geom::turns::TurnConfig>> {
+        if !self.turns {
+            return Ok(None);
+        }
+        let cfg = cfpose_geom::turns::TurnConfig {
+            free_space_weight: self.turns_free_space,
+            ..cfpose_geom::turns::TurnConfig::default()
+        };
+        cfg.validate()
+            .map_err(|e| anyhow::anyhow!("--turns-free-space: {e}"))?;
+        Ok(Some(cfg))
     }
 
     /// Warns when --icp is asked of weights that carry no surface points for some objects

@@ -593,7 +593,7 @@ pub fn run(args: &GraspArgs) -> anyhow::Result<()> {
             let refine = if est.has_refiner() { args.refine } else { 0 };
             let mut variants = vec![(refine, None, None)];
             if let Some(icp) = args.icp.config()? {
-                variants.push((refine, Some(icp), args.icp.turns_config()));
+                variants.push((refine, Some(icp), args.icp.turns_config()?));
             }
             if refine > 0 {
                 variants.push((0, None, None));

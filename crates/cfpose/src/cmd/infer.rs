@@ -55,7 +55,7 @@ pub fn run(args: &InferArgs) -> anyhow::Result<()> {
         .with_options(EstimateOptions {
             votes: args.votes,
             icp: args.icp.config()?,
-            turns: args.icp.turns_config(),
+            turns: args.icp.turns_config()?,
             ..EstimateOptions::default()
         });
     args.icp.warn_if_unusable(&est, &args.weights);

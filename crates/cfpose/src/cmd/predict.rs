@@ -136,7 +136,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             min_mask_pixels: args.min_mask_pixels,
             min_fraction_of_largest: args.min_fraction,
             icp: args.icp.config()?,
-            turns: args.icp.turns_config(),
+            turns: args.icp.turns_config()?,
             one_per_object: !args.every_component,
             ..EstimateOptions::default()
         });
