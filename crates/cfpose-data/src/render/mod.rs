@@ -393,6 +393,64 @@ pub fn render_lit(
     }
 }
 
+/// One object's depth rendered alone, over the box of pixels its triangles cover.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthWindow {
+    /// The box's first column and row in the image.
+    pub x0: u32,
+    pub y0: u32,
+    pub width: u32,
+    pub height: u32,
+    /// z in metres, row-major over the box, 0 where nothing was drawn.
+    pub depth_m: Vec<f32>,
+}
+
+impl DepthWindow {
+    /// z at image pixel `(x, y)`: 0 outside the box or where nothing was drawn.
+    pub fn depth_at(&self, x: u32, y: u32) -> f32 {
+        match (x.checked_sub(self.x0), y.checked_sub(self.y0)) {
+            (Some(wx), Some(wy)) if wx < self.width && wy < self.height => {
+                self.depth_m[wy as usize * self.width as usize + wx as usize]
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// `object` rendered alone, depth only: the same z values, bit for bit, as
+/// `render_lit(camera, &[object], ..)` with `options` and `color: false` (the pixels outside
+/// the window are 0 there), without allocating or scanning the whole image. `None` when it
+/// covers no pixel. For per-object masks of a multi-object frame.
+pub fn render_depth_window(
+    camera: &Camera,
+    object: &RenderObject,
+    options: &RenderOptions,
+) -> Option<DepthWindow> {
+    let options = RenderOptions {
+        near_m: options.near_m.max(MIN_NEAR_M),
+        color: false,
+        ..*options
+    };
+    if camera.width == 0 || camera.height == 0 {
+        return None;
+    }
+    let frame = ObjectFrame::new(object, camera, options.near_m, false);
+    let tris = raster::setup_triangles(camera, &frame, object.mesh, &options);
+    let ([x0, y0, x1, y1], mut depth_m) = raster::depth_window(&tris.tris)?;
+    for d in &mut depth_m {
+        if !d.is_finite() {
+            *d = 0.0;
+        }
+    }
+    Some(DepthWindow {
+        x0,
+        y0,
+        width: x1 - x0 + 1,
+        height: y1 - y0 + 1,
+        depth_m,
+    })
+}
+
 /// BOP's `bbox_obj` and `px_count_all` of `mesh` at `pose`: the object rendered alone (no
 /// back-face culling, as bop_toolkit's renderer) on a canvas 3x wider and taller with the
 /// principal point shifted by `(width, height)`, so parts outside the image count. The box is

@@ -160,6 +160,13 @@ impl ScreenTri {
         let ok = |k: usize| e[k] > 0.0 || (e[k] == 0.0 && self.top_left[k]);
         (ok(0) && ok(1) && ok(2)).then_some(e)
     }
+
+    /// Perspective-correct z at a drawn pixel with edge functions `e` (1/z is affine in
+    /// screen space); every z-buffer pass computes it here, so they agree bit for bit.
+    #[inline(always)]
+    fn depth(&self, [e0, e1, e2]: [f64; 3]) -> f32 {
+        ((e0 + e1 + e2) / (e0 * self.inv_z[0] + e1 * self.inv_z[1] + e2 * self.inv_z[2])) as f32
+    }
 }
 
 /// A vertex during clipping: camera frame, its `[x, y, 1/z]` on screen (valid once in front
@@ -403,12 +410,10 @@ pub(super) fn raster_band(
             let r = t.row_terms(f64::from(y));
             let row = (y - band.y0) as usize * w;
             for x in t.bbox[0]..=t.bbox[2] {
-                let Some([e0, e1, e2]) = t.inside(&r, f64::from(x)) else {
+                let Some(e) = t.inside(&r, f64::from(x)) else {
                     continue;
                 };
-                // Perspective-correct: 1/z is affine in screen space.
-                let z =
-                    ((e0 + e1 + e2) / (e0 * t.inv_z[0] + e1 * t.inv_z[1] + e2 * t.inv_z[2])) as f32;
+                let z = t.depth(e);
                 let i = row + x as usize;
                 if z < band.depth[i] {
                     band.depth[i] = z;
@@ -422,19 +427,51 @@ pub(super) fn raster_band(
     }
 }
 
+/// The union of the triangles' boxes `[x_min, y_min, x_max, y_max]` (inclusive); `None`
+/// without triangles.
+fn covered_box(tris: &[ScreenTri]) -> Option<[u32; 4]> {
+    let first = tris.first()?;
+    Some(tris.iter().fold(first.bbox, |r, t| {
+        [
+            r[0].min(t.bbox[0]),
+            r[1].min(t.bbox[1]),
+            r[2].max(t.bbox[2]),
+            r[3].max(t.bbox[3]),
+        ]
+    }))
+}
+
+/// The z-buffer of `tris` alone (drawing order, strictly nearer wins, as [`raster_band`])
+/// over the union of their boxes: that box `[x_min, y_min, x_max, y_max]` (inclusive) and
+/// its depths row by row, `f32::INFINITY` where nothing was drawn.
+pub(super) fn depth_window(tris: &[ScreenTri]) -> Option<([u32; 4], Vec<f32>)> {
+    let region = covered_box(tris)?;
+    let rw = (region[2] - region[0] + 1) as usize;
+    let rh = (region[3] - region[1] + 1) as usize;
+    let mut depth = vec![f32::INFINITY; rw * rh];
+    for t in tris {
+        for y in t.bbox[1]..=t.bbox[3] {
+            let r = t.row_terms(f64::from(y));
+            let row = (y - region[1]) as usize * rw;
+            for x in t.bbox[0]..=t.bbox[2] {
+                let Some(e) = t.inside(&r, f64::from(x)) else {
+                    continue;
+                };
+                let z = t.depth(e);
+                let i = row + (x - region[0]) as usize;
+                if z < depth[i] {
+                    depth[i] = z;
+                }
+            }
+        }
+    }
+    Some((region, depth))
+}
+
 /// The union of the pixels `tris` cover (no depth test): its box `[x_min, y_min, x_max,
 /// y_max]` (inclusive) and pixel count; the coverage buffer spans only the triangles' box.
 pub(super) fn silhouette(tris: &[ScreenTri]) -> Option<([u32; 4], u64)> {
-    let first = tris.first()?;
-    let mut region = first.bbox;
-    for t in tris {
-        region = [
-            region[0].min(t.bbox[0]),
-            region[1].min(t.bbox[1]),
-            region[2].max(t.bbox[2]),
-            region[3].max(t.bbox[3]),
-        ];
-    }
+    let region = covered_box(tris)?;
     let rw = (region[2] - region[0] + 1) as usize;
     let rh = (region[3] - region[1] + 1) as usize;
     let mut mask = vec![false; rw * rh];
@@ -472,6 +509,19 @@ pub(super) fn silhouette(tris: &[ScreenTri]) -> Option<([u32; 4], u64)> {
 fn normalize3(v: [f32; 3]) -> Option<[f32; 3]> {
     let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     (n > 0.0 && n.is_finite()).then(|| [v[0] / n, v[1] / n, v[2] / n])
+}
+
+/// [`normalize3`] with one division instead of three: the same direction to within an ulp
+/// per component, for the per-pixel light and view directions of the randomised lighting
+/// (the plain look's per-pixel normals keep [`normalize3`], so it renders bit for bit as
+/// before).
+#[inline]
+fn normalize3_by_reciprocal(v: [f32; 3]) -> Option<[f32; 3]> {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    (n > 0.0 && n.is_finite()).then(|| {
+        let r = 1.0 / n;
+        [v[0] * r, v[1] * r, v[2] * r]
+    })
 }
 
 /// `x.floor()` for the texel coordinates (|x| < 2^31 or NaN, where it gives 0 and the lookup
@@ -730,29 +780,37 @@ fn shade_pixel(
     };
     let highlight = specular.filter(|s| s.strength > 0.0);
     let view = if highlight.is_some() {
-        normalize3(p.map(|c| -c)).unwrap_or([0.0, 0.0, -1.0])
+        normalize3_by_reciprocal(p.map(|c| -c)).unwrap_or([0.0, 0.0, -1.0])
     } else {
         [0.0; 3]
     };
     let dot3 = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let n_view = dot3(n, view);
     let mut k = lighting.ambient;
     let mut spec = [0.0f32; 3];
     for &(source, color) in &lighting.lamps {
         let l = match source {
             PreparedSource::Directional(l) => l,
             PreparedSource::Point(q) => {
-                normalize3([q[0] - p[0], q[1] - p[1], q[2] - p[2]]).unwrap_or([0.0; 3])
+                normalize3_by_reciprocal([q[0] - p[0], q[1] - p[1], q[2] - p[2]])
+                    .unwrap_or([0.0; 3])
             }
         };
-        let lambert = dot3(n, l).max(0.0);
+        let n_light = dot3(n, l);
+        let lambert = n_light.max(0.0);
         for c in 0..3 {
             k[c] += color[c] * lambert;
         }
+        // n . h with h = (l + v) / |l + v|, without normalising h itself.
+        let half_len2 = || {
+            let half = [l[0] + view[0], l[1] + view[1], l[2] + view[2]];
+            Some(dot3(half, half)).filter(|&q| q > 0.0 && q.is_finite())
+        };
         if let Some(s) = highlight
             && lambert > 0.0
-            && let Some(hv) = normalize3([l[0] + view[0], l[1] + view[1], l[2] + view[2]])
+            && let Some(q) = half_len2()
         {
-            let nh = dot3(n, hv).max(0.0);
+            let nh = ((n_light + n_view) / q.sqrt()).max(0.0);
             let f = s.strength * pow_2k(nh, s.shininess_log2);
             for c in 0..3 {
                 spec[c] += f * color[c];
@@ -777,6 +835,27 @@ fn shade_pixel(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn normalising_by_the_reciprocal_stays_within_an_ulp_of_dividing() {
+        let mut worst = 0.0f32;
+        for i in 0..2000 {
+            let t = i as f32 * 0.0137;
+            let v = [
+                t.sin() * 3.0 + 0.01,
+                (2.0 * t).cos() * 0.02,
+                1.0 + t.cos() * 40.0,
+            ];
+            let (a, b) = (normalize3(v).unwrap(), normalize3_by_reciprocal(v).unwrap());
+            for c in 0..3 {
+                worst = worst.max((a[c] - b[c]).abs());
+            }
+        }
+        assert!(worst <= 2.0 * f32::EPSILON, "{worst}");
+        for v in [[0.0; 3], [f32::NAN, 0.0, 1.0], [f32::INFINITY, 0.0, 0.0]] {
+            assert_eq!(normalize3_by_reciprocal(v), None, "{v:?}");
+        }
+    }
 
     #[test]
     fn floor_f32_equals_floor_on_texel_coordinates() {

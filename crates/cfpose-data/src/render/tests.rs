@@ -542,6 +542,75 @@ fn silhouette_bbox_counts_the_truncated_part() {
     );
 }
 
+/// Two meshes as one, so that the object hides part of itself.
+fn merged(a: &Mesh, b: &Mesh) -> Mesh {
+    let n = a.vertices_m.len() as u32;
+    let mut m = a.clone();
+    m.vertices_m.extend_from_slice(&b.vertices_m);
+    m.faces.extend(b.faces.iter().map(|f| f.map(|i| i + n)));
+    m
+}
+
+#[test]
+fn a_depth_window_holds_the_whole_frame_render_of_the_object_alone() {
+    let cam = vga_camera();
+    let cases = [
+        // In the image; a second sphere behind and beside the first hides part of it.
+        merged(
+            &sphere([0.05, -0.02, 0.6], 0.1, 24, 48),
+            &sphere([0.12, 0.0, 0.75], 0.1, 24, 48),
+        ),
+        // Cut by the image's left border.
+        sphere([-0.55, 0.1, 0.8], 0.12, 24, 48),
+        // Crossing the near plane (z = 0.01), the camera outside it: clipped triangles.
+        sphere([0.03, 0.0, 0.03], 0.035, 24, 48),
+    ];
+    for (c, m) in cases.iter().enumerate() {
+        for cull in [true, false] {
+            let options = RenderOptions {
+                cull_back_faces: cull,
+                ..depth_only()
+            };
+            let full = draw(&cam, &[object(m, 1)], &options);
+            let win = render_depth_window(&cam, &object(m, 1), &options)
+                .unwrap_or_else(|| panic!("case {c}: nothing drawn"));
+            assert!(
+                win.x0 + win.width <= 640 && win.y0 + win.height <= 480,
+                "case {c}"
+            );
+            let mut drawn = 0;
+            for y in 0..480 {
+                for x in 0..640 {
+                    let z = full.depth_m[y as usize * 640 + x as usize];
+                    // Bit for bit, and nothing outside the window.
+                    assert_eq!(
+                        win.depth_at(x, y).to_bits(),
+                        z.to_bits(),
+                        "case {c} at {x},{y}"
+                    );
+                    drawn += usize::from(z > 0.0);
+                }
+            }
+            assert!(drawn > 500, "case {c}: {drawn} pixels");
+            assert!(win.depth_m.iter().filter(|&&z| z > 0.0).count() == drawn);
+        }
+    }
+    let gone = sphere([5.0, 0.0, 0.6], 0.1, 8, 16);
+    assert_eq!(
+        render_depth_window(&cam, &object(&gone, 1), &depth_only()),
+        None
+    );
+    let behind = sphere([0.0, 0.0, -1.0], 0.1, 8, 16);
+    assert_eq!(
+        render_depth_window(&cam, &object(&behind, 1), &depth_only()),
+        None
+    );
+    assert_eq!(
+        render_depth_window(&unit_camera(0, 0), &object(&gone, 1), &depth_only()),
+        None
+    );
+}
+
 #[test]
 fn empty_scene_and_empty_image() {
     let out = draw(&vga_camera(), &[], &RenderOptions::default());

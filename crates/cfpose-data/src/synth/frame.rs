@@ -15,7 +15,8 @@ use crate::MM_PER_M;
 use crate::dataset::bop::EMPTY_BBOX;
 use crate::imageio::{DepthImage, MASK_ON};
 use crate::render::{
-    Camera, Lighting, RenderObject, RenderOptions, Shading, render_lit, render_silhouette_bbox,
+    Camera, Lighting, RenderObject, RenderOptions, Shading, render_depth_window, render_lit,
+    render_silhouette_bbox,
 };
 use crate::types::PxCounts;
 
@@ -68,10 +69,25 @@ fn touches_border(b: [i32; 4], width: u32, height: u32) -> bool {
     b[0] <= 0 || b[1] <= 0 || b[0] + b[2] >= width as i32 - 1 || b[1] + b[3] >= height as i32 - 1
 }
 
-fn to_mask(mask: &[bool], width: u32, height: u32) -> GrayImage {
-    let data = mask.iter().map(|&m| if m { MASK_ON } else { 0 }).collect();
-    // The length is width * height by construction.
-    GrayImage::from_raw(width, height, data).unwrap_or_else(|| GrayImage::new(width, height))
+/// The smallest box around the pixels added to it, built pixel by pixel; [`Self::xywh`] gives
+/// what [`mask_bbox`] gives for a mask of those pixels.
+#[derive(Debug, Clone, Copy, Default)]
+struct PixelBox(Option<[usize; 4]>);
+
+impl PixelBox {
+    #[inline]
+    fn add(&mut self, x: usize, y: usize) {
+        self.0 = Some(match self.0 {
+            None => [x, y, x, y],
+            Some([x0, y0, x1, y1]) => [x0.min(x), y0.min(y), x1.max(x), y1.max(y)],
+        });
+    }
+
+    /// BOP box `[x, y, w, h]`, `w = x_max - x_min`.
+    fn xywh(self) -> Option<[i32; 4]> {
+        self.0
+            .map(|[x0, y0, x1, y1]| [x0 as i32, y0 as i32, (x1 - x0) as i32, (y1 - y0) as i32])
+    }
 }
 
 /// Ray length per unit z at pixel (x, y): distance = z * factor.
@@ -94,7 +110,7 @@ pub fn render_frame(
         width: cfg.width,
         height: cfg.height,
     };
-    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let w = cfg.width as usize;
     let cam_from_world = view.camera_from_world;
     let mut list: Vec<RenderObject> = Vec::new();
     for (i, p) in scene.objects.iter().enumerate() {
@@ -174,59 +190,57 @@ pub fn render_frame(
     if let Some(maps) = &full.surface {
         surface_holes(&mut raw, maps, &cfg.sensor, rng);
     }
-    let sensor_m: Vec<f64> = raw
-        .iter()
-        .map(|&r| f64::from(r) * cfg.depth_scale_mm / MM_PER_M)
-        .collect();
+    // What the sensor reports at pixel `i`, metres (0 = missing).
+    let sensor_m = |i: usize| f64::from(raw[i]) * cfg.depth_scale_mm / MM_PER_M;
 
     let solo_options = RenderOptions {
         color: false,
         // As bop_toolkit's renderer and `render_silhouette_bbox`: no culling.
         cull_back_faces: false,
-        parallel: cfg.parallel_render,
         ..RenderOptions::default()
     };
     let mut instances = Vec::with_capacity(scene.objects.len());
     for (i, p) in scene.objects.iter().enumerate() {
         let o = &objects[p.index];
         let pose = list[i].pose;
-        let solo = render_lit(
-            &camera,
-            &[RenderObject {
-                instance_id: 1,
-                ..list[i]
-            }],
-            &Lighting::default(),
-            &solo_options,
-        );
-        let mask: Vec<bool> = solo.depth_m.iter().map(|&d| d > 0.0).collect();
-        let mut visib = vec![false; w * h];
+        // The object alone, over only the pixels it covers: the masks and counts below visit
+        // that window, not the whole image.
+        let solo = render_depth_window(&camera, &list[i], &solo_options);
+        let mut mask = GrayImage::new(cfg.width, cfg.height);
+        let mut visib = GrayImage::new(cfg.width, cfg.height);
+        let (mut mask_box, mut visib_box) = (PixelBox::default(), PixelBox::default());
         let (mut valid, mut n_visib, mut n_in) = (0u64, 0u64, 0u64);
-        for y in 0..h {
-            for x in 0..w {
-                let idx = y * w + x;
-                if !mask[idx] {
-                    continue;
-                }
-                n_in += 1;
-                let s = sensor_m[idx];
-                if s > 0.0 {
-                    valid += 1;
-                }
-                // In front of the sensor's surface (or on it) is visible for any tolerance
-                // >= 0 without the ray length: `diff` would be <= 0.
-                let dz = f64::from(solo.depth_m[idx]) - s;
-                if s == 0.0
-                    || (dz <= 0.0 && cfg.visib_delta_m >= 0.0)
-                    || dz * ray_factor(&camera.intrinsics, x, y) <= cfg.visib_delta_m
-                {
-                    visib[idx] = true;
-                    n_visib += 1;
+        if let Some(win) = &solo {
+            for (wy, row) in win.depth_m.chunks_exact(win.width as usize).enumerate() {
+                let y = win.y0 as usize + wy;
+                for (wx, &d) in row.iter().enumerate() {
+                    if d <= 0.0 {
+                        continue;
+                    }
+                    let x = win.x0 as usize + wx;
+                    let idx = y * w + x;
+                    n_in += 1;
+                    mask.as_mut()[idx] = MASK_ON;
+                    mask_box.add(x, y);
+                    let s = sensor_m(idx);
+                    if s > 0.0 {
+                        valid += 1;
+                    }
+                    // In front of the sensor's surface (or on it) is visible for any
+                    // tolerance >= 0 without the ray length: `diff` would be <= 0.
+                    let dz = f64::from(d) - s;
+                    if s == 0.0
+                        || (dz <= 0.0 && cfg.visib_delta_m >= 0.0)
+                        || dz * ray_factor(&camera.intrinsics, x, y) <= cfg.visib_delta_m
+                    {
+                        visib.as_mut()[idx] = MASK_ON;
+                        visib_box.add(x, y);
+                        n_visib += 1;
+                    }
                 }
             }
         }
-        let in_image_box = mask_bbox(&mask, cfg.width);
-        let (bbox_obj, all) = match in_image_box {
+        let (bbox_obj, all) = match mask_box.xywh() {
             Some(b) if !touches_border(b, cfg.width, cfg.height) => (Some(b), n_in),
             _ => render_silhouette_bbox(&camera, &o.mesh, &pose),
         };
@@ -239,15 +253,15 @@ pub fn render_frame(
             obj_id: o.obj_id,
             pose,
             bbox_obj: bbox_obj.unwrap_or(EMPTY_BBOX),
-            bbox_visib: mask_bbox(&visib, cfg.width).unwrap_or(EMPTY_BBOX),
+            bbox_visib: visib_box.xywh().unwrap_or(EMPTY_BBOX),
             px_counts: PxCounts {
                 all,
                 valid,
                 visib: n_visib,
             },
             visib_fract,
-            mask: to_mask(&mask, cfg.width, cfg.height),
-            mask_visib: to_mask(&visib, cfg.width, cfg.height),
+            mask,
+            mask_visib: visib,
         });
     }
     let depth = DepthImage::from_raw(cfg.width, cfg.height, raw)
@@ -274,5 +288,19 @@ mod tests {
         assert!(touches_border([0, 3, 2, 2], 10, 10));
         assert!(touches_border([3, 3, 6, 2], 10, 10));
         assert!(!touches_border([1, 1, 7, 7], 10, 10));
+    }
+
+    #[test]
+    fn a_pixel_box_is_the_mask_box_of_its_pixels() {
+        let w = 13usize;
+        let mut mask = vec![false; w * 9];
+        let mut b = PixelBox::default();
+        assert_eq!(b.xywh(), None);
+        for (x, y) in [(7, 3), (2, 5), (11, 1), (4, 8), (7, 3)] {
+            mask[y * w + x] = true;
+            b.add(x, y);
+            assert_eq!(b.xywh(), mask_bbox(&mask, w as u32), "after ({x}, {y})");
+        }
+        assert_eq!(b.xywh(), Some([2, 1, 9, 7]));
     }
 }
