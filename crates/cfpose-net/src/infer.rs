@@ -490,7 +490,9 @@ impl Estimator {
                 gt: None,
             });
         }
-        let cfg = self.sample_config(opts.crop.unwrap_or(self.trained_crop));
+        let mut cfg = self.sample_config(opts.crop.unwrap_or(self.trained_crop));
+        // Only the depth fit's score reads the window ([`measure_fit`], [`try_turns`]).
+        cfg.depth_view = opts.icp.is_some() || opts.turns.is_some();
         let mut samples = Vec::new();
         // Each object keeps its own snapped crop (the reference's); `estimate_samples` batches
         // the objects whose crops agree in size. A common crop for the whole frame would give
