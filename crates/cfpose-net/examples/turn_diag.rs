@@ -116,23 +116,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let chosen = est.estimate_samples(std::slice::from_ref(&*s), 2)?[0].pose;
         let (obs, rgb) = (observed_points(&s), observed_colours(&s));
-        let sc_chosen = score(
-            model,
-            &obs,
-            rgb.as_deref(),
-            s.view.as_ref(),
-            &chosen,
-            &turns,
-        );
+        let score_of = |pose| score(model, &obs, rgb.as_deref(), s.view.as_ref(), pose, &turns);
+        let sc_chosen = score_of(&chosen);
         let gt_fit = refine(model, &obs, &gt, &icp).pose;
-        let sc_gt = score(
-            model,
-            &obs,
-            rgb.as_deref(),
-            s.view.as_ref(),
-            &gt_fit,
-            &turns,
-        );
+        let sc_gt = score_of(&gt_fit);
         let err_deg = re(&chosen.r, &gt.r).to_degrees();
         let add_cm = 100.0 * add(&chosen, &gt, pts);
         let verdict = if add_cm < 2.0 {
