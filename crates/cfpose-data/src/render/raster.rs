@@ -167,6 +167,21 @@ impl ScreenTri {
     fn depth(&self, [e0, e1, e2]: [f64; 3]) -> f32 {
         ((e0 + e1 + e2) / (e0 * self.inv_z[0] + e1 * self.inv_z[1] + e2 * self.inv_z[2])) as f32
     }
+
+    /// Calls `f(x, y, e)` for every pixel of its box the triangle draws (row by row), with
+    /// its edge functions `e`; for the per-object passes over a window ([`depth_window`],
+    /// [`silhouette`]). [`raster_band`] keeps its own loop, clipped to its band.
+    #[inline(always)]
+    fn for_each_drawn(&self, mut f: impl FnMut(u32, u32, [f64; 3])) {
+        for y in self.bbox[1]..=self.bbox[3] {
+            let r = self.row_terms(f64::from(y));
+            for x in self.bbox[0]..=self.bbox[2] {
+                if let Some(e) = self.inside(&r, f64::from(x)) {
+                    f(x, y, e);
+                }
+            }
+        }
+    }
 }
 
 /// A vertex during clipping: camera frame, its `[x, y, 1/z]` on screen (valid once in front
@@ -450,20 +465,13 @@ pub(super) fn depth_window(tris: &[ScreenTri]) -> Option<([u32; 4], Vec<f32>)> {
     let rh = (region[3] - region[1] + 1) as usize;
     let mut depth = vec![f32::INFINITY; rw * rh];
     for t in tris {
-        for y in t.bbox[1]..=t.bbox[3] {
-            let r = t.row_terms(f64::from(y));
-            let row = (y - region[1]) as usize * rw;
-            for x in t.bbox[0]..=t.bbox[2] {
-                let Some(e) = t.inside(&r, f64::from(x)) else {
-                    continue;
-                };
-                let z = t.depth(e);
-                let i = row + (x - region[0]) as usize;
-                if z < depth[i] {
-                    depth[i] = z;
-                }
+        t.for_each_drawn(|x, y, e| {
+            let z = t.depth(e);
+            let i = (y - region[1]) as usize * rw + (x - region[0]) as usize;
+            if z < depth[i] {
+                depth[i] = z;
             }
-        }
+        });
     }
     Some((region, depth))
 }
@@ -476,15 +484,9 @@ pub(super) fn silhouette(tris: &[ScreenTri]) -> Option<([u32; 4], u64)> {
     let rh = (region[3] - region[1] + 1) as usize;
     let mut mask = vec![false; rw * rh];
     for t in tris {
-        for y in t.bbox[1]..=t.bbox[3] {
-            let r = t.row_terms(f64::from(y));
-            let row = (y - region[1]) as usize * rw;
-            for x in t.bbox[0]..=t.bbox[2] {
-                if t.inside(&r, f64::from(x)).is_some() {
-                    mask[row + (x - region[0]) as usize] = true;
-                }
-            }
-        }
+        t.for_each_drawn(|x, y, _| {
+            mask[(y - region[1]) as usize * rw + (x - region[0]) as usize] = true;
+        });
     }
     let mut count = 0u64;
     let mut b: Option<[u32; 4]> = None;

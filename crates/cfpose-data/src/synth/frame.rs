@@ -49,19 +49,15 @@ pub struct Frame {
 
 /// BOP box `[x, y, w, h]` with `w = x_max - x_min` of the set pixels of a row-major mask.
 pub fn mask_bbox(mask: &[bool], width: u32) -> Option<[i32; 4]> {
-    let w = width as usize;
-    let mut b: Option<[usize; 4]> = None;
-    for (y, row) in mask.chunks_exact(w.max(1)).enumerate() {
+    let mut b = PixelBox::default();
+    for (y, row) in mask.chunks_exact((width as usize).max(1)).enumerate() {
         let Some(x0) = row.iter().position(|&m| m) else {
             continue;
         };
-        let x1 = row.iter().rposition(|&m| m).unwrap_or(x0);
-        b = Some(match b {
-            None => [x0, y, x1, y],
-            Some([a, y0, c, _]) => [a.min(x0), y0, c.max(x1), y],
-        });
+        b.add(x0, y);
+        b.add(row.iter().rposition(|&m| m).unwrap_or(x0), y);
     }
-    b.map(|[x0, y0, x1, y1]| [x0 as i32, y0 as i32, (x1 - x0) as i32, (y1 - y0) as i32])
+    b.xywh()
 }
 
 /// Whether a box touches the image border (the silhouette may continue outside).
@@ -69,8 +65,8 @@ fn touches_border(b: [i32; 4], width: u32, height: u32) -> bool {
     b[0] <= 0 || b[1] <= 0 || b[0] + b[2] >= width as i32 - 1 || b[1] + b[3] >= height as i32 - 1
 }
 
-/// The smallest box around the pixels added to it, built pixel by pixel; [`Self::xywh`] gives
-/// what [`mask_bbox`] gives for a mask of those pixels.
+/// The smallest box around the pixels added to it, built pixel by pixel (as [`mask_bbox`]
+/// builds it from a mask's rows).
 #[derive(Debug, Clone, Copy, Default)]
 struct PixelBox(Option<[usize; 4]>);
 
