@@ -91,4 +91,20 @@ fn out_of_range_shares_are_refused_before_anything_is_written() {
         assert!(e.contains(flag), "{flag} {value}: {e}");
         assert!(!demo.exists(), "{flag} {value}: the folder was created");
     }
+    // The built-in demo renders the plain look already: nothing to switch off.
+    let e = fails(&["demo", "--out", out, "--disable", "lights"]);
+    assert!(e.contains("--disable") && e.contains("ycbv"), "{e}");
+    assert!(!demo.exists());
+    // An element the generator does not know is refused by clap, naming the flag.
+    let e = fails(&[
+        "demo",
+        "--out",
+        out,
+        "--objects",
+        "ycbv",
+        "--disable",
+        "fog",
+    ]);
+    assert!(e.contains("--disable") && e.contains("fog"), "{e}");
+    assert!(!demo.exists());
 }

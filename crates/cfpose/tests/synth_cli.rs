@@ -166,6 +166,11 @@ fn ycbv_camera_plain_and_jittered() {
     // Jitter switched off alone: YCB-V's K again.
     let fixed = run("fixed", &["--disable", "intrinsics-jitter,lights"]);
     assert!(fixed.frames.iter().all(|f| k(f) == ycbv));
+    // `--disable all` is the plain look, byte for byte; one element off is not.
+    let all = run("all", &["--disable", "all"]);
+    let rgb = |ds: &Dataset| std::fs::read(&ds.frames[0].rgb_path).unwrap();
+    assert_eq!(rgb(&all), rgb(&plain));
+    assert_ne!(rgb(&fixed), rgb(&plain));
 
     // A size the preset is not calibrated at is refused by name.
     let mut c = cfpose();

@@ -36,6 +36,7 @@ use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::{Args, ValueEnum};
 
 use super::args::{BUDGET_ALIASES, DEFAULT_SEED, OVERWRITE_ALIAS, RuntimeArgs};
+use super::synth::{Element, disable};
 
 /// Image size of the demo's frames (small images render and load fast; the crops are
 /// resized to 80×80 anyway).
@@ -127,14 +128,23 @@ pub struct DemoArgs {
     /// its object instead of the GT mask (`cfpose train --segment-masks`), in [0, 1].
     #[arg(long, default_value_t = DEMO_SEGMENT_MASKS)]
     pub segment_masks: f64,
+    /// `--objects ycbv`: domain-randomisation elements to switch off in the training and
+    /// validation splits, comma-separated (`cfpose synth --disable`): lights, specular,
+    /// background, intrinsics-jitter, sensor-color, depth-holes, resting-poses, or all. The
+    /// synthetic test split keeps every element, so runs that differ only here are scored on
+    /// the same frames (the sim-to-real ablation of issue 13).
+    #[arg(long, value_enum, value_delimiter = ',', conflicts_with = "rescore")]
+    pub disable: Vec<Element>,
 }
 
 /// What one demo synthesises: objects, the look and camera, and split sizes.
 struct Recipe {
     objects: Vec<synth::SynthObject>,
-    /// Image size, camera, viewpoints and realism (scenes, frames, split and seed are set
-    /// per split).
+    /// Image size, camera, viewpoints and realism of the test split (scenes, frames, split
+    /// and seed are set per split).
     synth: SynthConfig,
+    /// The same for the training and validation splits: `synth` less `--disable`.
+    train_synth: SynthConfig,
     train: (u32, u32),
     val: (u32, u32),
     test: (u32, u32),
@@ -145,30 +155,36 @@ struct Recipe {
 impl Recipe {
     fn new(args: &DemoArgs) -> anyhow::Result<Self> {
         match args.objects {
-            DemoObjects::Builtin => Ok(Self {
-                objects: builtin_synth_objects(),
+            DemoObjects::Builtin => {
                 // The plain look (issue 13's randomisation off): the demo's documented
                 // figures were measured on it, and its test split is synthetic too.
-                synth: SynthConfig {
+                let synth = SynthConfig {
                     width: DEMO_SIZE.0,
                     height: DEMO_SIZE.1,
                     intrinsics: synth::default_intrinsics(DEMO_SIZE.0, DEMO_SIZE.1),
                     ..SynthConfig::plain()
-                },
-                train: DEMO_TRAIN,
-                val: DEMO_VAL,
-                test: DEMO_TEST,
-                real: None,
-            }),
+                };
+                Ok(Self {
+                    objects: builtin_synth_objects(),
+                    train_synth: synth.clone(),
+                    synth,
+                    train: DEMO_TRAIN,
+                    val: DEMO_VAL,
+                    test: DEMO_TEST,
+                    real: None,
+                })
+            }
             DemoObjects::Ycbv => {
                 let objects = ycbv_objects(&args.meshes, &args.out)?;
                 let scenes = (args.minutes * YCBV_SCENES_PER_MINUTE).round() as u32;
                 let real = real_frames(args);
+                // Every sim-to-real element on, at the YCB-Video camera (640×480,
+                // 0.5–1.5 m, jittered intrinsics).
+                let synth = SynthConfig::default().with_camera(CameraPreset::Ycbv);
                 Ok(Self {
                     objects,
-                    // Every sim-to-real element on, at the YCB-Video camera (640×480,
-                    // 0.5–1.5 m, jittered intrinsics).
-                    synth: SynthConfig::default().with_camera(CameraPreset::Ycbv),
+                    train_synth: disable(synth.clone(), &args.disable),
+                    synth,
                     train: (scenes.clamp(YCBV_TRAIN_SCENES.0, YCBV_TRAIN_SCENES.1), 10),
                     val: YCBV_VAL,
                     test: YCBV_TEST,
@@ -187,12 +203,17 @@ fn synth_split(
     seed: u64,
     append: bool,
 ) -> anyhow::Result<()> {
+    let look = if split == "test" {
+        &recipe.synth
+    } else {
+        &recipe.train_synth
+    };
     let cfg = SynthConfig {
         scenes,
         frames_per_scene: frames,
         split: split.into(),
         seed,
-        ..recipe.synth.clone()
+        ..look.clone()
     };
     let mode = if append {
         OutputMode::Append
@@ -227,6 +248,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         bail!(
             "--segment-masks {}: a probability, must lie in [0, 1]",
             args.segment_masks
+        );
+    }
+    if !args.disable.is_empty() && args.objects != DemoObjects::Ycbv {
+        bail!(
+            "--disable: the built-in demo already renders the plain look; the elements are \
+             switched off only with --objects ycbv"
         );
     }
     let dirs = DemoDirs::new(&args.out);
@@ -324,6 +351,19 @@ fn train_demo(
         recipe.synth.height,
         data.display()
     );
+    if !args.disable.is_empty() {
+        let names: Vec<_> = args
+            .disable
+            .iter()
+            .filter_map(|e| e.to_possible_value())
+            .map(|v| v.get_name().to_string())
+            .collect();
+        println!(
+            "  switched off in the training and validation splits: {} (the test split keeps \
+             every element)",
+            names.join(", ")
+        );
+    }
     synth_split(recipe, data, "train", recipe.train, args.seed, false)?;
     synth_split(recipe, data, "val", recipe.val, args.seed + 2_000, true)?;
     synth_split(recipe, data, "test", recipe.test, args.seed + 1_000, true)?;

@@ -59,6 +59,9 @@ pub enum Element {
     /// Stable resting poses from each mesh's hull and centre of mass (off: a random box face
     /// down).
     RestingPoses,
+    /// Every element above, and the dark and specular surface maps behind the depth holes:
+    /// the plain look (`--plain`).
+    All,
 }
 
 #[derive(Debug, Args)]
@@ -105,7 +108,7 @@ pub struct SynthArgs {
     pub plain: bool,
     /// Switch off some domain-randomisation elements, comma-separated (for ablations):
     /// lights, specular, background, intrinsics-jitter, sensor-color, depth-holes,
-    /// resting-poses.
+    /// resting-poses, or all.
     #[arg(long, value_enum, value_delimiter = ',')]
     pub disable: Vec<Element>,
     /// Annotated objects per scene, `N` or `MIN-MAX`.
@@ -182,8 +185,9 @@ fn parse_range(s: &str) -> Result<(usize, usize), String> {
 }
 
 /// `cfg` with the `elements` switched off.
-fn disable(cfg: SynthConfig, elements: &[Element]) -> SynthConfig {
+pub fn disable(cfg: SynthConfig, elements: &[Element]) -> SynthConfig {
     elements.iter().fold(cfg, |cfg, e| match e {
+        Element::All => cfg.without_randomisation(),
         Element::Lights => SynthConfig {
             lights: None,
             ..cfg
