@@ -143,8 +143,8 @@ struct Recipe {
     /// Image size, camera, viewpoints and realism of the test split (scenes, frames, split
     /// and seed are set per split).
     synth: SynthConfig,
-    /// The same for the training and validation splits: `synth` less `--disable`.
-    train_synth: SynthConfig,
+    /// Elements switched off in the training and validation splits (`--disable`).
+    disable: Vec<Element>,
     train: (u32, u32),
     val: (u32, u32),
     test: (u32, u32),
@@ -166,8 +166,8 @@ impl Recipe {
                 };
                 Ok(Self {
                     objects: builtin_synth_objects(),
-                    train_synth: synth.clone(),
                     synth,
+                    disable: Vec::new(),
                     train: DEMO_TRAIN,
                     val: DEMO_VAL,
                     test: DEMO_TEST,
@@ -183,8 +183,8 @@ impl Recipe {
                 let synth = SynthConfig::default().with_camera(CameraPreset::Ycbv);
                 Ok(Self {
                     objects,
-                    train_synth: disable(synth.clone(), &args.disable),
                     synth,
+                    disable: args.disable.clone(),
                     train: (scenes.clamp(YCBV_TRAIN_SCENES.0, YCBV_TRAIN_SCENES.1), 10),
                     val: YCBV_VAL,
                     test: YCBV_TEST,
@@ -203,17 +203,19 @@ fn synth_split(
     seed: u64,
     append: bool,
 ) -> anyhow::Result<()> {
+    // The test split keeps every element, so runs that differ only in `--disable` are
+    // scored on the same frames.
     let look = if split == "test" {
-        &recipe.synth
+        recipe.synth.clone()
     } else {
-        &recipe.train_synth
+        disable(recipe.synth.clone(), &recipe.disable)
     };
     let cfg = SynthConfig {
         scenes,
         frames_per_scene: frames,
         split: split.into(),
         seed,
-        ..look.clone()
+        ..look
     };
     let mode = if append {
         OutputMode::Append
