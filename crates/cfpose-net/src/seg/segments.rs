@@ -401,8 +401,8 @@ pub fn segment_frame(
     let (segs, large) = segments_of(frame, cfg)?;
     let side = seg.card.config.crop_px;
     let ids = seg.card.obj_ids();
-    // (segment, class index, probability) per large segment.
-    let mut named: Vec<(usize, usize, f64)> = Vec::with_capacity(large.len());
+    // Each large segment with its class probabilities.
+    let mut probs: Vec<(usize, Vec<f32>)> = Vec::with_capacity(large.len());
     for chunk in large.chunks(CROP_BATCH) {
         // Per segment its crop and its mirror image: [n, 2, 5, S, S].
         let data: Vec<f32> = chunk
@@ -427,38 +427,65 @@ pub fn segment_frame(
             i64::from(side),
             i64::from(side),
         ]);
-        let probs = seg
+        let p = seg
             .logits(&x)?
             .softmax(-1, Kind::Float)
             .view([n, 2, -1])
             .mean_dim(1, false, Kind::Float) // [n, C]
             .to_device(tch::Device::Cpu);
-        let (p, c) = probs.max_dim(1, false);
-        let p: Vec<f32> = Vec::try_from(p)?;
-        let c: Vec<i64> = Vec::try_from(c)?;
-        for ((&s, c), p) in chunk.iter().zip(c).zip(p) {
-            let c = usize::try_from(c)
-                .ok()
-                .filter(|&c| c < ids.len())
-                .ok_or_else(|| NetError::Input {
-                    what: "segmentation".into(),
-                    reason: format!("the network gave class {c}, outside its table"),
-                })?;
-            named.push((s, c, f64::from(p)));
+        let classes = p.size()[1];
+        if classes != ids.len() as i64 {
+            return Err(NetError::Input {
+                what: "segmentation".into(),
+                reason: format!(
+                    "the network gave {classes} classes, its table has {}",
+                    ids.len()
+                ),
+            });
         }
+        let p: Vec<f32> = Vec::try_from(p.reshape([-1]))?;
+        probs.extend(
+            chunk
+                .iter()
+                .zip(p.chunks(ids.len()))
+                .map(|(&s, row)| (s, row.to_vec())),
+        );
     }
     let mut classes = vec![BACKGROUND; segs.segments.len()];
-    // Most probable first, so that one segment per class keeps the best one.
+    for (s, c) in name_segments(&probs, cfg) {
+        classes[s] = ids[c];
+    }
+    Ok(segs.paint_with_feet(&classes, frame.rgb.as_raw(), &frame.depth_m, cfg)?)
+}
+
+/// The class (an index into the classifier's table, 0 = background) that each segment gets
+/// from its class probabilities `probs` (segment, one probability per class): its most
+/// probable class, unless that is background, under `cfg.min_class_prob` or, with
+/// `cfg.one_segment_per_class`, taken by a more probable segment. Segments left as
+/// background are not returned; the others come most probable first.
+pub fn name_segments(probs: &[(usize, Vec<f32>)], cfg: &DepthRefineConfig) -> Vec<(usize, usize)> {
+    let classes = probs.iter().map(|(_, row)| row.len()).max().unwrap_or(0);
+    // (segment, class, probability), most probable first, so that one segment per class
+    // keeps the best one.
+    let mut named: Vec<(usize, usize, f64)> = probs
+        .iter()
+        .filter_map(|(s, row)| {
+            (0..row.len())
+                .max_by(|&a, &b| row[a].total_cmp(&row[b]).then(b.cmp(&a)))
+                .map(|c| (*s, c, f64::from(row[c])))
+        })
+        .collect();
     named.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)));
-    let mut taken = vec![false; ids.len()];
+    let mut taken = vec![false; classes];
+    let mut out = Vec::new();
     for (s, c, p) in named {
         if c == 0 || p < cfg.min_class_prob || (cfg.one_segment_per_class && taken[c]) {
             continue;
         }
         taken[c] = true;
-        classes[s] = ids[c];
+        out.push((s, c));
     }
-    Ok(segs.paint_with_feet(&classes, frame.rgb.as_raw(), &frame.depth_m, cfg)?)
+    out
 }
 
 #[cfg(test)]
@@ -579,5 +606,27 @@ mod tests {
         );
         assert_eq!(cache_limit_for(None), SEGMENT_CACHE_BYTES);
         assert!(segment_cache_limit() >= SEGMENT_CACHE_BYTES);
+    }
+
+    #[test]
+    fn one_segment_per_class_keeps_the_most_probable_and_the_threshold_leaves_background() {
+        let probs = vec![
+            (0, vec![0.3, 0.7]),
+            (1, vec![0.1, 0.9]),
+            (2, vec![0.45, 0.55]),
+            (3, vec![0.6, 0.4]),
+        ];
+        let all = DepthRefineConfig::default();
+        assert_eq!(name_segments(&probs, &all), vec![(1, 1), (0, 1), (2, 1)]);
+        let one = DepthRefineConfig {
+            one_segment_per_class: true,
+            ..Default::default()
+        };
+        assert_eq!(name_segments(&probs, &one), vec![(1, 1)]);
+        let sure = DepthRefineConfig {
+            min_class_prob: 0.6,
+            ..Default::default()
+        };
+        assert_eq!(name_segments(&probs, &sure), vec![(1, 1), (0, 1)]);
     }
 }
