@@ -41,11 +41,11 @@ use super::synth::{Element, disable};
 /// Image size of the demo's frames (small images render and load fast; the crops are
 /// resized to 80×80 anyway).
 pub const DEMO_SIZE: (u32, u32) = (320, 240);
-/// Training scenes × frames, test scenes × frames. 600 training frames as 300 arrangements
-/// seen twice, not 60 seen ten times: the same rendering time (about 6 s) gives the networks
-/// five times as many arrangements of objects, distractors and occluders (BENCHMARKS.md,
-/// session 18).
-pub const DEMO_TRAIN: (u32, u32) = (300, 2);
+/// Training scenes × frames, test scenes × frames. 1,200 training frames as 600 arrangements
+/// seen twice: arrangements of objects, distractors and occluders are what the networks
+/// generalise from (300 × 2 instead of 60 × 10 in session 18, 600 × 2 in session 26; each
+/// costs seconds of rendering, while the training minutes stay the same; BENCHMARKS.md).
+pub const DEMO_TRAIN: (u32, u32) = (600, 2);
 pub const DEMO_TEST: (u32, u32) = (8, 5);
 /// Validation scenes × frames (model selection and the schedule look at these, never at
 /// the test split).
