@@ -379,6 +379,59 @@ pub fn drop_far_depth(mask: &mut [bool], depth_m: &[f32], reach_m: f64) -> usize
     cleared
 }
 
+/// Grows object `obj_id` of `labels` into the background pixels where the object's model,
+/// at its estimated pose, shows the depth measured there: a walk from the object's pixels
+/// through 4-neighbours that are [`BACKGROUND`], have a valid measured depth (finite and
+/// positive) and lie within `tol_m` of `model_depth_m` (the model's depth image at the pose,
+/// +inf where it does not reach, e.g. from `cfpose_geom::camera::splat_depth`). Returns how
+/// many pixels were added.
+///
+/// This gives a segment back what depth segmentation cut off it: the steep side of a box,
+/// whose depth jumps from pixel to pixel, or the tip of a handle lying in the table's
+/// plane. A pixel of the table beside the object is farther than the model's surface above
+/// it and stays background; pixels of other objects are never taken.
+pub fn grow_into_model(
+    labels: &mut LabelMap,
+    obj_id: u32,
+    depth_m: &[f32],
+    model_depth_m: &[f32],
+    tol_m: f64,
+) -> usize {
+    let (w, h) = (labels.width as usize, labels.height as usize);
+    if obj_id == BACKGROUND || depth_m.len() != w * h || model_depth_m.len() != w * h {
+        return 0;
+    }
+    let fits = |i: usize| {
+        let (d, m) = (depth_m[i], model_depth_m[i]);
+        d.is_finite() && d > 0.0 && m.is_finite() && (f64::from(d) - f64::from(m)).abs() <= tol_m
+    };
+    let mut queue: std::collections::VecDeque<usize> = labels
+        .labels
+        .iter()
+        .enumerate()
+        .filter(|&(_, &l)| l == obj_id)
+        .map(|(i, _)| i)
+        .collect();
+    let mut added = 0;
+    while let Some(i) = queue.pop_front() {
+        let (x, y) = (i % w, i / w);
+        let neighbours = [
+            (x > 0).then(|| i - 1),
+            (x + 1 < w).then(|| i + 1),
+            (y > 0).then(|| i - w),
+            (y + 1 < h).then(|| i + w),
+        ];
+        for j in neighbours.into_iter().flatten() {
+            if labels.labels[j] == BACKGROUND && fits(j) {
+                labels.labels[j] = obj_id;
+                added += 1;
+                queue.push_back(j);
+            }
+        }
+    }
+    added
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -600,5 +653,41 @@ mod tests {
             0
         );
         assert_eq!(same, vec![true; 4]);
+    }
+
+    #[test]
+    fn growth_follows_the_model_depth_from_the_mask_and_leaves_other_objects_and_gaps() {
+        // Object 1 holds column 1; the model reaches columns 1-4 at 1.0 m. Measured: columns
+        // 2-3 at 1.004 m (the cut-off side), column 4 at 1.3 m (the table behind), column 5
+        // at 1.0 m but beyond the model, and in row 1 column 3 is object 2's.
+        let mut l = map(&[".1....", ".1.2..", ".1...."]);
+        let depth: Vec<f32> = (0..18)
+            .map(|i| match i % 6 {
+                4 => 1.3,
+                2 | 3 => 1.004,
+                _ => 1.0,
+            })
+            .collect();
+        let model: Vec<f32> = (0..18)
+            .map(|i| {
+                if (1..=4).contains(&(i % 6)) {
+                    1.0
+                } else {
+                    f32::INFINITY
+                }
+            })
+            .collect();
+        let added = grow_into_model(&mut l, 1, &depth, &model, 0.01);
+        assert_eq!(added, 5);
+        assert_eq!(l, map(&[".111..", ".112..", ".111.."]));
+        // A tighter tolerance takes nothing; a missing depth is never taken.
+        let mut l = map(&[".1....", ".1.2..", ".1...."]);
+        assert_eq!(grow_into_model(&mut l, 1, &depth, &model, 0.001), 0);
+        let mut holes = depth.clone();
+        for i in [2, 8, 14] {
+            holes[i] = 0.0;
+        }
+        let mut l = map(&[".1....", ".1.2..", ".1...."]);
+        assert_eq!(grow_into_model(&mut l, 1, &holes, &model, 0.01), 0);
     }
 }

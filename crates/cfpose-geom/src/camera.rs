@@ -154,9 +154,92 @@ impl DepthView {
     }
 }
 
+/// The depth image (metres, row-major, `width`×`height`; +inf where no point lands) that
+/// the surface points `points` (camera frame) show: each point covers the square of pixels
+/// around its projection that the gap to its neighbours (`spacing_m`, the points' sampling
+/// step) spans at its depth, at most [`MAX_SPLAT_HALF_PX`] pixels either side, and each
+/// pixel keeps the nearest point's depth. A surface sampled densely enough shows no holes;
+/// its outline grows by at most half a sampling step.
+pub fn splat_depth(
+    points: impl IntoIterator<Item = Vec3>,
+    k: &Intrinsics,
+    width: u32,
+    height: u32,
+    spacing_m: f64,
+) -> Vec<f32> {
+    let (w, h) = (width as i64, height as i64);
+    let mut depth = vec![f32::INFINITY; (w * h) as usize];
+    for p in points {
+        let z = p[2];
+        let Some([u, v]) = k.project(&p).filter(|uv| uv.iter().all(|c| c.is_finite())) else {
+            continue;
+        };
+        let half = (0.5 * spacing_m * k.fx.max(k.fy) / z)
+            .ceil()
+            .clamp(0.0, MAX_SPLAT_HALF_PX as f64) as i64;
+        let (c, r) = (u.floor() as i64, v.floor() as i64);
+        if c + half < 0 || r + half < 0 || c - half >= w || r - half >= h {
+            continue;
+        }
+        let zf = z as f32;
+        for y in (r - half).max(0)..=(r + half).min(h - 1) {
+            for x in (c - half).max(0)..=(c + half).min(w - 1) {
+                let d = &mut depth[(y * w + x) as usize];
+                if zf < *d {
+                    *d = zf;
+                }
+            }
+        }
+    }
+    depth
+}
+
+/// The largest half-width of a point's square in [`splat_depth`], pixels.
+pub const MAX_SPLAT_HALF_PX: usize = 6;
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_splatted_plane_has_no_holes_and_keeps_the_nearest_depth() {
+        let k = Intrinsics {
+            fx: 100.0,
+            fy: 100.0,
+            cx: 50.0,
+            cy: 50.0,
+        };
+        // A 20 cm square at 1 m sampled every 5 mm (0.5 px apart: squares of 1 px either
+        // side), and a 2 cm square in front of its centre at 0.5 m.
+        let step = 0.005;
+        let mut pts: Vec<Vec3> = Vec::new();
+        for i in 0..=40 {
+            for j in 0..=40 {
+                pts.push([-0.1 + step * i as f64, -0.1 + step * j as f64, 1.0]);
+            }
+        }
+        for i in 0..=4 {
+            for j in 0..=4 {
+                pts.push([-0.01 + step * i as f64, -0.01 + step * j as f64, 0.5]);
+            }
+        }
+        let d = splat_depth(pts, &k, 100, 100, step);
+        let at = |x: usize, y: usize| d[y * 100 + x];
+        // The plane covers pixels 40..60 without a hole, at 1 m, and nothing beyond its
+        // outline grown by a pixel.
+        for y in 41..59 {
+            for x in 41..59 {
+                assert!(at(x, y).is_finite(), "hole at {x}, {y}");
+            }
+        }
+        assert_eq!(at(42, 42), 1.0);
+        assert!(at(35, 50).is_infinite() && at(50, 65).is_infinite());
+        // The near square wins where it lies.
+        assert_eq!(at(50, 50), 0.5);
+        // Points behind the camera are skipped.
+        let behind = splat_depth([[0.0, 0.0, -1.0]], &k, 100, 100, step);
+        assert!(behind.iter().all(|z| z.is_infinite()));
+    }
 
     /// YCB-Video camera 1 (reference_spec §12.5).
     fn ycb_cam() -> Intrinsics {

@@ -194,7 +194,36 @@ impl IcpModel {
     pub fn points(&self) -> &[Vec3] {
         &self.points
     }
+
+    /// The sampling step of the model's points (metres): the median distance from a point
+    /// to its nearest other point, over at most [`SPACING_PROBES`] points spread over the
+    /// model; 0 with fewer than two points.
+    pub fn spacing(&self) -> f64 {
+        let n = self.points.len();
+        if n < 2 {
+            return 0.0;
+        }
+        let stride = n.div_ceil(SPACING_PROBES);
+        let mut d: Vec<f64> = (0..n)
+            .step_by(stride)
+            .filter_map(|i| {
+                let near = self.tree.k_nearest(&self.points[i], 2);
+                near.iter()
+                    .find(|&&(j, _)| j != i)
+                    .map(|&(_, d2)| d2.sqrt())
+            })
+            .collect();
+        if d.is_empty() {
+            return 0.0;
+        }
+        let mid = d.len() / 2;
+        d.select_nth_unstable_by(mid, f64::total_cmp);
+        d[mid]
+    }
 }
+
+/// Points [`IcpModel::spacing`] probes at most.
+pub const SPACING_PROBES: usize = 256;
 
 /// Refines `start` (model -> camera) so that `model` fits `observed` (camera-frame points of
 /// the object). Non-finite observed points are skipped. See the module documentation for the

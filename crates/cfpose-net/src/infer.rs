@@ -232,6 +232,12 @@ pub struct EstimateOptions {
     /// ([`cfpose_data::masks::drop_far_depth`]). Objects without a diameter are left as
     /// they are.
     pub far_depth: bool,
+    /// Grow each object of the segmentation network's output into the background pixels
+    /// where its model, at the pose estimated from its segment, shows the measured depth
+    /// within this many metres (`None`: off; [`Estimator::grow_by_fit`]). Depth
+    /// segmentation cuts off what the depth alone separates from the rest of an object (the
+    /// steep side of a box, a handle in the table's plane); the model puts it back.
+    pub grow_masks: Option<f64>,
 }
 
 impl Default for EstimateOptions {
@@ -248,9 +254,15 @@ impl Default for EstimateOptions {
             turns: None,
             one_per_object: true,
             far_depth: true,
+            grow_masks: Some(DEFAULT_GROW_MASKS_M),
         }
     }
 }
+
+/// Default of [`EstimateOptions::grow_masks`]: 1 cm, about three times the depth noise of
+/// a structured-light camera at 1 m, and less than the height over the table of the thinnest
+/// objects' tops.
+pub const DEFAULT_GROW_MASKS_M: f64 = 0.01;
 
 /// Where `cfpose predict` and the Python package look for segmentation weights inside a
 /// weights folder.
@@ -605,15 +617,73 @@ impl Estimator {
         Ok((labels, cleared))
     }
 
+    /// `labels` (the segmentation network's, of `frame`, one component per object) with each
+    /// object grown into the background pixels where its model, at the pose estimated from
+    /// its segment (under these options, with the default depth ICP when neither ICP nor
+    /// turns is on, and [`COMPONENT_CHOICE_TURN_ROUNDS`] rounds of turns), shows the measured
+    /// depth within `tol_m` ([`cfpose_data::masks::grow_into_model`]). Returns the map and
+    /// the pixels added; objects without surface points are left as they are.
+    pub fn grow_by_fit(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+        mut labels: LabelMap,
+        tol_m: f64,
+    ) -> Result<(LabelMap, usize)> {
+        let models = self.icp_models();
+        let comps: Vec<InstanceMask> = labels
+            .instances_relative(
+                self.options.min_mask_pixels.max(1),
+                self.options.min_fraction_of_largest,
+            )
+            .into_iter()
+            .filter(|m| models.contains_key(&m.obj_id))
+            .collect();
+        if comps.is_empty() {
+            return Ok((labels, 0));
+        }
+        let mut opts = self.options.clone();
+        opts.objects = None;
+        if opts.icp.is_none() && opts.turns.is_none() {
+            opts.icp = Some(IcpConfig::default());
+        }
+        if let Some(t) = opts.turns.as_mut() {
+            t.rounds = COMPONENT_CHOICE_TURN_ROUNDS;
+        }
+        let (out, _) = self.estimate_frame_with(frame, k, Some(&comps), &opts)?;
+        let (w, h) = (frame.width(), frame.height());
+        let mut added = 0;
+        for p in &out.poses {
+            let Some(model) = models.get(&p.obj_id) else {
+                continue;
+            };
+            let at_pose = model.points().iter().map(|q| p.pose.transform(q));
+            let model_depth = cfpose_geom::camera::splat_depth(at_pose, k, w, h, model.spacing());
+            added += cfpose_data::masks::grow_into_model(
+                &mut labels,
+                p.obj_id,
+                &frame.depth_m,
+                &model_depth,
+                tol_m,
+            );
+        }
+        tracing::debug!(added, "pixels added to segments by their fit");
+        Ok((labels, added))
+    }
+
     /// The segmentation network's instances of `frame` with one component per object
-    /// ([`Self::keep_best_fitting`]).
+    /// ([`Self::keep_best_fitting`]), grown by their fit when [`EstimateOptions::grow_masks`]
+    /// is set ([`Self::grow_by_fit`]).
     fn segment_one_per_object(
         &self,
         frame: &RgbdFrame,
         k: &Intrinsics,
     ) -> Result<Vec<InstanceMask>> {
         let labels = self.segmenter()?.segment(frame)?;
-        let (labels, _) = self.keep_best_fitting(frame, k, labels)?;
+        let (mut labels, _) = self.keep_best_fitting(frame, k, labels)?;
+        if let Some(tol) = self.options.grow_masks {
+            labels = self.grow_by_fit(frame, k, labels, tol)?.0;
+        }
         Ok(labels.instances_relative(
             self.options.min_mask_pixels.max(1),
             self.options.min_fraction_of_largest,

@@ -49,6 +49,7 @@ fn rescore_evaluates_an_existing_demo_folder_without_training() {
     let text = ok(&["demo", "--out", &s(&demo), "--rescore", "--threads", "2"]);
     assert!(!text.contains("1/5") && text.contains("4/5"), "{text}");
     assert!(text.contains("test mIoU"), "{text}");
+    assert!(text.contains("pixels grown by it"), "{text}");
     for tag in ["refined_segmented", "refined_gt", "refined_turns_segmented"] {
         assert!(
             demo.join(format!("eval_{tag}/report.json")).is_file(),
@@ -86,6 +87,8 @@ fn out_of_range_shares_are_refused_before_anything_is_written() {
         ("--segment-masks", "NaN"),
         ("--seg-share", "1"),
         ("--seg-share", "0"),
+        ("--grow-masks-cm", "-1"),
+        ("--grow-masks-cm", "inf"),
     ] {
         let e = fails(&["demo", "--out", out, &format!("{flag}={value}")]);
         assert!(e.contains(flag), "{flag} {value}: {e}");

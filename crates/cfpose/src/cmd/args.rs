@@ -61,6 +61,28 @@ impl SegPostArgs {
     }
 }
 
+/// `--grow-masks-cm`: the segments grown by their fit.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct GrowArgs {
+    /// Grow each segmented object into the pixels beside it where its model, at the pose
+    /// estimated from the segment, shows the measured depth within this many centimetres
+    /// (what depth segmentation cut off: the steep side of a box, a handle lying in the
+    /// table's plane); 0 turns this off. Segmented masks only, one component per object.
+    #[arg(long, value_name = "CM", default_value_t = cfpose_net::infer::DEFAULT_GROW_MASKS_M * 100.0)]
+    pub grow_masks_cm: f64,
+}
+
+impl GrowArgs {
+    /// The tolerance in metres, `None` for 0.
+    pub fn tolerance_m(&self) -> anyhow::Result<Option<f64>> {
+        let cm = self.grow_masks_cm;
+        if !(cm.is_finite() && cm >= 0.0) {
+            anyhow::bail!("--grow-masks-cm {cm}: must be a finite number >= 0 (0 turns it off)");
+        }
+        Ok((cm > 0.0).then_some(cm / 100.0))
+    }
+}
+
 /// `--device` and `--threads`.
 #[derive(Debug, Clone, Args)]
 pub struct RuntimeArgs {

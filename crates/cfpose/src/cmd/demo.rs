@@ -35,7 +35,7 @@ use cfpose_net::seg::{SegDataConfig, SegRunConfig, SegTrainConfig, SegTrainer, S
 use cfpose_net::train::{DataConfig, RunConfig, TrainConfig, Trainer};
 use clap::{Args, ValueEnum};
 
-use super::args::{BUDGET_ALIASES, DEFAULT_SEED, OVERWRITE_ALIAS, RuntimeArgs};
+use super::args::{BUDGET_ALIASES, DEFAULT_SEED, GrowArgs, OVERWRITE_ALIAS, RuntimeArgs};
 use super::synth::{Element, disable};
 
 /// Image size of the demo's frames (small images render and load fast; the crops are
@@ -135,6 +135,8 @@ pub struct DemoArgs {
     /// the same frames (the sim-to-real ablation of issue 13).
     #[arg(long, value_enum, value_delimiter = ',', conflicts_with = "rescore")]
     pub disable: Vec<Element>,
+    #[command(flatten)]
+    pub grow: GrowArgs,
 }
 
 /// What one demo synthesises: objects, the look and camera, and split sizes.
@@ -252,6 +254,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             args.segment_masks
         );
     }
+    args.grow.tolerance_m()?;
     if !args.disable.is_empty() && args.objects != DemoObjects::Ycbv {
         bail!(
             "--disable: the built-in demo already renders the plain look; the elements are \
@@ -459,6 +462,7 @@ fn score_demo(
     println!("4/5 segmenting the test split, inference and evaluation (segmented and GT masks)");
     let segmenter = Segmenter::load(seg_dir, device)?;
     let mut est = Estimator::load(run_dir, device)?;
+    est.options.grow_masks = args.grow.tolerance_m()?;
     let crop = preset.default_crop();
     let test = Dataset::open(data, None, "test", None)?;
     let refined = score_split(&segmenter, &mut est, crop, &test, &args.out, "")?;
@@ -586,21 +590,28 @@ fn score_split(
     // fits the depth and colours best (the full pipeline's poses: ICP and turns).
     est.options.icp = Some(IcpConfig::default());
     est.options.turns = Some(TurnConfig::default());
-    let cleared = std::cell::Cell::new(0usize);
+    // Then each object grown by its fit into what the depth segmentation cut off it.
+    let (cleared, grown) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
     let post = |f: &cfpose_data::FrameInfo, im: &cfpose_data::RgbdFrame, l| {
-        let (l, n) = est.keep_best_fitting(im, &f.intrinsics, l)?;
+        let (mut l, n) = est.keep_best_fitting(im, &f.intrinsics, l)?;
         cleared.set(cleared.get() + n);
+        if let Some(tol) = est.options.grow_masks {
+            let (g, n) = est.grow_by_fit(im, &f.intrinsics, l, tol)?;
+            grown.set(grown.get() + n);
+            l = g;
+        }
         Ok(l)
     };
     let seg_report = super::seg::segment_split(segmenter, dataset, Some(&labels), Some(&post))?;
     let pct = |m: Option<f64>| m.map_or("-".into(), |m| format!("{:.1} %", m * 100.0));
     println!(
         "  {what}test mIoU {} ({:.0} ms per frame; the network alone {}, {} duplicate segments \
-         cleared by their fit) -> {}",
+         cleared by their fit, {} pixels grown by it) -> {}",
         pct(seg_report.miou),
         seg_report.ms_per_frame,
         pct(seg_report.network_miou),
         cleared.get(),
+        grown.get(),
         labels.display()
     );
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));

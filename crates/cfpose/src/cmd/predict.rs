@@ -18,7 +18,7 @@ use cfpose_net::infer::{
 use cfpose_net::mask_source::{FrameRef, MaskSource};
 use clap::Args;
 
-use super::args::{IcpArgs, RuntimeArgs, SegPostArgs};
+use super::args::{GrowArgs, IcpArgs, RuntimeArgs, SegPostArgs};
 
 /// File names in the output folder.
 pub use cfpose_data::poses_file::POSES_JSON;
@@ -68,6 +68,8 @@ pub struct PredictArgs {
     pub seg: Option<PathBuf>,
     #[command(flatten)]
     pub seg_post: SegPostArgs,
+    #[command(flatten)]
+    pub grow: GrowArgs,
     /// Only these object ids (comma-separated).
     #[arg(long, value_delimiter = ',')]
     pub objects: Vec<u32>,
@@ -138,6 +140,7 @@ pub fn run(args: &PredictArgs) -> anyhow::Result<()> {
             icp: args.icp.config()?,
             turns: args.icp.turns_config()?,
             one_per_object: !args.every_component,
+            grow_masks: args.grow.tolerance_m()?,
             ..EstimateOptions::default()
         });
     args.icp.warn_if_unusable(&est, &args.weights);
