@@ -581,14 +581,7 @@ impl Estimator {
         if dups.is_empty() {
             return Ok((labels, 0));
         }
-        let mut opts = self.options.clone();
-        opts.objects = None;
-        if opts.icp.is_none() && opts.turns.is_none() {
-            opts.icp = Some(IcpConfig::default());
-        }
-        if let Some(t) = opts.turns.as_mut() {
-            t.rounds = COMPONENT_CHOICE_TURN_ROUNDS;
-        }
+        let opts = self.fit_check_options();
         let (out, mask_of) = self.estimate_frame_with(frame, k, Some(&dups), &opts)?;
         // The best-fitting mask of each object (ties: the first).
         let mut best: BTreeMap<u32, (f64, usize)> = BTreeMap::new();
@@ -617,11 +610,25 @@ impl Estimator {
         Ok((labels, cleared))
     }
 
+    /// The options under which [`Self::keep_best_fitting`] and [`Self::grow_by_fit`] estimate
+    /// the segmentation network's objects: these options for every object, with the default
+    /// depth ICP when neither ICP nor turns is on, and [`COMPONENT_CHOICE_TURN_ROUNDS`]
+    /// rounds of turns.
+    fn fit_check_options(&self) -> EstimateOptions {
+        let mut opts = self.options.clone();
+        opts.objects = None;
+        if opts.icp.is_none() && opts.turns.is_none() {
+            opts.icp = Some(IcpConfig::default());
+        }
+        if let Some(t) = opts.turns.as_mut() {
+            t.rounds = COMPONENT_CHOICE_TURN_ROUNDS;
+        }
+        opts
+    }
+
     /// `labels` (the segmentation network's, of `frame`, one component per object) with each
     /// object grown into the background pixels where its model, at the pose estimated from
-    /// its segment (under these options, with the default depth ICP when neither ICP nor
-    /// turns is on, and [`COMPONENT_CHOICE_TURN_ROUNDS`] rounds of turns), shows the measured
-    /// depth within `tol_m` ([`cfpose_data::masks::grow_into_model`]). Returns the map and
+    /// its segment ([`Self::fit_check_options`]), shows the measured depth within `tol_m` ([`cfpose_data::masks::grow_into_model`]). Returns the map and
     /// the pixels added; objects without surface points are left as they are.
     pub fn grow_by_fit(
         &self,
@@ -642,14 +649,7 @@ impl Estimator {
         if comps.is_empty() {
             return Ok((labels, 0));
         }
-        let mut opts = self.options.clone();
-        opts.objects = None;
-        if opts.icp.is_none() && opts.turns.is_none() {
-            opts.icp = Some(IcpConfig::default());
-        }
-        if let Some(t) = opts.turns.as_mut() {
-            t.rounds = COMPONENT_CHOICE_TURN_ROUNDS;
-        }
+        let opts = self.fit_check_options();
         let (out, _) = self.estimate_frame_with(frame, k, Some(&comps), &opts)?;
         let (w, h) = (frame.width(), frame.height());
         let mut added = 0;
