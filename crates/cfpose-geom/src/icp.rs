@@ -136,6 +136,8 @@ pub struct IcpModel {
     normals: Vec<Vector3<f64>>,
     /// Colours of `points`, 0..255 as f32, for the appearance check of [`crate::turns`].
     pub(crate) colours: Option<Vec<[f32; 3]>>,
+    /// [`Self::spacing`].
+    spacing: f64,
 }
 
 impl IcpModel {
@@ -144,10 +146,16 @@ impl IcpModel {
     /// [`NORMAL_NEIGHBOURS`] nearest neighbours.
     pub fn new(points: &[Vec3]) -> Self {
         let tree = KdTree::new(points);
-        let normals = points
+        // Per point its normal and the distance to its nearest other point (for `spacing`).
+        let (normals, mut gaps): (Vec<Vector3<f64>>, Vec<f64>) = points
             .iter()
-            .map(|p| {
+            .enumerate()
+            .map(|(j, p)| {
                 let near = tree.k_nearest(p, NORMAL_NEIGHBOURS);
+                let gap = near
+                    .iter()
+                    .find(|&&(i, _)| i != j)
+                    .map_or(f64::NAN, |&(_, d2)| d2.sqrt());
                 let n = near.len().max(1) as f64;
                 let c = near
                     .iter()
@@ -159,14 +167,22 @@ impl IcpModel {
                 });
                 let eig = SymmetricEigen::new(cov);
                 let k = eig.eigenvalues.imin();
-                eig.eigenvectors.column(k).into_owned()
+                (eig.eigenvectors.column(k).into_owned(), gap)
             })
-            .collect();
+            .unzip();
+        gaps.retain(|g| g.is_finite());
+        let spacing = if gaps.is_empty() {
+            0.0
+        } else {
+            let mid = gaps.len() / 2;
+            *gaps.select_nth_unstable_by(mid, f64::total_cmp).1
+        };
         Self {
             tree,
             points: points.to_vec(),
             normals,
             colours: None,
+            spacing,
         }
     }
 
@@ -196,34 +212,11 @@ impl IcpModel {
     }
 
     /// The sampling step of the model's points (metres): the median distance from a point
-    /// to its nearest other point, over at most [`SPACING_PROBES`] points spread over the
-    /// model; 0 with fewer than two points.
+    /// to its nearest other point; 0 with fewer than two points.
     pub fn spacing(&self) -> f64 {
-        let n = self.points.len();
-        if n < 2 {
-            return 0.0;
-        }
-        let stride = n.div_ceil(SPACING_PROBES);
-        let mut d: Vec<f64> = (0..n)
-            .step_by(stride)
-            .filter_map(|i| {
-                let near = self.tree.k_nearest(&self.points[i], 2);
-                near.iter()
-                    .find(|&&(j, _)| j != i)
-                    .map(|&(_, d2)| d2.sqrt())
-            })
-            .collect();
-        if d.is_empty() {
-            return 0.0;
-        }
-        let mid = d.len() / 2;
-        d.select_nth_unstable_by(mid, f64::total_cmp);
-        d[mid]
+        self.spacing
     }
 }
-
-/// Points [`IcpModel::spacing`] probes at most.
-pub const SPACING_PROBES: usize = 256;
 
 /// Refines `start` (model -> camera) so that `model` fits `observed` (camera-frame points of
 /// the object). Non-finite observed points are skipped. See the module documentation for the

@@ -671,19 +671,35 @@ impl Estimator {
         Ok((labels, added))
     }
 
+    /// `labels` (the segmentation network's, of `frame`) checked by the fit of their poses:
+    /// one component per object ([`Self::keep_best_fitting`]), then grown by their fit when
+    /// [`EstimateOptions::grow_masks`] is set ([`Self::grow_by_fit`]). Returns the map, the
+    /// components cleared and the pixels added.
+    pub fn check_segments(
+        &self,
+        frame: &RgbdFrame,
+        k: &Intrinsics,
+        labels: LabelMap,
+    ) -> Result<(LabelMap, usize, usize)> {
+        let (labels, cleared) = self.keep_best_fitting(frame, k, labels)?;
+        match self.options.grow_masks {
+            Some(tol) => {
+                let (labels, grown) = self.grow_by_fit(frame, k, labels, tol)?;
+                Ok((labels, cleared, grown))
+            }
+            None => Ok((labels, cleared, 0)),
+        }
+    }
+
     /// The segmentation network's instances of `frame` with one component per object
-    /// ([`Self::keep_best_fitting`]), grown by their fit when [`EstimateOptions::grow_masks`]
-    /// is set ([`Self::grow_by_fit`]).
+    /// ([`Self::check_segments`]).
     fn segment_one_per_object(
         &self,
         frame: &RgbdFrame,
         k: &Intrinsics,
     ) -> Result<Vec<InstanceMask>> {
         let labels = self.segmenter()?.segment(frame)?;
-        let (mut labels, _) = self.keep_best_fitting(frame, k, labels)?;
-        if let Some(tol) = self.options.grow_masks {
-            labels = self.grow_by_fit(frame, k, labels, tol)?.0;
-        }
+        let (labels, _, _) = self.check_segments(frame, k, labels)?;
         Ok(labels.instances_relative(
             self.options.min_mask_pixels.max(1),
             self.options.min_fraction_of_largest,

@@ -593,13 +593,9 @@ fn score_split(
     // Then each object grown by its fit into what the depth segmentation cut off it.
     let (cleared, grown) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
     let post = |f: &cfpose_data::FrameInfo, im: &cfpose_data::RgbdFrame, l| {
-        let (mut l, n) = est.keep_best_fitting(im, &f.intrinsics, l)?;
-        cleared.set(cleared.get() + n);
-        if let Some(tol) = est.options.grow_masks {
-            let (g, n) = est.grow_by_fit(im, &f.intrinsics, l, tol)?;
-            grown.set(grown.get() + n);
-            l = g;
-        }
+        let (l, c, g) = est.check_segments(im, &f.intrinsics, l)?;
+        cleared.set(cleared.get() + c);
+        grown.set(grown.get() + g);
         Ok(l)
     };
     let seg_report = super::seg::segment_split(segmenter, dataset, Some(&labels), Some(&post))?;
