@@ -32,7 +32,11 @@
 //! good start is kept when the evidence is even (a plain box turned half way fits as well,
 //! and so does any turn an object's symmetry maps onto itself). A round that turns is
 //! followed by another from its choice ([`TurnConfig::rounds`] at most), so an error that
-//! takes two turns about different axes is undone in steps. Symmetric objects are worth
+//! takes two turns about different axes is undone in steps. The turns are about the model's
+//! centroid, which keeps the object's centre in place; when they find nothing better, one
+//! round more turns about the centre of the part of the model the depth shows, which keeps
+//! that part in place: a screwdriver seen by its handle alone, pointing the wrong way, is
+//! turned about its handle. Symmetric objects are worth
 //! trying all the same: a can is symmetric about its axis only, and one the network put upside
 //! down is an error the depth shows.
 
@@ -42,6 +46,7 @@ use crate::Pose;
 use crate::Vec3;
 use crate::camera::DepthView;
 use crate::icp::{IcpConfig, IcpModel, refine};
+use crate::kdtree::KdTree;
 use crate::pose::axis_angle;
 
 /// Fewer matched points than this and a fit's colours are not compared.
@@ -88,9 +93,12 @@ pub struct TurnConfig {
     /// Rounds at most: a round that turns is followed by another from the pose it chose, so
     /// an error that no single turn about a principal axis undoes (a half turn about one
     /// axis and a quarter turn about another, or a start the screen misjudges) is undone in
-    /// steps. The search stops at the first round in which no hypothesis beats the current
-    /// pose by [`Self::margin`]; each round that turns raises the score by at least the
-    /// margin, so it cannot cycle. 1 is the single round of session 16.
+    /// steps. The rounds turn about the model's centroid; after the first that does not
+    /// turn, one more turns about the centre of the part the depth shows, when that lies
+    /// apart from the centroid (a screwdriver seen by its handle alone), and the search
+    /// stops when that one does not turn either (or there is none). No round is taken
+    /// unless it beats the current pose by [`Self::margin`], so it cannot cycle. 1 is the
+    /// single round of session 16.
     pub rounds: usize,
 }
 
@@ -170,7 +178,8 @@ pub struct TurnOutcome {
     pub turned: bool,
     /// Hypotheses scored, the start included.
     pub hypotheses: usize,
-    /// Rounds run ([`TurnConfig::rounds`] at most): the last is the one that did not turn,
+    /// Rounds run ([`TurnConfig::rounds`] at most): the last is the one that did not turn
+    /// (about the seen part's centre, or about the centroid when there is no such centre),
     /// unless the limit stopped the search.
     pub rounds: usize,
     /// The start's score.
@@ -297,6 +306,36 @@ fn principal_axes(points: &[Vec3]) -> (Vector3<f64>, [Vector3<f64>; 3]) {
     (c, [axis(0), axis(1), axis(2)])
 }
 
+/// The seen part's centre (object frame) under `from`: the centroid of the model's points
+/// that `from` puts within the ICP's first gate of an observed point (`seen`, a tree of the
+/// observed points in the camera frame), the part of the object the depth shows, its hidden
+/// side included. `None` when fewer than 3 points qualify or when it lies within half that
+/// gate of the model's centroid `centre`.
+///
+/// A turn about the model's centroid keeps the object's centre where `from` put it, which
+/// suits an object seen whole. When only a part of it is seen (a screwdriver's handle without
+/// its shaft, a mask a segmenter cut short), that part is where the object is, and a half
+/// turn about the model's centroid moves it by twice the distance between the two centres,
+/// out of the ICP's reach; a turn about the seen part's centre keeps it in place.
+fn seen_part_centre(
+    model: &IcpModel,
+    seen: &KdTree,
+    from: &Pose,
+    centre: &Vector3<f64>,
+    icp: &IcpConfig,
+) -> Option<Vector3<f64>> {
+    let gate = icp.max_correspondence_m * icp.max_correspondence_m;
+    let (sum, n) = model
+        .points
+        .iter()
+        .filter(|q| seen.nearest_sq(&from.transform(q)) <= gate)
+        .fold((Vector3::zeros(), 0usize), |(a, n), q| {
+            (a + Vector3::from(*q), n + 1)
+        });
+    let local = sum / n.max(1) as f64;
+    (n >= 3 && (local - centre).norm() > 0.5 * icp.max_correspondence_m).then_some(local)
+}
+
 /// The start pose turned by `angle` about `axis` (object frame) through `centre`: the object's
 /// centre stays where the start put it.
 fn turned(start: &Pose, centre: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Pose {
@@ -346,19 +385,29 @@ pub fn best_turn(
     };
     // One round: every turn of `from` screened on the subset, the best few fitted and
     // scored on every point; the best of those.
-    let round = |from: &Pose| -> Option<(Pose, FitScore)> {
+    // The observed points (camera frame), for the seen part's centre.
+    let finite: Vec<Vec3> = observed
+        .iter()
+        .filter(|p| p.iter().all(|c| c.is_finite()))
+        .copied()
+        .collect();
+    let seen = KdTree::new(&finite);
+    let round = |from: &Pose, c: &Vector3<f64>| -> (usize, Option<(Pose, FitScore)>) {
         let mut screened: Vec<(f64, Pose)> = Vec::new();
-        for axis in &axes {
-            for k in 1..cfg.steps {
-                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
-                let h = turned(from, &centre, axis, angle);
-                let fitted = refine(model, &few, &h, &quick).pose;
-                let s = score(model, &few, few_rgb.as_deref(), view, &fitted, cfg);
-                screened.push((s.total, h));
+        {
+            for axis in &axes {
+                for k in 1..cfg.steps {
+                    let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
+                    let h = turned(from, c, axis, angle);
+                    let fitted = refine(model, &few, &h, &quick).pose;
+                    let s = score(model, &few, few_rgb.as_deref(), view, &fitted, cfg);
+                    screened.push((s.total, h));
+                }
             }
         }
+        let tried = screened.len();
         screened.sort_by(|a, b| b.0.total_cmp(&a.0));
-        screened
+        let best = screened
             .iter()
             .take(cfg.finalists.max(1))
             .map(|(_, h)| {
@@ -368,18 +417,31 @@ pub fn best_turn(
                     score(model, observed, observed_rgb, view, &fitted, cfg),
                 )
             })
-            .reduce(|best, c| if c.1.total > best.1.total { c } else { best })
+            .reduce(|best, c| if c.1.total > best.1.total { c } else { best });
+        (tried, best)
     };
-    let per_round = 3 * (cfg.steps.max(1) - 1);
+    // The rounds turn about the model's centroid; when one does not turn, one more round
+    // turns about the seen part's centre ([`seen_part_centre`]), and when that turns, the
+    // rounds about the centroid go on from its choice.
+    let mut about_seen = false;
     while out.rounds < cfg.rounds.max(1) {
+        let c = if about_seen {
+            seen_part_centre(model, &seen, &out.pose, &centre, icp)
+        } else {
+            Some(centre)
+        };
+        let Some(c) = c else { break };
         out.rounds += 1;
-        out.hypotheses += per_round;
-        match round(&out.pose) {
+        let (tried, best) = round(&out.pose, &c);
+        out.hypotheses += tried;
+        match best {
             Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
                 out.pose = pose;
                 out.chosen = s;
                 out.turned = true;
+                about_seen = false;
             }
+            _ if !about_seen => about_seen = true,
             _ => break,
         }
     }
@@ -548,7 +610,9 @@ mod tests {
             &cfg,
         );
         assert!(!out.turned, "{out:?}");
-        assert_eq!(out.hypotheses, 34);
+        // Two rounds that do not turn: 33 turns about the model's centroid, and as many
+        // about the seen faces' centre, which lies more than 1 cm from it.
+        assert_eq!((out.rounds, out.hypotheses), (2, 1 + 2 * 33));
     }
 
     #[test]
@@ -801,5 +865,167 @@ mod tests {
         };
         let s = score(&model, &obs, None, Some(&view), &start, &off);
         assert_eq!((s.free, s.total), (None, s.inliers));
+    }
+
+    /// A screwdriver-like model lying along x on a table: a red handle 9 x 3.2 x 2.4 cm with
+    /// a yellow stripe along the middle of its top and bottom (the same under a half turn
+    /// about z, or about x, through the handle's centre), and a grey shaft 11 cm long and
+    /// 1 cm thick on its axis. Points with their colours, about `per_m2` per square metre.
+    fn tool(per_m2: f64, seed: u64) -> (Vec<Vec3>, Vec<[u8; 3]>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let handle = box_surface(
+            [0.0, -0.016, -0.012],
+            [0.09, 0.016, 0.012],
+            per_m2,
+            &mut rng,
+        );
+        let shaft = box_surface(
+            [0.09, -0.005, -0.005],
+            [0.2, 0.005, 0.005],
+            per_m2,
+            &mut rng,
+        );
+        let mut cols: Vec<[u8; 3]> = handle
+            .iter()
+            .map(|p| {
+                if p[1].abs() < 0.004 && p[2].abs() > 0.0119 {
+                    [240, 200, 30]
+                } else {
+                    [190, 25, 25]
+                }
+            })
+            .collect();
+        cols.extend(shaft.iter().map(|_| [185, 190, 195]));
+        let mut pts = handle;
+        pts.extend(shaft);
+        (pts, cols)
+    }
+
+    /// What a camera above a green table at 0.6 m sees of the tool: the depth view, the
+    /// masked points and colours of a mask that holds the handle only (as a segmenter that
+    /// misses a thin grey shaft gives), the model (with colours), the GT pose and the pose
+    /// turned half way about the table's normal through the handle's centre. The table ends
+    /// at the handle's far end (beyond it the camera sees a floor at 1 m), where the turned
+    /// pose puts the shaft.
+    struct ToolScene {
+        view: DepthView,
+        obs: Vec<Vec3>,
+        obs_rgb: Vec<[f32; 3]>,
+        model: IcpModel,
+        gt: Pose,
+        flipped: Pose,
+    }
+
+    fn tool_scene() -> ToolScene {
+        let k = crate::Intrinsics::new(300.0, 300.0, 100.0, 80.0).unwrap();
+        let (w, h) = (200u32, 160u32);
+        let table = 0.6f32;
+        let gt = Pose::new(
+            axis_angle([0.0, 0.0, 1.0], 0.3) * axis_angle([1.0, 0.0, 0.0], std::f64::consts::PI),
+            Vector3::new(-0.08, 0.01, f64::from(table) - 0.012),
+        );
+        let (dense, dense_cols) = tool(3.0e6, 1);
+        let mut depth: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let p = k.backproject(f64::from(i % w), f64::from(i / w), f64::from(table));
+                let local = gt.r.transpose() * (Vector3::from(p) - gt.t);
+                if local.x < -0.005 { 1.0 } else { table }
+            })
+            .collect();
+        let mut rgb = vec![[60u8, 150, 60]; (w * h) as usize];
+        let mut on_handle = vec![false; (w * h) as usize];
+        for (q, c) in dense.iter().zip(&dense_cols) {
+            let p = gt.transform(q);
+            let [u, v] = k.project(&p).unwrap();
+            let (col, row) = (u.round(), v.round());
+            if col < 0.0 || row < 0.0 || col >= f64::from(w) || row >= f64::from(h) {
+                continue;
+            }
+            let i = row as usize * w as usize + col as usize;
+            if (p[2] as f32) < depth[i] {
+                depth[i] = p[2] as f32;
+                rgb[i] = *c;
+                on_handle[i] = q[0] < 0.09;
+            }
+        }
+        let (mut obs, mut obs_rgb) = (Vec::new(), Vec::new());
+        for i in (0..depth.len()).filter(|&i| on_handle[i]) {
+            let (c, r) = ((i % w as usize) as f64, (i / w as usize) as f64);
+            obs.push(k.backproject(c, r, f64::from(depth[i])));
+            obs_rgb.push(rgb[i].map(f32::from));
+        }
+        assert!(obs.len() > 300, "{} handle points seen", obs.len());
+        let view = DepthView::new(k, (0, 0), (w, h), depth).unwrap();
+        let (pts, cols) = tool(1.5e5, 2);
+        let model = IcpModel::new(&pts).with_colours(&cols).unwrap();
+        let flipped = turned(
+            &gt,
+            &Vector3::new(0.045, 0.0, 0.0),
+            &Vector3::z(),
+            std::f64::consts::PI,
+        );
+        assert!(re(&flipped.r, &gt.r).to_degrees() > 179.0);
+        ToolScene {
+            view,
+            obs,
+            obs_rgb,
+            model,
+            gt,
+            flipped,
+        }
+    }
+
+    #[test]
+    fn a_part_seen_alone_is_turned_about_its_own_centre() {
+        // The table ends at the handle's far end: the half-turned pose puts the shaft where
+        // the camera sees the floor through it. The half turn about the model's centroid
+        // (2.4 cm along the shaft from the handle's centre) moves the handle 5 cm off the
+        // points it explains, out of the ICP's reach; the round about the seen part's
+        // centre keeps it in place.
+        let ToolScene {
+            view,
+            obs,
+            obs_rgb,
+            model,
+            gt,
+            flipped,
+        } = tool_scene();
+        let (cfg, icp) = (TurnConfig::default(), IcpConfig::default());
+        let (c, _) = principal_axes(model.points());
+        let handle = Vector3::new(0.045, 0.0, 0.0);
+        assert!((c - handle).norm() > 0.02, "{c:?}");
+        let about_centroid = turned(&flipped, &c, &Vector3::z(), std::f64::consts::PI);
+        let fitted = refine(&model, &obs, &about_centroid, &icp).pose;
+        assert!((fitted.t - gt.t).norm() > 0.03, "{fitted:?}");
+        // The shaft's direction and the handle's place (the tool is the same upside down).
+        let off = |p: &Pose| {
+            let (a, b) = (p.r * Vector3::x(), gt.r * Vector3::x());
+            let at = |q: &Pose| q.r * handle + q.t;
+            (a.angle(&b).to_degrees(), (at(p) - at(&gt)).norm())
+        };
+        assert!(off(&flipped).0 > 179.0);
+        let out = best_turn(
+            &model,
+            &obs,
+            Some(&obs_rgb),
+            Some(&view),
+            &flipped,
+            &icp,
+            &cfg,
+        );
+        let (deg, m) = off(&out.pose);
+        assert!(
+            out.turned && deg < 5.0 && m < 0.01,
+            "{deg} deg, {m} m: {out:?}"
+        );
+        // Without the depth around the mask nothing tells the two apart: the masked depth
+        // and colours fit both, and the wrong start is kept.
+        let out = best_turn(&model, &obs, Some(&obs_rgb), None, &flipped, &icp, &cfg);
+        assert!(!out.turned && off(&out.pose).0 > 170.0, "{out:?}");
+        // From the truth nothing beats it: the rounds about the centroid and the seen part
+        // do not turn.
+        let out = best_turn(&model, &obs, Some(&obs_rgb), Some(&view), &gt, &icp, &cfg);
+        assert!(!out.turned, "{out:?}");
+        assert_eq!((out.rounds, out.hypotheses), (2, 1 + 2 * 33));
     }
 }

@@ -8,6 +8,7 @@
 //! It ends with the ADD(-S) of the estimates (ADD-S for symmetric objects) as the mean of
 //! `max(0, 1 - e / 10 cm)` (the AUC without the curve's steps) and the count under 2 cm.
 //! `ROUNDS=K` sets [`TurnConfig::rounds`], `FREE_SPACE=W` [`TurnConfig::free_space_weight`];
+//! `ONLY=S,I,O` looks at that object alone and prints the turns' start and their outcome;
 //! `SPLAT_DIR=DIR` writes per object the observed
 //! colours at its cloud points beside its model's colours there under the GT pose (to check
 //! that a texture is mapped the right way round).
@@ -94,6 +95,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         turns: Some(turns),
         ..EstimateOptions::default()
     });
+    // `ONLY=S,I,O`: that object alone, with the turns' start (the pose before them) and
+    // what they chose.
+    let only: Option<Vec<u64>> = std::env::var("ONLY")
+        .ok()
+        .map(|v| v.split(',').filter_map(|x| x.parse().ok()).collect());
+    let before = only
+        .as_ref()
+        .map(|_| {
+            Estimator::load(weights.as_ref(), tch::Device::Cpu).map(|e| {
+                e.with_options(EstimateOptions {
+                    icp: Some(icp),
+                    turns: None,
+                    ..EstimateOptions::default()
+                })
+            })
+        })
+        .transpose()?;
     let mut sc = SampleSetConfig::reference(ds.format, est.sample_config(est.trained_crop), false);
     sc.classes = Some(est.obj_ids());
     let set = SampleSet::new(ds, sc)?;
@@ -114,6 +132,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         else {
             continue;
         };
+        if let (Some(o), Some(b)) = (&only, &before) {
+            let id = [
+                u64::from(s.id.scene_id),
+                u64::from(s.id.im_id),
+                u64::from(s.obj_id),
+            ];
+            if o.as_slice() != id {
+                continue;
+            }
+            let start = b.estimate_samples(std::slice::from_ref(&*s), 2)?[0].pose;
+            let (obs, rgb) = (observed_points(&s), observed_colours(&s));
+            let out = cfpose_geom::turns::best_turn(
+                model,
+                &obs,
+                rgb.as_deref(),
+                s.view.as_ref(),
+                &start,
+                &icp,
+                &turns,
+            );
+            println!(
+                "start: rot err {:.1} deg, {:?}\nchosen after {} rounds: rot err {:.1} deg, {:?}",
+                re(&start.r, &gt.r).to_degrees(),
+                out.start,
+                out.rounds,
+                re(&out.pose.r, &gt.r).to_degrees(),
+                out.chosen
+            );
+        }
         let chosen = est.estimate_samples(std::slice::from_ref(&*s), 2)?[0].pose;
         let (obs, rgb) = (observed_points(&s), observed_colours(&s));
         let score_of = |pose| score(model, &obs, rgb.as_deref(), s.view.as_ref(), pose, &turns);
