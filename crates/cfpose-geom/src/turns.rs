@@ -383,15 +383,11 @@ pub fn best_turn(
         min_pairs: icp.min_pairs.min(few.len().max(3)),
         ..*icp
     };
+    // The observed points (camera frame) for the seen part's centre, indexed when a round
+    // about it first runs.
+    let mut seen: Option<KdTree> = None;
     // One round: every turn of `from` screened on the subset, the best few fitted and
     // scored on every point; the best of those.
-    // The observed points (camera frame), for the seen part's centre.
-    let finite: Vec<Vec3> = observed
-        .iter()
-        .filter(|p| p.iter().all(|c| c.is_finite()))
-        .copied()
-        .collect();
-    let seen = KdTree::new(&finite);
     let round = |from: &Pose, c: &Vector3<f64>| -> (usize, Option<(Pose, FitScore)>) {
         let mut screened: Vec<(f64, Pose)> = Vec::new();
         {
@@ -426,7 +422,15 @@ pub fn best_turn(
     let mut about_seen = false;
     while out.rounds < cfg.rounds.max(1) {
         let c = if about_seen {
-            seen_part_centre(model, &seen, &out.pose, &centre, icp)
+            let seen = seen.get_or_insert_with(|| {
+                let finite: Vec<Vec3> = observed
+                    .iter()
+                    .filter(|p| p.iter().all(|c| c.is_finite()))
+                    .copied()
+                    .collect();
+                KdTree::new(&finite)
+            });
+            seen_part_centre(model, seen, &out.pose, &centre, icp)
         } else {
             Some(centre)
         };
