@@ -336,8 +336,8 @@ fn seen_part_centre(
     (n >= 3 && (local - centre).norm() > 0.5 * icp.max_correspondence_m).then_some(local)
 }
 
-/// The start pose turned by `angle` about `axis` (object frame) through `centre`: the object's
-/// centre stays where the start put it.
+/// The start pose turned by `angle` about `axis` (object frame) through `centre`: that point
+/// of the object stays where the start put it.
 fn turned(start: &Pose, centre: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Pose {
     let q = axis_angle((*axis).into(), angle);
     let r = start.r * q;
@@ -390,15 +390,13 @@ pub fn best_turn(
     // scored on every point; the best of those.
     let round = |from: &Pose, c: &Vector3<f64>| -> (usize, Option<(Pose, FitScore)>) {
         let mut screened: Vec<(f64, Pose)> = Vec::new();
-        {
-            for axis in &axes {
-                for k in 1..cfg.steps {
-                    let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
-                    let h = turned(from, c, axis, angle);
-                    let fitted = refine(model, &few, &h, &quick).pose;
-                    let s = score(model, &few, few_rgb.as_deref(), view, &fitted, cfg);
-                    screened.push((s.total, h));
-                }
+        for axis in &axes {
+            for k in 1..cfg.steps {
+                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
+                let h = turned(from, c, axis, angle);
+                let fitted = refine(model, &few, &h, &quick).pose;
+                let s = score(model, &few, few_rgb.as_deref(), view, &fitted, cfg);
+                screened.push((s.total, h));
             }
         }
         let tried = screened.len();
