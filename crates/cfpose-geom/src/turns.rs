@@ -388,7 +388,7 @@ pub fn best_turn(
     let mut seen: Option<KdTree> = None;
     // One round: every turn of `from` screened on the subset, the best few fitted and
     // scored on every point; the best of those.
-    let round = |from: &Pose, c: &Vector3<f64>| -> (usize, Option<(Pose, FitScore)>) {
+    let round = |from: &Pose, c: &Vector3<f64>| -> Option<(Pose, FitScore)> {
         let mut screened: Vec<(f64, Pose)> = Vec::new();
         for axis in &axes {
             for k in 1..cfg.steps {
@@ -399,9 +399,8 @@ pub fn best_turn(
                 screened.push((s.total, h));
             }
         }
-        let tried = screened.len();
         screened.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let best = screened
+        screened
             .iter()
             .take(cfg.finalists.max(1))
             .map(|(_, h)| {
@@ -411,9 +410,9 @@ pub fn best_turn(
                     score(model, observed, observed_rgb, view, &fitted, cfg),
                 )
             })
-            .reduce(|best, c| if c.1.total > best.1.total { c } else { best });
-        (tried, best)
+            .reduce(|best, c| if c.1.total > best.1.total { c } else { best })
     };
+    let per_round = 3 * (cfg.steps.max(1) - 1);
     // The rounds turn about the model's centroid; when one does not turn, one more round
     // turns about the seen part's centre ([`seen_part_centre`]), and when that turns, the
     // rounds about the centroid go on from its choice.
@@ -434,9 +433,8 @@ pub fn best_turn(
         };
         let Some(c) = c else { break };
         out.rounds += 1;
-        let (tried, best) = round(&out.pose, &c);
-        out.hypotheses += tried;
-        match best {
+        out.hypotheses += per_round;
+        match round(&out.pose, &c) {
             Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
                 out.pose = pose;
                 out.chosen = s;
@@ -909,16 +907,7 @@ mod tests {
     /// turned half way about the table's normal through the handle's centre. The table ends
     /// at the handle's far end (beyond it the camera sees a floor at 1 m), where the turned
     /// pose puts the shaft.
-    struct ToolScene {
-        view: DepthView,
-        obs: Vec<Vec3>,
-        obs_rgb: Vec<[f32; 3]>,
-        model: IcpModel,
-        gt: Pose,
-        flipped: Pose,
-    }
-
-    fn tool_scene() -> ToolScene {
+    fn tool_scene() -> (DepthView, Vec<Vec3>, Vec<[f32; 3]>, IcpModel, Pose, Pose) {
         let k = crate::Intrinsics::new(300.0, 300.0, 100.0, 80.0).unwrap();
         let (w, h) = (200u32, 160u32);
         let table = 0.6f32;
@@ -967,14 +956,7 @@ mod tests {
             std::f64::consts::PI,
         );
         assert!(re(&flipped.r, &gt.r).to_degrees() > 179.0);
-        ToolScene {
-            view,
-            obs,
-            obs_rgb,
-            model,
-            gt,
-            flipped,
-        }
+        (view, obs, obs_rgb, model, gt, flipped)
     }
 
     #[test]
@@ -984,14 +966,7 @@ mod tests {
         // (2.4 cm along the shaft from the handle's centre) moves the handle 5 cm off the
         // points it explains, out of the ICP's reach; the round about the seen part's
         // centre keeps it in place.
-        let ToolScene {
-            view,
-            obs,
-            obs_rgb,
-            model,
-            gt,
-            flipped,
-        } = tool_scene();
+        let (view, obs, obs_rgb, model, gt, flipped) = tool_scene();
         let (cfg, icp) = (TurnConfig::default(), IcpConfig::default());
         let (c, _) = principal_axes(model.points());
         let handle = Vector3::new(0.045, 0.0, 0.0);
