@@ -107,6 +107,55 @@ impl ObjectPose {
     }
 }
 
+/// What [`Estimator::check_segments`] changed in a label map.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SegmentChecks {
+    /// Components of a duplicated object painted background.
+    pub cleared: usize,
+    /// Components of a duplicated object renamed the classifier's second choice.
+    pub renamed: usize,
+    /// Pixels added by the growth.
+    pub grown: usize,
+}
+
+/// The label other than background that `map` has on most of the pixels of `mask`, when it
+/// has it on more than half of them.
+fn majority_label(map: &LabelMap, mask: &[bool]) -> Option<u32> {
+    let mut votes: BTreeMap<u32, usize> = BTreeMap::new();
+    let mut n = 0usize;
+    for (&l, &on) in map.labels.iter().zip(mask) {
+        if on {
+            n += 1;
+            *votes.entry(l).or_default() += 1;
+        }
+    }
+    votes
+        .into_iter()
+        .filter(|&(l, _)| l != BACKGROUND)
+        .max_by_key(|&(_, c)| c)
+        .filter(|&(_, c)| 2 * c > n)
+        .map(|(l, _)| l)
+}
+
+/// Which components taken off their object ([`Estimator::keep_best_fitting`]) are renamed:
+/// `tries` holds per component the object it would be renamed, its fit as the object it
+/// was named and its fit renamed (`None` without a pose). Per object, of the components that
+/// fit it better than what they were named, the one that fits it best (ties: the first);
+/// returns object → index into `tries`.
+fn renamings(tries: &[(u32, f64, Option<f64>)]) -> BTreeMap<u32, usize> {
+    let mut best: BTreeMap<u32, (f64, usize)> = BTreeMap::new();
+    for (j, &(obj, named, renamed)) in tries.iter().enumerate() {
+        let Some(f) = renamed.filter(|&f| f > named) else {
+            continue;
+        };
+        let e = best.entry(obj).or_insert((f, j));
+        if f > e.0 {
+            *e = (f, j);
+        }
+    }
+    best.into_iter().map(|(obj, (_, j))| (obj, j)).collect()
+}
+
 /// An object of a frame that got no pose, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LostObject {
@@ -557,14 +606,21 @@ impl Estimator {
     /// these options (with the default depth ICP when neither ICP nor turns is on, and
     /// [`COMPONENT_CHOICE_TURN_ROUNDS`] rounds of turns) and all
     /// but the one whose pose fits its depth and colours best ([`ObjectPose::score`]) are
-    /// painted background. Returns the map and how many components were cleared; objects
-    /// without surface points, and maps without such duplicates, are left as they are.
+    /// taken off their object. With the classifier's `runner_up` map
+    /// ([`Segmenter::segment_ranked`]), a component taken off is renamed the object ranked
+    /// second on most of its pixels when the map has none of that object and the component's
+    /// pose as it fits better than its pose as the object it was named (the classifier's
+    /// first and second choice compared by the same fit; of several components renamed one
+    /// object, the best fitting); the others are painted background. Objects without surface
+    /// points, and maps without such duplicates, are left as they are.
     pub fn keep_best_fitting(
         &self,
         frame: &RgbdFrame,
         k: &Intrinsics,
         mut labels: LabelMap,
-    ) -> Result<(LabelMap, usize)> {
+        runner_up: Option<&LabelMap>,
+    ) -> Result<(LabelMap, SegmentChecks)> {
+        let mut checks = SegmentChecks::default();
         let models = self.icp_models();
         let comps = labels.instances_relative(
             self.options.min_mask_pixels.max(1),
@@ -579,19 +635,23 @@ impl Estimator {
             .filter(|m| count[&m.obj_id] > 1 && models.contains_key(&m.obj_id))
             .collect();
         if dups.is_empty() {
-            return Ok((labels, 0));
+            return Ok((labels, checks));
         }
         let opts = self.fit_check_options();
         let (out, mask_of) = self.estimate_frame_with(frame, k, Some(&dups), &opts)?;
-        // The best-fitting mask of each object (ties: the first).
+        // Each mask's fit, and the best-fitting mask of each object (ties: the first).
+        let mut fit = vec![f64::NEG_INFINITY; dups.len()];
         let mut best: BTreeMap<u32, (f64, usize)> = BTreeMap::new();
         for (p, &i) in out.poses.iter().zip(&mask_of) {
+            if let Some(f) = fit.get_mut(i) {
+                *f = p.score();
+            }
             let e = best.entry(p.obj_id).or_insert((f64::NEG_INFINITY, i));
             if p.score() > e.0 {
                 *e = (p.score(), i);
             }
         }
-        let mut cleared = 0;
+        let mut taken_off = Vec::new();
         for (i, m) in dups.iter().enumerate() {
             // A mask that gave no pose goes too when another of its object has one.
             if best.get(&m.obj_id).is_some_and(|&(_, b)| b != i) {
@@ -600,14 +660,60 @@ impl Estimator {
                         *l = BACKGROUND;
                     }
                 }
-                cleared += 1;
+                taken_off.push(i);
+            }
+        }
+        checks.cleared = taken_off.len();
+        if let Some(runner_up) = runner_up.filter(|r| r.labels.len() == labels.labels.len()) {
+            let present: std::collections::BTreeSet<u32> = labels.labels.iter().copied().collect();
+            // The components taken off whose runner-up the map lacks (their index in `dups`),
+            // named that runner-up.
+            let (from, masks): (Vec<usize>, Vec<InstanceMask>) = taken_off
+                .iter()
+                .filter_map(|&i| {
+                    let m = &dups[i];
+                    let y = majority_label(runner_up, &m.mask)?;
+                    (!present.contains(&y) && models.contains_key(&y)).then(|| {
+                        let renamed = InstanceMask {
+                            obj_id: y,
+                            ..m.clone()
+                        };
+                        (i, renamed)
+                    })
+                })
+                .unzip();
+            if !masks.is_empty() {
+                let (out, mask_of) = self.estimate_frame_with(frame, k, Some(&masks), &opts)?;
+                let mut as_renamed = vec![None; masks.len()];
+                for (p, &j) in out.poses.iter().zip(&mask_of) {
+                    if let Some(f) = as_renamed.get_mut(j) {
+                        *f = Some(p.score());
+                    }
+                }
+                let fits: Vec<(u32, f64, Option<f64>)> = masks
+                    .iter()
+                    .zip(&from)
+                    .zip(as_renamed)
+                    .map(|((m, &i), f)| (m.obj_id, fit[i], f))
+                    .collect();
+                let chosen = renamings(&fits);
+                for (&y, &j) in &chosen {
+                    for (l, &on) in labels.labels.iter_mut().zip(&masks[j].mask) {
+                        if on && *l == BACKGROUND {
+                            *l = y;
+                        }
+                    }
+                }
+                checks.renamed = chosen.len();
+                checks.cleared -= chosen.len();
             }
         }
         tracing::debug!(
-            cleared,
-            "segments of duplicated objects cleared by their fit"
+            cleared = checks.cleared,
+            renamed = checks.renamed,
+            "segments of duplicated objects cleared or renamed by their fit"
         );
-        Ok((labels, cleared))
+        Ok((labels, checks))
     }
 
     /// The options under which [`Self::keep_best_fitting`] and [`Self::grow_by_fit`] estimate
@@ -672,22 +778,25 @@ impl Estimator {
     }
 
     /// `labels` (the segmentation network's, of `frame`) checked by the fit of their poses:
-    /// one component per object ([`Self::keep_best_fitting`]), then grown by their fit when
-    /// [`EstimateOptions::grow_masks`] is set ([`Self::grow_by_fit`]). Returns the map, the
-    /// components cleared and the pixels added.
+    /// one component per object ([`Self::keep_best_fitting`], with the classifier's
+    /// `runner_up` map when given), then grown by their fit when
+    /// [`EstimateOptions::grow_masks`] is set ([`Self::grow_by_fit`]). Returns the map and
+    /// what was changed.
     pub fn check_segments(
         &self,
         frame: &RgbdFrame,
         k: &Intrinsics,
         labels: LabelMap,
-    ) -> Result<(LabelMap, usize, usize)> {
-        let (labels, cleared) = self.keep_best_fitting(frame, k, labels)?;
+        runner_up: Option<&LabelMap>,
+    ) -> Result<(LabelMap, SegmentChecks)> {
+        let (labels, mut checks) = self.keep_best_fitting(frame, k, labels, runner_up)?;
         match self.options.grow_masks {
             Some(tol) => {
                 let (labels, grown) = self.grow_by_fit(frame, k, labels, tol)?;
-                Ok((labels, cleared, grown))
+                checks.grown = grown;
+                Ok((labels, checks))
             }
-            None => Ok((labels, cleared, 0)),
+            None => Ok((labels, checks)),
         }
     }
 
@@ -698,8 +807,8 @@ impl Estimator {
         frame: &RgbdFrame,
         k: &Intrinsics,
     ) -> Result<Vec<InstanceMask>> {
-        let labels = self.segmenter()?.segment(frame)?;
-        let (labels, _, _) = self.check_segments(frame, k, labels)?;
+        let (labels, runner_up) = self.segmenter()?.segment_ranked(frame)?;
+        let (labels, _) = self.check_segments(frame, k, labels, runner_up.as_ref())?;
         Ok(labels.instances_relative(
             self.options.min_mask_pixels.max(1),
             self.options.min_fraction_of_largest,
@@ -1191,4 +1300,36 @@ pub fn infer_dataset(
         frames,
         mean_image_s: total_s / frames.max(1) as f64,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_component_is_renamed_only_when_it_fits_better_and_best_for_its_object() {
+        // (object, fit as named, fit renamed)
+        let tries = [
+            (5, 0.6, Some(0.5)), // fits worse renamed: stays cleared
+            (6, 0.4, Some(0.7)), // better: renamed 6
+            (6, 0.3, Some(0.9)), // better and the best for 6
+            (7, 0.2, None),      // no pose renamed
+            (8, 0.5, Some(0.5)), // a tie is not better
+            (9, 0.1, Some(0.2)),
+        ];
+        let got: Vec<(u32, usize)> = renamings(&tries).into_iter().collect();
+        assert_eq!(got, vec![(6, 2), (9, 5)]);
+        assert!(renamings(&[]).is_empty());
+    }
+
+    #[test]
+    fn the_majority_label_is_an_object_on_more_than_half_of_the_mask() {
+        let map = LabelMap::new(4, 1, vec![3, 3, 0, 2]).unwrap();
+        assert_eq!(majority_label(&map, &[true, true, true, false]), Some(3));
+        // 3 on two of four: not more than half.
+        assert_eq!(majority_label(&map, &[true, true, true, true]), None);
+        // Background is never the answer.
+        assert_eq!(majority_label(&map, &[false, false, true, false]), None);
+        assert_eq!(majority_label(&map, &[false; 4]), None);
+    }
 }

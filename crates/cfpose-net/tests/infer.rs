@@ -452,9 +452,9 @@ fn of_two_segments_named_as_one_object_only_one_is_kept() {
     let map = LabelMap::new(w, h, labels).unwrap();
     // Without surface points nothing can be checked, and the map stays as it was.
     let (same, none) = est
-        .keep_best_fitting(&frame, &ex.intrinsics, map.clone())
+        .keep_best_fitting(&frame, &ex.intrinsics, map.clone(), None)
         .unwrap();
-    assert_eq!((&same, none), (&map, 0));
+    assert_eq!((&same, none.cleared), (&map, 0));
     est.object_points = Some(
         cfpose_data::objects::builtin_objects()
             .iter()
@@ -462,10 +462,10 @@ fn of_two_segments_named_as_one_object_only_one_is_kept() {
             .collect(),
     );
     est.icp_index = std::sync::OnceLock::new();
-    let (kept, cleared) = est
-        .keep_best_fitting(&frame, &ex.intrinsics, map.clone())
+    let (kept, checks) = est
+        .keep_best_fitting(&frame, &ex.intrinsics, map.clone(), None)
         .unwrap();
-    assert_eq!(cleared, 1);
+    assert_eq!((checks.cleared, checks.renamed), (1, 0));
     for (i, &l) in kept.labels.iter().enumerate() {
         let expected = if b.mask[i] && !a.mask[i] {
             BACKGROUND
@@ -476,9 +476,102 @@ fn of_two_segments_named_as_one_object_only_one_is_kept() {
     }
     // A map with one segment per object is left as it is.
     let (again, none) = est
-        .keep_best_fitting(&frame, &ex.intrinsics, kept.clone())
+        .keep_best_fitting(&frame, &ex.intrinsics, kept.clone(), None)
         .unwrap();
-    assert_eq!((again, none), (kept, 0));
+    assert_eq!((again, none.cleared), (kept, 0));
+}
+
+#[test]
+fn a_duplicated_segment_is_either_cleared_or_renamed_its_runner_up_and_nothing_else_changes() {
+    use cfpose_data::masks::{BACKGROUND, LabelMap};
+    // Which of the two a fit prefers is `renamings`' unit test; these weights are random, so
+    // this checks what holds whichever fits better.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut est = builtin_estimator(tmp.path());
+    est.object_points = Some(
+        cfpose_data::objects::builtin_objects()
+            .iter()
+            .map(|o| (o.obj_id, o.mesh.surface_points(500, u64::from(o.obj_id))))
+            .collect(),
+    );
+    est.options.icp = Some(cfpose_geom::icp::IcpConfig::default());
+    est.options.turns = Some(cfpose_geom::turns::TurnConfig::default());
+    let ex = cfpose_data::synth::example_frame(320, 240, 3, 21).unwrap();
+    let (w, h) = (ex.frame.width(), ex.frame.height());
+    let n = (w * h) as usize;
+    let [a, b, c] = [&ex.instances[0], &ex.instances[1], &ex.instances[2]];
+    // a's and b's segments (b's without a's pixels) both named a; c's background or b.
+    let on_b = |i: usize| b.mask[i] && !a.mask[i];
+    let on_c = |i: usize| c.mask[i] && !a.mask[i] && !b.mask[i];
+    let labels = |c_as: u32| {
+        let l = (0..n)
+            .map(|i| {
+                if a.mask[i] || on_b(i) {
+                    a.obj_id
+                } else if on_c(i) {
+                    c_as
+                } else {
+                    BACKGROUND
+                }
+            })
+            .collect();
+        LabelMap::new(w, h, l).unwrap()
+    };
+    // The classifier's second choice: b on b's segment, c on a's.
+    let second = (0..n)
+        .map(|i| {
+            if a.mask[i] {
+                c.obj_id
+            } else if b.mask[i] {
+                b.obj_id
+            } else {
+                BACKGROUND
+            }
+        })
+        .collect();
+    let runner_up = LabelMap::new(w, h, second).unwrap();
+    // What changed from `map` to `out`: whether it is a's segment (else b's), every pixel of
+    // that segment and nothing else, and the labels it now has.
+    let taken_off = |map: &LabelMap, out: &LabelMap| {
+        let changed: Vec<usize> = (0..n).filter(|&i| out.labels[i] != map.labels[i]).collect();
+        let of_a = changed.first().is_some_and(|&i| a.mask[i]);
+        let whole: Vec<usize> = (0..n)
+            .filter(|&i| if of_a { a.mask[i] } else { on_b(i) })
+            .collect();
+        assert_eq!(changed, whole, "exactly one whole segment changes");
+        let now: std::collections::BTreeSet<u32> = changed.iter().map(|&i| out.labels[i]).collect();
+        (of_a, now)
+    };
+    let map = labels(BACKGROUND);
+    let (out, checks) = est
+        .keep_best_fitting(&ex.frame, &ex.intrinsics, map.clone(), Some(&runner_up))
+        .unwrap();
+    // One of the two is taken off a: painted background, or renamed the object second on it.
+    assert_eq!(checks.cleared + checks.renamed, 1, "{checks:?}");
+    let (of_a, now) = taken_off(&map, &out);
+    let second_there = if of_a { c.obj_id } else { b.obj_id };
+    let expected = if checks.renamed == 1 {
+        second_there
+    } else {
+        BACKGROUND
+    };
+    assert_eq!(now, [expected].into(), "{checks:?}");
+    // Without the runner-up map the same one is painted background, as before.
+    let (plain, none) = est
+        .keep_best_fitting(&ex.frame, &ex.intrinsics, map.clone(), None)
+        .unwrap();
+    assert_eq!((none.cleared, none.renamed), (1, 0));
+    assert_eq!(taken_off(&map, &plain), (of_a, [BACKGROUND].into()));
+    // With b already in the map (on c's segment), b's segment cannot be renamed b.
+    let with_b = labels(b.obj_id);
+    let (out, checks) = est
+        .keep_best_fitting(&ex.frame, &ex.intrinsics, with_b.clone(), Some(&runner_up))
+        .unwrap();
+    assert_eq!(checks.cleared + checks.renamed, 1);
+    let (of_a, now) = taken_off(&with_b, &out);
+    if !of_a {
+        assert_eq!((now, checks.renamed), ([BACKGROUND].into(), 0));
+    }
 }
 
 #[test]

@@ -310,9 +310,11 @@ pub fn evaluate_frames(
     evaluate_frames_with(seg, dataset, frames, None, on_frame)
 }
 
-/// A step after the network on each frame's label map (its time counts as segmentation):
-/// e.g. [`crate::Estimator::keep_best_fitting`].
-pub type LabelPost<'a> = dyn Fn(&FrameInfo, &FrameImages, LabelMap) -> Result<LabelMap> + 'a;
+/// A step after the network on each frame's label map, given the segment classifier's
+/// runner-up map when it has one ([`Segmenter::segment_ranked`]); its time counts as
+/// segmentation: e.g. [`crate::Estimator::check_segments`].
+pub type LabelPost<'a> =
+    dyn Fn(&FrameInfo, &FrameImages, LabelMap, Option<&LabelMap>) -> Result<LabelMap> + 'a;
 
 /// [`evaluate_frames`] with `post` applied to each predicted map before it is scored and
 /// handed on; the network's own maps are scored too ([`SegReport::network_miou`]).
@@ -334,10 +336,13 @@ pub fn evaluate_frames_with(
         let images = FrameImages::load(frame)?;
         let gt = gt_label_map(frame)?;
         let t0 = Instant::now();
-        let mut pred = seg.segment(&images)?;
+        let (mut pred, runner_up) = match post {
+            Some(_) => seg.segment_ranked(&images)?,
+            None => (seg.segment(&images)?, None),
+        };
         if let (Some(post), Some(network)) = (post, network.as_mut()) {
             network.add(&gt, &pred)?;
-            pred = post(frame, &images, pred)?;
+            pred = post(frame, &images, pred, runner_up.as_ref())?;
         }
         seconds += t0.elapsed().as_secs_f64();
         confusion.add(&gt, &pred)?;

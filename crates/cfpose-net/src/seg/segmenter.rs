@@ -126,6 +126,23 @@ impl Segmenter {
             let cfg = self.depth_refine.clone().unwrap_or_default();
             return super::segments::segment_frame(self, frame, &cfg);
         }
+        self.segment_pixels(frame)
+    }
+
+    /// [`Self::segment`] and, from the segment classifier, its runner-up map
+    /// ([`super::segments::segment_frame_ranked`]); the per-pixel networks give none.
+    pub fn segment_ranked(&self, frame: &FrameImages) -> Result<(LabelMap, Option<LabelMap>)> {
+        if self.card.config.arch == SegArch::Segments {
+            let cfg = self.depth_refine.clone().unwrap_or_default();
+            let (labels, runner_up) = super::segments::segment_frame_ranked(self, frame, &cfg)?;
+            return Ok((labels, Some(runner_up)));
+        }
+        Ok((self.segment_pixels(frame)?, None))
+    }
+
+    /// A per-pixel network's label map of `frame`, cleaned with its depth when
+    /// [`Self::depth_refine`] is set.
+    fn segment_pixels(&self, frame: &FrameImages) -> Result<LabelMap> {
         let labels = self.segment_rgb(&frame.rgb)?;
         match &self.depth_refine {
             None => Ok(labels),

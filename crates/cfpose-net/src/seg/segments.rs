@@ -377,7 +377,7 @@ impl SegmentCache {
 }
 
 /// The segments of `frame` large enough to name, and their depth segmentation.
-fn segments_of(
+pub fn segments_of(
     frame: &FrameImages,
     cfg: &DepthRefineConfig,
 ) -> Result<(DepthSegments, Vec<usize>)> {
@@ -398,22 +398,66 @@ pub fn segment_frame(
     frame: &FrameImages,
     cfg: &DepthRefineConfig,
 ) -> Result<LabelMap> {
+    Ok(segment_frame_ranked(seg, frame, cfg)?.0)
+}
+
+/// [`segment_frame`] and the runner-up map: on the pixels of each depth segment that the
+/// label map names, the object the classifier ranks second for that segment
+/// ([`BACKGROUND`] where background is second, and everywhere else). It is what
+/// [`crate::Estimator::keep_best_fitting`] tries on a segment whose object another segment
+/// fits better.
+pub fn segment_frame_ranked(
+    seg: &Segmenter,
+    frame: &FrameImages,
+    cfg: &DepthRefineConfig,
+) -> Result<(LabelMap, LabelMap)> {
     let (segs, large) = segments_of(frame, cfg)?;
+    let ids = seg.card.obj_ids();
+    let probs = segment_probs(seg, frame, &segs, &large)?;
+    let mut classes = vec![BACKGROUND; segs.segments.len()];
+    let mut runner_up = vec![BACKGROUND; segs.width as usize * segs.height as usize];
+    for (s, c) in name_segments(&probs, cfg) {
+        classes[s] = ids[c];
+        let Some((_, row)) = probs.iter().find(|(t, _)| *t == s) else {
+            continue;
+        };
+        let second = (0..row.len())
+            .filter(|&d| d != c)
+            .max_by(|&a, &b| row[a].total_cmp(&row[b]).then(b.cmp(&a)));
+        if let Some(d) = second.filter(|&d| d != 0) {
+            for &i in &segs.segments[s] {
+                runner_up[i as usize] = ids[d];
+            }
+        }
+    }
+    let labels = segs.paint_with_feet(&classes, frame.rgb.as_raw(), &frame.depth_m, cfg)?;
+    let runner_up = LabelMap::new(segs.width, segs.height, runner_up)?;
+    Ok((labels, runner_up))
+}
+
+/// The class probabilities of the segments `which` of `segs` (a depth segmentation of
+/// `frame`): per segment the mean of the network's softmax over its crop and its mirror
+/// image, one probability per class of `seg`'s table.
+pub fn segment_probs(
+    seg: &Segmenter,
+    frame: &FrameImages,
+    segs: &DepthSegments,
+    which: &[usize],
+) -> Result<Vec<(usize, Vec<f32>)>> {
     let side = seg.card.config.crop_px;
     let ids = seg.card.obj_ids();
-    // Each large segment with its class probabilities.
-    let mut probs: Vec<(usize, Vec<f32>)> = Vec::with_capacity(large.len());
-    for chunk in large.chunks(CROP_BATCH) {
+    let mut probs: Vec<(usize, Vec<f32>)> = Vec::with_capacity(which.len());
+    for chunk in which.chunks(CROP_BATCH) {
         // Per segment its crop and its mirror image: [n, 2, 5, S, S].
         let data: Vec<f32> = chunk
             .iter()
             .flat_map(|&s| {
-                let win = CropWindow::of_segment(&segs, s);
+                let win = CropWindow::of_segment(segs, s);
                 let mirrored = CropWindow { flip: true, ..win };
                 crops(
                     frame.rgb.as_raw(),
                     &frame.depth_m,
-                    &segs,
+                    segs,
                     s,
                     &[win, mirrored],
                     side,
@@ -451,11 +495,7 @@ pub fn segment_frame(
                 .map(|(&s, row)| (s, row.to_vec())),
         );
     }
-    let mut classes = vec![BACKGROUND; segs.segments.len()];
-    for (s, c) in name_segments(&probs, cfg) {
-        classes[s] = ids[c];
-    }
-    Ok(segs.paint_with_feet(&classes, frame.rgb.as_raw(), &frame.depth_m, cfg)?)
+    Ok(probs)
 }
 
 /// The class (an index into the classifier's table, 0 = background) that each segment gets

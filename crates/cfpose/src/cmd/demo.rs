@@ -27,7 +27,7 @@ use cfpose_data::sample::CropMode;
 use cfpose_data::synth::{self, CameraPreset, OutputMode, SynthConfig, builtin_synth_objects};
 use cfpose_geom::icp::IcpConfig;
 use cfpose_geom::turns::TurnConfig;
-use cfpose_net::infer::{Estimator, MaskInput, infer_dataset};
+use cfpose_net::infer::{Estimator, MaskInput, SegmentChecks, infer_dataset};
 use cfpose_net::model::Fusion;
 use cfpose_net::preset::Preset;
 use cfpose_net::seg::preset::SegPreset;
@@ -591,23 +591,31 @@ fn score_split(
     est.options.icp = Some(IcpConfig::default());
     est.options.turns = Some(TurnConfig::default());
     // Then each object grown by its fit into what the depth segmentation cut off it.
-    let (cleared, grown) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
-    let post = |f: &cfpose_data::FrameInfo, im: &cfpose_data::RgbdFrame, l| {
-        let (l, c, g) = est.check_segments(im, &f.intrinsics, l)?;
-        cleared.set(cleared.get() + c);
-        grown.set(grown.get() + g);
+    let checks = std::cell::Cell::new(SegmentChecks::default());
+    let post = |f: &cfpose_data::FrameInfo,
+                im: &cfpose_data::RgbdFrame,
+                l,
+                runner_up: Option<&cfpose_data::masks::LabelMap>| {
+        let (l, c) = est.check_segments(im, &f.intrinsics, l, runner_up)?;
+        let sum = checks.get();
+        checks.set(SegmentChecks {
+            cleared: sum.cleared + c.cleared,
+            renamed: sum.renamed + c.renamed,
+            grown: sum.grown + c.grown,
+        });
         Ok(l)
     };
     let seg_report = super::seg::segment_split(segmenter, dataset, Some(&labels), Some(&post))?;
     let pct = |m: Option<f64>| m.map_or("-".into(), |m| format!("{:.1} %", m * 100.0));
     println!(
         "  {what}test mIoU {} ({:.0} ms per frame; the network alone {}, {} duplicate segments \
-         cleared by their fit, {} pixels grown by it) -> {}",
+         cleared and {} renamed by their fit, {} pixels grown by it) -> {}",
         pct(seg_report.miou),
         seg_report.ms_per_frame,
         pct(seg_report.network_miou),
-        cleared.get(),
-        grown.get(),
+        checks.get().cleared,
+        checks.get().renamed,
+        checks.get().grown,
         labels.display()
     );
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.1}"));
