@@ -27,8 +27,8 @@ use cfpose_data::masks::{LabelMap, ObjectBox};
 use cfpose_data::sample::FrameImages;
 use cfpose_net::model::SegNetConfig;
 use cfpose_net::seg::{
-    self, Confusion, SEG_CARD_FILE, SEG_WEIGHTS_FILE, SegCard, SegDataConfig, SegRunConfig,
-    SegTrainConfig, SegTrainer, Segmenter,
+    self, Confusion, SEG_CARD_FILE, SEG_WEIGHTS_FILE, SegCard, SegDataConfig, SegKeep,
+    SegRunConfig, SegTrainConfig, SegTrainer, Segmenter,
 };
 use cfpose_net::train::{BEST_DIR, LogObserver, read_log};
 use tch::Device;
@@ -252,6 +252,71 @@ fn runs_are_reproducible_per_seed() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("already holds"), "{e}");
+}
+
+#[test]
+fn best_holds_the_best_validated_epoch_or_the_last_as_the_config_says() {
+    let _rng = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    make_dataset(&data);
+    let train = |name: &str, keep: SegKeep| {
+        let mut cfg = run_config(&data, 3);
+        cfg.train.keep = keep;
+        let dir = tmp.path().join(name);
+        let summary = SegTrainer::create(&dir, cfg, Device::Cpu)
+            .unwrap()
+            .run(&mut LogObserver)
+            .unwrap();
+        let record: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(BEST_DIR).join("best.json")).unwrap(),
+        )
+        .unwrap();
+        let epochs = read_log(&dir, "epoch").unwrap();
+        // By mIoU, then pixel accuracy, as the trainer ranks them.
+        let val: Vec<(f64, f64)> = epochs
+            .iter()
+            .map(|e| {
+                (
+                    e["val_miou"].as_f64().unwrap_or(-1.0),
+                    e["val_pixel_accuracy"].as_f64().unwrap(),
+                )
+            })
+            .collect();
+        (
+            dir,
+            summary,
+            record["epoch"].as_u64().unwrap() as usize,
+            val,
+        )
+    };
+    let weights = |dir: &Path| {
+        let mut v: Vec<_> = Segmenter::load(dir, Device::Cpu)
+            .unwrap()
+            .vs
+            .variables()
+            .into_iter()
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    let (dir, summary, epoch, val) = train("last", SegKeep::Last);
+    assert_eq!((val.len(), epoch, summary.best_epoch), (3, 2, Some(2)));
+    // best/ (what a run folder loads) holds the latest weights.
+    let latest = tmp.path().join("latest");
+    std::fs::create_dir_all(&latest).unwrap();
+    for f in [SEG_CARD_FILE, SEG_WEIGHTS_FILE] {
+        std::fs::copy(dir.join(f), latest.join(f)).unwrap();
+    }
+    for ((k, a), (_, b)) in weights(&dir).iter().zip(&weights(&latest)) {
+        assert!(a.equal(b), "{k}");
+    }
+    // (Here the three epochs of this tiny run score alike, so the first is the best and the
+    // two choices differ; where they do not, each is still checked against the log.)
+    let (_, summary, epoch, val) = train("best", SegKeep::BestValidation);
+    // The first of the best.
+    let top = (1..val.len()).fold(0, |t, e| if val[e] > val[t] { e } else { t });
+    assert_eq!((epoch, summary.best_epoch), (top, Some(top)), "{val:?}");
 }
 
 #[test]

@@ -50,6 +50,6 @@ pub use eval::{
 };
 pub use segmenter::Segmenter;
 pub use train::{
-    ClassWeighting, SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegRunConfig,
+    ClassWeighting, SegDataConfig, SegEpochRecord, SegEvent, SegKeep, SegObserver, SegRunConfig,
     SegStepRecord, SegTrainConfig, SegTrainSummary, SegTrainer,
 };

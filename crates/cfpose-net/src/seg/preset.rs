@@ -7,7 +7,9 @@
 use std::fmt;
 use std::str::FromStr;
 
-use super::train::{ClassWeighting, REFERENCE_SEG_BATCH, REFERENCE_SEG_LR, SegTrainConfig};
+use super::train::{
+    ClassWeighting, REFERENCE_SEG_BATCH, REFERENCE_SEG_LR, SegKeep, SegTrainConfig,
+};
 use crate::model::SegNetConfig;
 use crate::{NetError, Result};
 
@@ -81,6 +83,7 @@ impl SegPreset {
                 class_weighting: ClassWeighting::Plain,
                 dice_weight: 0.0,
                 augment: true,
+                keep: SegKeep::Last,
                 ..SegTrainConfig::default()
             },
             Self::Unet => SegTrainConfig {
@@ -154,8 +157,8 @@ mod tests {
         assert_eq!(SegPreset::default(), SegPreset::Segments);
         let g = SegPreset::Segments.train_config();
         assert_eq!(
-            (g.class_weighting, g.dice_weight, g.augment),
-            (ClassWeighting::Plain, 0.0, true)
+            (g.class_weighting, g.dice_weight, g.augment, g.keep),
+            (ClassWeighting::Plain, 0.0, true, SegKeep::Last)
         );
         let s = SegPreset::Small.train_config();
         assert_eq!((s.batch_size, s.lr, s.anneal_lr_to), (8, 3e-3, Some(0.05)));

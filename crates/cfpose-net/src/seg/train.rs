@@ -8,7 +8,8 @@
 //! runs/seg/
 //!   seg_train.toml       SegRunConfig (model, schedule, data) as started
 //!   seg.toml, segnet.safetensors   the latest weights (written at every epoch end)
-//!   best/                the weights with the best validation mIoU so far, and best.json
+//!   best/                the weights kept (SegTrainConfig::keep: the best validation mIoU so
+//!                        far, or the latest) and best.json, their epoch's record
 //!   log.jsonl            one record per `log_every` steps and per epoch
 //! ```
 //!
@@ -85,6 +86,20 @@ pub enum ClassWeighting {
     InverseSqrtFrequency,
 }
 
+/// Which epoch's weights a run leaves in `best/`, the ones [`super::Segmenter::load`] uses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SegKeep {
+    /// The epoch with the best validation mIoU (then pixel accuracy).
+    #[default]
+    BestValidation,
+    /// The last epoch's. With the lr annealed over the budget these are the end of the
+    /// schedule; picking the best of many epochs on a small validation split mostly picks its
+    /// noise (on the demo's 20 validation frames the best epoch's test mIoU was 0.9 points
+    /// below the last's, over seven runs; BENCHMARKS.md).
+    Last,
+}
+
 /// The optimisation schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -112,6 +127,8 @@ pub struct SegTrainConfig {
     /// A step record in `log.jsonl` every this many steps (0 = none).
     pub log_every: usize,
     pub seed: u64,
+    /// Which epoch's weights `best/` holds.
+    pub keep: SegKeep,
 }
 
 impl Default for SegTrainConfig {
@@ -130,6 +147,7 @@ impl Default for SegTrainConfig {
             threads: 0,
             log_every: 20,
             seed: 1,
+            keep: SegKeep::BestValidation,
         }
     }
 }
@@ -273,6 +291,7 @@ pub struct SegTrainSummary {
     pub epochs: usize,
     pub steps: u64,
     pub frames: u64,
+    /// The validation mIoU and the epoch of the weights in `best/` ([`SegTrainConfig::keep`]).
     pub best_miou: Option<f64>,
     pub best_epoch: Option<usize>,
     pub elapsed_s: f64,
@@ -539,9 +558,13 @@ impl SegTrainer {
             // The latest weights, then (when better) the best: a kill between the two loses
             // at most this epoch's "best" label, never a file.
             self.seg.save(&self.dir)?;
-            // By mIoU, then (for equal or undefined mIoUs) by pixel accuracy.
+            // By mIoU, then (for equal or undefined mIoUs) by pixel accuracy; or every epoch.
             let score = (report.miou.unwrap_or(-1.0), report.pixel_accuracy);
-            if best_score.is_none_or(|b| score > b) {
+            let keep = match t.keep {
+                SegKeep::BestValidation => best_score.is_none_or(|b| score > b),
+                SegKeep::Last => true,
+            };
+            if keep {
                 best_score = Some(score);
                 best = report.miou;
                 best_epoch = Some(epoch);

@@ -7,6 +7,7 @@ use cfpose_data::DatasetFormat;
 use cfpose_geom::icp::IcpConfig;
 use cfpose_net::DeviceSpec;
 use cfpose_net::preset::Preset;
+use cfpose_net::seg::SegKeep;
 use cfpose_net::seg::preset::SegPreset;
 use clap::{Args, ValueEnum};
 
@@ -128,6 +129,24 @@ impl From<PresetArg> for Preset {
             PresetArg::Small => Self::Small,
             PresetArg::PaperYcbv => Self::PaperYcbv,
             PresetArg::PaperLm => Self::PaperLm,
+        }
+    }
+}
+
+/// `--keep` of `train-seg`: which epoch's weights `best/` holds ([`SegKeep`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SegKeepArg {
+    /// The epoch with the best validation mIoU.
+    Best,
+    /// The last epoch's (the end of the annealed schedule).
+    Last,
+}
+
+impl From<SegKeepArg> for SegKeep {
+    fn from(k: SegKeepArg) -> Self {
+        match k {
+            SegKeepArg::Best => Self::BestValidation,
+            SegKeepArg::Last => Self::Last,
         }
     }
 }

@@ -401,8 +401,9 @@ fn train_demo(
     let s = seg_trainer.run(&mut super::seg::Bars::default())?;
     drop(seg_trainer);
     println!(
-        "  {} epochs, best validation mIoU {}",
+        "  {} epochs, kept epoch {} (validation mIoU {})",
         s.epochs,
+        s.best_epoch.map_or("-".into(), |e| (e + 1).to_string()),
         s.best_miou
             .map_or("-".into(), |m| format!("{:.1} %", m * 100.0))
     );

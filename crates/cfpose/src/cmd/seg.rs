@@ -5,15 +5,15 @@
 use std::path::{Path, PathBuf};
 
 use super::args::{
-    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegPostArgs,
-    SegPresetArg,
+    BUDGET_ALIASES, DEFAULT_SEED, DatasetArgs, DatasetSplitArgs, RuntimeArgs, SegKeepArg,
+    SegPostArgs, SegPresetArg,
 };
 use anyhow::Context;
 use cfpose_data::Dataset;
 use cfpose_net::mask_source::label_path;
 use cfpose_net::seg::{
-    LabelPost, SegDataConfig, SegEpochRecord, SegEvent, SegObserver, SegReport, SegRunConfig,
-    SegTrainConfig, SegTrainer, Segmenter, evaluate_frames_with, preset::SegPreset,
+    LabelPost, SegDataConfig, SegEpochRecord, SegEvent, SegKeep, SegObserver, SegReport,
+    SegRunConfig, SegTrainConfig, SegTrainer, Segmenter, evaluate_frames_with, preset::SegPreset,
 };
 use clap::Args;
 
@@ -24,7 +24,8 @@ pub struct TrainSegArgs {
     /// Training split.
     #[arg(long, default_value = "train")]
     pub train_split: String,
-    /// Held-out split whose mIoU is measured after each epoch (picks `best/`).
+    /// Held-out split whose mIoU is measured after each epoch (picks `best/` with `--keep
+    /// best`).
     #[arg(long, default_value = "test")]
     pub val_split: String,
     /// Network preset: `segments` (the frame's depth segments named by a crop classifier,
@@ -84,6 +85,10 @@ pub struct TrainSegArgs {
     /// Frame loading threads per batch.
     #[arg(long, default_value_t = 1)]
     pub workers: usize,
+    /// Which epoch's weights `best/` (what a run folder loads) holds: `best` validation mIoU
+    /// or the `last` [default: last for segments, best otherwise].
+    #[arg(long, value_enum)]
+    pub keep: Option<SegKeepArg>,
     #[command(flatten)]
     pub runtime: RuntimeArgs,
     /// Random seed (initial weights, batch order, augmentation).
@@ -153,6 +158,7 @@ pub fn run_config(args: &TrainSegArgs) -> anyhow::Result<SegRunConfig> {
         workers: args.workers,
         threads: args.runtime.threads(),
         seed: args.seed,
+        keep: args.keep.map_or(defaults.keep, SegKeep::from),
         ..defaults
     };
     Ok(SegRunConfig {
@@ -175,18 +181,19 @@ pub fn train(args: &TrainSegArgs) -> anyhow::Result<()> {
         .with_context(|| format!("starting a segmentation run in {}", args.out.display()))?;
     let s = trainer.run(&mut Bars::default())?;
     println!(
-        "trained {} epochs, {} frames in {:.0} s (stopped by {}); best validation mIoU {} \
-         (epoch {})",
+        "trained {} epochs, {} frames in {:.0} s (stopped by {}); kept epoch {} (validation \
+         mIoU {})",
         s.epochs,
         s.frames,
         s.elapsed_s,
         s.stopped_by,
+        s.best_epoch.map_or("-".into(), |e| (e + 1).to_string()),
         s.best_miou
             .map_or("-".into(), |m| format!("{:.1} %", m * 100.0)),
-        s.best_epoch.map_or("-".into(), |e| (e + 1).to_string())
     );
     println!(
-        "run: {} (latest weights, log.jsonl; best/ holds the best weights)",
+        "run: {} (latest weights, log.jsonl; best/ holds the kept weights, which a run folder \
+         loads)",
         args.out.display()
     );
     Ok(())
