@@ -36,7 +36,12 @@
 //! centroid, which keeps the object's centre in place; when they find nothing better, one
 //! round more turns about the centre of the part of the model the depth shows, which keeps
 //! that part in place: a screwdriver seen by its handle alone, pointing the wrong way, is
-//! turned about its handle. Symmetric objects are worth
+//! turned about its handle. When the rounds end on a pose that still explains too little of
+//! the depth (fewer than [`TurnConfig::global_below`] of the observed points within reach: a
+//! start wrong about an axis between the principal ones, which no sequence of turns about
+//! them reaches), the model is tried in rotations spread over the whole group
+//! ([`TurnConfig::global_directions`] × [`TurnConfig::steps`]), screened and fitted like a
+//! round's turns, and the rounds go on from the winner. Symmetric objects are worth
 //! trying all the same: a can is symmetric about its axis only, and one the network put upside
 //! down is an error the depth shows.
 
@@ -100,6 +105,17 @@ pub struct TurnConfig {
     /// unless it beats the current pose by [`Self::margin`], so it cannot cycle. 1 is the
     /// single round of session 16.
     pub rounds: usize,
+    /// When the rounds end on a pose that explains less than this share of the observed
+    /// points ([`FitScore::inliers`]), a search over the whole rotation group follows: the
+    /// model turned about its centroid to [`Self::global_directions`] directions of one axis,
+    /// each with [`Self::steps`] spins about it, screened, fitted and scored as a round's
+    /// turns are; when it wins, the rounds go on from its choice. A right pose explains about
+    /// every point, and no sequence of turns about the principal axes reaches a rotation
+    /// that is wrong about an axis between them. 0 never searches.
+    pub global_below: f64,
+    /// Directions of the global search (a Fibonacci sphere; 32 puts every direction within
+    /// about 20° of one).
+    pub global_directions: usize,
 }
 
 impl Default for TurnConfig {
@@ -115,6 +131,8 @@ impl Default for TurnConfig {
             screen_iterations: 6,
             finalists: 3,
             rounds: 6,
+            global_below: 0.9,
+            global_directions: 32,
         }
     }
 }
@@ -132,6 +150,18 @@ impl TurnConfig {
             return Err(format!(
                 "turns.rounds must be in 1..=32 (rounds of hypotheses at most), got {}",
                 self.rounds
+            ));
+        }
+        if !(self.global_below.is_finite() && (0.0..=1.0).contains(&self.global_below)) {
+            return Err(format!(
+                "turns.global_below must be a share in 0..=1, got {}",
+                self.global_below
+            ));
+        }
+        if self.global_below > 0.0 && !(1..=500).contains(&self.global_directions) {
+            return Err(format!(
+                "turns.global_directions must be in 1..=500, got {}",
+                self.global_directions
             ));
         }
         for (name, v) in [
@@ -338,8 +368,14 @@ fn seen_part_centre(
 
 /// The start pose turned by `angle` about `axis` (object frame) through `centre`: that point
 /// of the object stays where the start put it.
+#[cfg(test)]
 fn turned(start: &Pose, centre: &Vector3<f64>, axis: &Vector3<f64>, angle: f64) -> Pose {
-    let q = axis_angle((*axis).into(), angle);
+    turned_by(start, centre, &axis_angle((*axis).into(), angle))
+}
+
+/// `start` turned by `q` (in the model's frame) about the model point `centre`, which stays
+/// where `start` puts it.
+fn turned_by(start: &Pose, centre: &Vector3<f64>, q: &Matrix3<f64>) -> Pose {
     let r = start.r * q;
     Pose::new(r, start.t + start.r * centre - r * centre)
 }
@@ -388,61 +424,127 @@ pub fn best_turn(
     let mut seen: Option<KdTree> = None;
     // One round: every turn of `from` screened on the subset, the best few fitted and
     // scored on every point; the best of those.
-    let round = |from: &Pose, c: &Vector3<f64>| -> Option<(Pose, FitScore)> {
-        let mut screened: Vec<(f64, Pose)> = Vec::new();
-        for axis in &axes {
-            for k in 1..cfg.steps {
-                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
-                let h = turned(from, c, axis, angle);
+    let round =
+        |from: &Pose, c: &Vector3<f64>, turns: &[Matrix3<f64>]| -> Option<(Pose, FitScore)> {
+            let mut screened: Vec<(f64, Pose)> = Vec::new();
+            for q in turns {
+                let h = turned_by(from, c, q);
                 let fitted = refine(model, &few, &h, &quick).pose;
                 let s = score(model, &few, few_rgb.as_deref(), view, &fitted, cfg);
                 screened.push((s.total, h));
             }
-        }
-        screened.sort_by(|a, b| b.0.total_cmp(&a.0));
-        screened
-            .iter()
-            .take(cfg.finalists.max(1))
-            .map(|(_, h)| {
-                let fitted = refine(model, observed, h, icp).pose;
-                (
-                    fitted,
-                    score(model, observed, observed_rgb, view, &fitted, cfg),
-                )
+            screened.sort_by(|a, b| b.0.total_cmp(&a.0));
+            screened
+                .iter()
+                .take(cfg.finalists.max(1))
+                .map(|(_, h)| {
+                    let fitted = refine(model, observed, h, icp).pose;
+                    (
+                        fitted,
+                        score(model, observed, observed_rgb, view, &fitted, cfg),
+                    )
+                })
+                .reduce(|best, c| if c.1.total > best.1.total { c } else { best })
+        };
+    // A round's turns: about each principal axis, every step of a revolution.
+    let axis_turns: Vec<Matrix3<f64>> = axes
+        .iter()
+        .flat_map(|axis| {
+            (1..cfg.steps).map(move |k| {
+                let angle = std::f64::consts::TAU * k as f64 / cfg.steps as f64;
+                axis_angle((*axis).into(), angle)
             })
-            .reduce(|best, c| if c.1.total > best.1.total { c } else { best })
-    };
-    let per_round = 3 * (cfg.steps.max(1) - 1);
+        })
+        .collect();
+    let per_round = axis_turns.len();
     // The rounds turn about the model's centroid; when one does not turn, one more round
     // turns about the seen part's centre ([`seen_part_centre`]), and when that turns, the
-    // rounds about the centroid go on from its choice.
+    // rounds about the centroid go on from its choice. When they end on a pose that explains
+    // too little, the global search, and the rounds again from its choice when it wins.
     let mut about_seen = false;
-    while out.rounds < cfg.rounds.max(1) {
-        let c = if about_seen {
-            let seen = seen.get_or_insert_with(|| {
-                let finite: Vec<Vec3> = observed
-                    .iter()
-                    .filter(|p| p.iter().all(|c| c.is_finite()))
-                    .copied()
-                    .collect();
-                KdTree::new(&finite)
-            });
-            seen_part_centre(model, seen, &out.pose, &centre, icp)
-        } else {
-            Some(centre)
-        };
-        let Some(c) = c else { break };
+    let mut rounds_until = cfg.rounds.max(1);
+    let mut searched = false;
+    loop {
+        while out.rounds < rounds_until {
+            let c = if about_seen {
+                let seen = seen.get_or_insert_with(|| {
+                    let finite: Vec<Vec3> = observed
+                        .iter()
+                        .filter(|p| p.iter().all(|c| c.is_finite()))
+                        .copied()
+                        .collect();
+                    KdTree::new(&finite)
+                });
+                seen_part_centre(model, seen, &out.pose, &centre, icp)
+            } else {
+                Some(centre)
+            };
+            let Some(c) = c else { break };
+            out.rounds += 1;
+            out.hypotheses += per_round;
+            match round(&out.pose, &c, &axis_turns) {
+                Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
+                    out.pose = pose;
+                    out.chosen = s;
+                    out.turned = true;
+                    about_seen = false;
+                }
+                _ if !about_seen => about_seen = true,
+                _ => break,
+            }
+        }
+        if searched || out.chosen.inliers >= cfg.global_below {
+            break;
+        }
+        searched = true;
+        let everywhere = rotation_grid(cfg.global_directions, cfg.steps);
         out.rounds += 1;
-        out.hypotheses += per_round;
-        match round(&out.pose, &c) {
+        out.hypotheses += everywhere.len();
+        match round(&out.pose, &centre, &everywhere) {
             Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
                 out.pose = pose;
                 out.chosen = s;
                 out.turned = true;
                 about_seen = false;
+                rounds_until = out.rounds + cfg.rounds.max(1);
             }
-            _ if !about_seen => about_seen = true,
             _ => break,
+        }
+    }
+    out
+}
+
+/// Rotations spread over the whole group: each of `directions` unit vectors (a Fibonacci
+/// sphere) as the image of the z axis, with `spins` turns about it (every `360° / spins`).
+fn rotation_grid(directions: usize, spins: usize) -> Vec<Matrix3<f64>> {
+    let n = directions.max(1);
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut out = Vec::with_capacity(n * spins.max(1));
+    for i in 0..n {
+        let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        let phi = golden * i as f64;
+        let d = Vector3::new(r * phi.cos(), r * phi.sin(), z);
+        // The rotation taking z to d: about z × d by the angle between them.
+        let tilt = {
+            let axis = Vector3::z().cross(&d);
+            let angle = z.clamp(-1.0, 1.0).acos();
+            if axis.norm() < 1e-9 {
+                if z > 0.0 {
+                    Matrix3::identity()
+                } else {
+                    axis_angle([1.0, 0.0, 0.0], std::f64::consts::PI)
+                }
+            } else {
+                axis_angle(axis.normalize().into(), angle)
+            }
+        };
+        for k in 0..spins.max(1) {
+            let spin = axis_angle(
+                [0.0, 0.0, 1.0],
+                std::f64::consts::TAU * k as f64 / spins.max(1) as f64,
+            );
+            out.push(tilt * spin);
         }
     }
     out
@@ -621,9 +723,14 @@ mod tests {
         let (centre, _) = principal_axes(model.points());
         let off = |p: &Pose| re(&p.r, &gt.r).to_degrees();
         let icp = IcpConfig::default();
+        // The rounds alone, without the global search (its own test below).
+        let rounds = TurnConfig {
+            global_below: 0.0,
+            ..TurnConfig::default()
+        };
         let one = TurnConfig {
             rounds: 1,
-            ..TurnConfig::default()
+            ..rounds
         };
         let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
         let quarter = std::f64::consts::FRAC_PI_2;
@@ -643,15 +750,7 @@ mod tests {
                     let out = best_turn(&model, &obs, Some(&rgb), None, &start, &icp, &one);
                     assert_eq!(out.rounds, 1);
                     one_round_right += usize::from(off(&out.pose) < 3.0);
-                    let out = best_turn(
-                        &model,
-                        &obs,
-                        Some(&rgb),
-                        None,
-                        &start,
-                        &icp,
-                        &TurnConfig::default(),
-                    );
+                    let out = best_turn(&model, &obs, Some(&rgb), None, &start, &icp, &rounds);
                     assert!(
                         off(&out.pose) < 3.0,
                         "axes {a}, {b} by {ta}, {tb} quarters: {:.1} deg off after {} rounds",
@@ -667,6 +766,92 @@ mod tests {
         }
         assert_eq!(cases, 18);
         assert!(one_round_right <= cases / 2, "{one_round_right} of {cases}");
+    }
+
+    #[test]
+    fn the_rotation_grid_covers_the_whole_group() {
+        let grid = rotation_grid(32, 12);
+        assert_eq!(grid.len(), 32 * 12);
+        for q in &grid {
+            assert!((q.transpose() * q - Matrix3::identity()).norm() < 1e-9);
+            assert!((q.determinant() - 1.0).abs() < 1e-9);
+        }
+        // Every one of many random rotations lies within 30° (the ICP's reach,
+        // `IcpConfig::max_rotation_rad`) of one of the grid's.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut worst: f64 = 0.0;
+        for _ in 0..5000 {
+            let axis = [
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+            ];
+            let r = axis_angle(axis, rng.random::<f64>() * std::f64::consts::PI);
+            let nearest = grid
+                .iter()
+                .map(|q| re(q, &r).to_degrees())
+                .fold(f64::INFINITY, f64::min);
+            worst = worst.max(nearest);
+        }
+        assert!(
+            worst < 30.0,
+            "{worst:.1} deg from the nearest grid rotation"
+        );
+    }
+
+    #[test]
+    fn a_pose_that_explains_too_little_is_searched_for_over_every_rotation() {
+        let (model, obs, rgb, gt) = scene();
+        let (centre, _) = principal_axes(model.points());
+        let off = |p: &Pose| re(&p.r, &gt.r).to_degrees();
+        let icp = IcpConfig::default();
+        // One round of turns about the principal axes, with and without the search after it.
+        let searched = TurnConfig {
+            rounds: 1,
+            ..TurnConfig::default()
+        };
+        let one_round = TurnConfig {
+            global_below: 0.0,
+            ..searched
+        };
+        let (mut cases, mut one_round_wrong) = (0, 0);
+        // The truth turned about oblique axes, between the principal ones, by 100-160°.
+        for (axis, angle) in [
+            ([1.0, 1.0, 0.3], 2.1),
+            ([0.4, -1.0, 1.0], 2.6),
+            ([1.0, 0.2, -0.8], 1.8),
+            ([-0.3, 0.9, 0.9], 2.4),
+        ] {
+            let start = turned_by(&gt, &centre, &axis_angle(axis, angle));
+            assert!(off(&start) > 90.0);
+            let out = best_turn(&model, &obs, Some(&rgb), None, &start, &icp, &one_round);
+            if off(&out.pose) > 3.0 {
+                one_round_wrong += 1;
+                // What the round leaves explains too little: the search's cue.
+                assert!(out.chosen.inliers < searched.global_below, "{out:?}");
+            }
+            let out = best_turn(&model, &obs, Some(&rgb), None, &start, &icp, &searched);
+            assert!(
+                off(&out.pose) < 3.0,
+                "axis {axis:?} by {angle}: {:.1} deg off ({out:?})",
+                off(&out.pose)
+            );
+            cases += 1;
+        }
+        // One round about the principal axes misses some of these; the search finds them all.
+        assert!(one_round_wrong >= 2, "{one_round_wrong} of {cases}");
+        // From the truth it never runs: the pose explains every point.
+        let out = best_turn(
+            &model,
+            &obs,
+            Some(&rgb),
+            None,
+            &gt,
+            &icp,
+            &TurnConfig::default(),
+        );
+        assert!(!out.turned && out.chosen.inliers > 0.9, "{out:?}");
+        assert_eq!(out.hypotheses, 1 + 33 * out.rounds);
     }
 
     #[test]
@@ -731,6 +916,14 @@ mod tests {
             },
             TurnConfig {
                 free_space_weight: f64::INFINITY,
+                ..cfg
+            },
+            TurnConfig {
+                global_below: 1.5,
+                ..cfg
+            },
+            TurnConfig {
+                global_directions: 0,
                 ..cfg
             },
         ] {

@@ -327,7 +327,9 @@ pub const DEFAULT_VOTES: usize = 1;
 /// Rounds of turns ([`TurnConfig::rounds`]) with which [`Estimator::keep_best_fitting`]
 /// compares an object's components: further rounds also let an object's model explain
 /// another object's depth (a bowl's base fits a can seen from above), which blurs the
-/// comparison. The kept component is then estimated with the options' own rounds.
+/// comparison. For the same reason the comparison runs no global search
+/// ([`TurnConfig::global_below`] 0). The kept component is then estimated with the options'
+/// own turns.
 pub const COMPONENT_CHOICE_TURN_ROUNDS: usize = 1;
 
 /// Default of [`EstimateOptions::min_fraction_of_largest`].
@@ -728,6 +730,8 @@ impl Estimator {
         }
         if let Some(t) = opts.turns.as_mut() {
             t.rounds = COMPONENT_CHOICE_TURN_ROUNDS;
+            // A comparison of fits, not a search for the best pose: no global search.
+            t.global_below = 0.0;
         }
         opts
     }

@@ -372,11 +372,13 @@ fn the_fit_tells_an_objects_own_depth_from_another_objects() {
     let models = icp_models(est.object_points.as_ref(), est.point_colours.as_ref());
     let batch = split_batch(&ds, &est, 64);
     // Turned as the choice between an object's components turns them
-    // (`keep_best_fitting`); more rounds can fit a bowl's base to a can seen from above.
+    // (`keep_best_fitting`: one round, no global search); more rounds can fit a bowl's base
+    // to a can seen from above.
     let (icp, cfg) = (
         cfpose_geom::icp::IcpConfig::default(),
         cfpose_geom::turns::TurnConfig {
             rounds: cfpose_net::infer::COMPONENT_CHOICE_TURN_ROUNDS,
+            global_below: 0.0,
             ..Default::default()
         },
     );
