@@ -610,9 +610,9 @@ impl Estimator {
     /// but the one whose pose fits its depth and colours best ([`ObjectPose::score`]) are
     /// taken off their object. With the classifier's `runner_up` map
     /// ([`Segmenter::segment_ranked`]), a component taken off is renamed the object ranked
-    /// second on most of its pixels when the map has none of that object and the component's
-    /// pose as it fits better than its pose as the object it was named (the classifier's
-    /// first and second choice compared by the same fit; of several components renamed one
+    /// second on most of its pixels when the map has none of that object and the component
+    /// fits that object better than the one it was named (the classifier's first and second
+    /// choice compared by the same fit; of several components that would be renamed one
     /// object, the best fitting); the others are painted background. Objects without surface
     /// points, and maps without such duplicates, are left as they are.
     pub fn keep_best_fitting(
