@@ -208,9 +208,11 @@ pub struct TurnOutcome {
     pub turned: bool,
     /// Hypotheses scored, the start included.
     pub hypotheses: usize,
-    /// Rounds run ([`TurnConfig::rounds`] at most): the last is the one that did not turn
-    /// (about the seen part's centre, or about the centroid when there is no such centre),
-    /// unless the limit stopped the search.
+    /// Rounds run, the global search counted as one ([`TurnConfig::global_below`]): at most
+    /// [`TurnConfig::rounds`] before the search, and as many again after it when it wins.
+    /// Without the search, the last round is the one that did not turn (about the seen part's
+    /// centre, or about the centroid when there is no such centre), unless the limit stopped
+    /// the search.
     pub rounds: usize,
     /// The start's score.
     pub start: FitScore,

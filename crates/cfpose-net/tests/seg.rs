@@ -218,6 +218,18 @@ fn slow_a_trained_segnet_beats_untrained_and_background_and_round_trips() {
     );
 }
 
+/// The weights `dir` loads ([`Segmenter::load`]: its `best/` when there is one), by name.
+fn weights(dir: &Path) -> Vec<(String, tch::Tensor)> {
+    let mut v: Vec<_> = Segmenter::load(dir, Device::Cpu)
+        .unwrap()
+        .vs
+        .variables()
+        .into_iter()
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
 #[test]
 fn runs_are_reproducible_per_seed() {
     let _rng = lock();
@@ -232,14 +244,7 @@ fn runs_are_reproducible_per_seed() {
             .unwrap()
             .run(&mut LogObserver)
             .unwrap();
-        let mut v: Vec<_> = Segmenter::load(&dir, Device::Cpu)
-            .unwrap()
-            .vs
-            .variables()
-            .into_iter()
-            .collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        v
+        weights(&dir)
     };
     let (a, b, c) = (train("a", 5), train("b", 5), train("c", 6));
     assert_eq!(a.len(), b.len());
@@ -289,16 +294,6 @@ fn best_holds_the_best_validated_epoch_or_the_last_as_the_config_says() {
             record["epoch"].as_u64().unwrap() as usize,
             val,
         )
-    };
-    let weights = |dir: &Path| {
-        let mut v: Vec<_> = Segmenter::load(dir, Device::Cpu)
-            .unwrap()
-            .vs
-            .variables()
-            .into_iter()
-            .collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        v
     };
     let (dir, summary, epoch, val) = train("last", SegKeep::Last);
     assert_eq!((val.len(), epoch, summary.best_epoch), (3, 2, Some(2)));
