@@ -484,15 +484,12 @@ pub fn best_turn(
             let Some(c) = c else { break };
             out.rounds += 1;
             out.hypotheses += per_round;
-            match round(&out.pose, &c, &axis_turns) {
-                Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
-                    out.pose = pose;
-                    out.chosen = s;
-                    out.turned = true;
-                    about_seen = false;
-                }
-                _ if !about_seen => about_seen = true,
-                _ => break,
+            if out.take(round(&out.pose, &c, &axis_turns), cfg.margin) {
+                about_seen = false;
+            } else if !about_seen {
+                about_seen = true;
+            } else {
+                break;
             }
         }
         if searched || out.chosen.inliers >= cfg.global_below {
@@ -502,18 +499,29 @@ pub fn best_turn(
         let everywhere = rotation_grid(cfg.global_directions, cfg.steps);
         out.rounds += 1;
         out.hypotheses += everywhere.len();
-        match round(&out.pose, &centre, &everywhere) {
-            Some((pose, s)) if s.total > out.chosen.total + cfg.margin => {
-                out.pose = pose;
-                out.chosen = s;
-                out.turned = true;
-                about_seen = false;
-                rounds_until = out.rounds + cfg.rounds.max(1);
-            }
-            _ => break,
+        if !out.take(round(&out.pose, &centre, &everywhere), cfg.margin) {
+            break;
         }
+        about_seen = false;
+        rounds_until = out.rounds + cfg.rounds.max(1);
     }
     out
+}
+
+impl TurnOutcome {
+    /// Takes a round's best `found` when it beats the chosen pose by `margin`; says whether it
+    /// did.
+    fn take(&mut self, found: Option<(Pose, FitScore)>, margin: f64) -> bool {
+        match found {
+            Some((pose, s)) if s.total > self.chosen.total + margin => {
+                self.pose = pose;
+                self.chosen = s;
+                self.turned = true;
+                true
+            }
+            _ => false,
+        }
+    }
 }
 
 /// Rotations spread over the whole group: each of `directions` unit vectors (a Fibonacci
